@@ -1,0 +1,307 @@
+"""Occupancy maps: the trinary map type, ROS map_server files (YAML + PGM/PNG), cell <-> world.
+
+One cell-centre rule, used everywhere in dashkb:
+
+* ``cells[row, col]`` with ``row`` growing with y and ``col`` growing with x (row 0 is the
+  bottom row, at the smallest y: the order of ROS ``OccupancyGrid.data``; images are flipped
+  on reading and writing, since an image's row 0 is its top).
+* Cell ``(row, col)`` covers ``[ox + col*res, ox + (col+1)*res) x [oy + row*res, oy + (row+1)*res)``,
+  where ``(ox, oy)`` is the map ``origin`` (the world position of the lower-left corner of
+  cell (0, 0)), so its centre is at ``(ox + (col + 0.5) * res, oy + (row + 0.5) * res)``, and a
+  world point falls into ``(floor((y - oy) / res), floor((x - ox) / res))``.
+
+Examples:
+    >>> import numpy as np
+    >>> m = OccupancyMap(np.zeros((4, 5), np.uint8), resolution=0.5, origin=(-1.0, 2.0))
+    >>> m.world_from_cell(0, 0).tolist()
+    [-0.75, 2.25]
+    >>> rows, cols = m.cell_from_world(np.array([[-0.75, 2.25], [1.4, 3.9]]))
+    >>> rows.tolist(), cols.tolist()
+    ([0, 3], [0, 4])
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.perception.io import atomic_write, atomic_write_text
+
+__all__ = [
+    "FREE",
+    "OCCUPIED",
+    "UNKNOWN",
+    "OccupancyMap",
+    "load_map_yaml",
+    "save_map_yaml",
+    "occupancy_map_from_image",
+]
+
+log = logging.getLogger(__name__)
+
+#: Cell states of a trinary map (uint8). The same codes are used by polar grids.
+FREE: int = 0
+OCCUPIED: int = 1
+UNKNOWN: int = 2
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyMap:
+    """A trinary occupancy map on a regular grid.
+
+    Attributes:
+        cells: uint8 array (H, W) of FREE / OCCUPIED / UNKNOWN; row 0 at the smallest y.
+        resolution: cell size [m/cell].
+        origin: world position (x [m], y [m]) of the lower-left corner of cell (0, 0).
+        name: where the map came from (a path or a world name), for messages.
+    """
+
+    cells: np.ndarray
+    resolution: float
+    origin: tuple[float, float] = (0.0, 0.0)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        cells = np.asarray(self.cells)
+        if cells.ndim != 2:
+            raise InvalidInputError(f"OccupancyMap.cells must be 2-D, got shape {cells.shape}")
+        if cells.dtype != np.uint8:
+            if not np.isin(cells, (FREE, OCCUPIED, UNKNOWN)).all():
+                raise InvalidInputError("OccupancyMap.cells must hold only FREE (0), OCCUPIED (1), UNKNOWN (2)")
+            cells = cells.astype(np.uint8)
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise InvalidInputError(f"OccupancyMap.resolution must be > 0, got {self.resolution!r}")
+        ox, oy = (float(v) for v in self.origin)
+        object.__setattr__(self, "cells", cells)
+        object.__setattr__(self, "resolution", float(self.resolution))
+        object.__setattr__(self, "origin", (ox, oy))
+
+    # -- geometry ---------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols)."""
+        return self.cells.shape  # type: ignore[return-value]
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) [m] of the map's outer border (matplotlib's ``extent``)."""
+        ox, oy = self.origin
+        h, w = self.shape
+        return (ox, ox + w * self.resolution, oy, oy + h * self.resolution)
+
+    def cell_from_world(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (rows, cols) int arrays of the cells that points (N, 2) [m] fall into.
+
+        Points outside the map give indices outside ``[0, H) x [0, W)``; see :meth:`contains`.
+        """
+        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
+        ox, oy = self.origin
+        cols = np.floor((pts[:, 0] - ox) / self.resolution).astype(np.int64)
+        rows = np.floor((pts[:, 1] - oy) / self.resolution).astype(np.int64)
+        return rows, cols
+
+    def world_from_cell(self, rows, cols) -> np.ndarray:
+        """Return the centres (N, 2) [m] of cells; scalars give shape (2,)."""
+        r = np.asarray(rows, dtype=float)
+        c = np.asarray(cols, dtype=float)
+        ox, oy = self.origin
+        out = np.stack([ox + (c + 0.5) * self.resolution, oy + (r + 0.5) * self.resolution], axis=-1)
+        return out
+
+    def contains(self, rows, cols) -> np.ndarray:
+        """Boolean mask: which (rows, cols) lie inside the map."""
+        h, w = self.shape
+        rows = np.asarray(rows)
+        cols = np.asarray(cols)
+        return (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+
+    def state_at(self, xy: np.ndarray) -> np.ndarray:
+        """Cell state at points (N, 2) [m]; points outside the map are UNKNOWN."""
+        rows, cols = self.cell_from_world(xy)
+        inside = self.contains(rows, cols)
+        out = np.full(rows.shape, UNKNOWN, dtype=np.uint8)
+        out[inside] = self.cells[rows[inside], cols[inside]]
+        return out
+
+    def crop(self, x_min: float, y_min: float, x_max: float, y_max: float) -> OccupancyMap:
+        """The part of the map inside a world rectangle [m], padded with UNKNOWN beyond the map.
+
+        The crop is aligned to this map's cells (its origin is a cell corner of this map).
+        """
+        ox, oy = self.origin
+        res = self.resolution
+        c0 = int(math.floor((x_min - ox) / res + 1e-9))
+        r0 = int(math.floor((y_min - oy) / res + 1e-9))
+        c1 = int(math.ceil((x_max - ox) / res - 1e-9))
+        r1 = int(math.ceil((y_max - oy) / res - 1e-9))
+        if c1 <= c0 or r1 <= r0:
+            raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
+        out = np.full((r1 - r0, c1 - c0), UNKNOWN, dtype=np.uint8)
+        h, w = self.shape
+        sr0, sr1 = max(r0, 0), min(r1, h)
+        sc0, sc1 = max(c0, 0), min(c1, w)
+        if sr1 > sr0 and sc1 > sc0:
+            out[sr0 - r0 : sr1 - r0, sc0 - c0 : sc1 - c0] = self.cells[sr0:sr1, sc0:sc1]
+        return OccupancyMap(out, res, (ox + c0 * res, oy + r0 * res), name=self.name)
+
+    def counts(self) -> dict[str, int]:
+        """Number of free, occupied and unknown cells."""
+        b = np.bincount(self.cells.ravel(), minlength=3)
+        return {"free": int(b[FREE]), "occupied": int(b[OCCUPIED]), "unknown": int(b[UNKNOWN])}
+
+
+# -- map_server files ------------------------------------------------------------------------
+
+def occupancy_map_from_image(
+    pixels: np.ndarray,
+    resolution: float,
+    origin: tuple[float, float] = (0.0, 0.0),
+    *,
+    negate: bool = False,
+    occupied_thresh: float = 0.65,
+    free_thresh: float = 0.196,
+    name: str = "",
+) -> OccupancyMap:
+    """Turn a grayscale image (H, W) (row 0 at the top) into a map, as ROS map_server does.
+
+    With ``negate`` false the occupancy probability of a pixel ``v`` (0..255) is
+    ``p = (255 - v) / 255``; with ``negate`` true it is ``v / 255``. ``p > occupied_thresh``
+    is OCCUPIED, ``p < free_thresh`` is FREE, anything else UNKNOWN (map_server's "trinary"
+    mode).
+    """
+    img = np.asarray(pixels)
+    if img.ndim != 2:
+        raise InvalidInputError(f"a map image must be grayscale (H, W), got shape {img.shape}")
+    v = img.astype(np.float64)
+    maxval = 255.0 if img.dtype != np.uint16 else 65535.0
+    p = v / maxval if negate else (maxval - v) / maxval
+    cells = np.full(img.shape, UNKNOWN, dtype=np.uint8)
+    cells[p > occupied_thresh] = OCCUPIED
+    cells[p < free_thresh] = FREE
+    return OccupancyMap(np.ascontiguousarray(cells[::-1]), resolution, origin, name=name)
+
+
+_IMAGE_SUFFIXES = (".png", ".pgm", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff")
+
+
+def _find_image(yaml_path: Path, image: str) -> Path:
+    path = Path(image)
+    if not path.is_absolute():
+        path = yaml_path.parent / path
+    if path.is_file():
+        return path
+    siblings = [path.with_suffix(s) for s in _IMAGE_SUFFIXES if path.with_suffix(s) != path]
+    for sib in siblings:
+        if sib.is_file():
+            msg = f"{yaml_path}: image {image!r} does not exist; using {sib.name} beside it"
+            warnings.warn(msg, stacklevel=3)
+            log.warning(msg)
+            return sib
+    raise FileFormatError(
+        f"field 'image': {image!r} does not exist (nor any of "
+        f"{', '.join(s.name for s in siblings)} beside it)",
+        path=str(yaml_path),
+    )
+
+
+def load_map_yaml(path: str | os.PathLike) -> OccupancyMap:
+    """Read a ROS map_server map: a YAML file and the PGM/PNG image it names.
+
+    Fields read: ``image``, ``resolution``, ``origin`` ([x, y, yaw]; yaw must be 0),
+    ``negate`` (default 0), ``occupied_thresh`` (0.65), ``free_thresh`` (0.196), ``mode``
+    (only ``trinary``, the default, is supported). When the named image does not exist but an
+    image of the same name with another suffix does (the COLD maps name ``map.pgm`` while
+    ``map.png`` sits beside them), that one is used, with a warning.
+
+    Raises:
+        FileFormatError: naming the file and the field that is missing or wrong.
+    """
+    import yaml
+    from PIL import Image
+
+    ypath = Path(path)
+    if not ypath.is_file():
+        raise FileFormatError("no such map file", path=str(ypath))
+    try:
+        meta = yaml.safe_load(ypath.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise FileFormatError(f"not valid YAML: {exc}", path=str(ypath),
+                              line=None if line is None else line + 1) from exc
+    if not isinstance(meta, dict):
+        raise FileFormatError("expected a mapping of map_server fields", path=str(ypath))
+    for key in ("image", "resolution", "origin"):
+        if key not in meta:
+            raise FileFormatError(f"missing field {key!r}", path=str(ypath))
+    try:
+        resolution = float(meta["resolution"])
+    except (TypeError, ValueError):
+        raise FileFormatError(f"field 'resolution' must be a number, got {meta['resolution']!r}",
+                              path=str(ypath)) from None
+    if not resolution > 0:
+        raise FileFormatError(f"field 'resolution' must be > 0, got {resolution}", path=str(ypath))
+    origin = meta["origin"]
+    if not (isinstance(origin, (list, tuple)) and len(origin) in (2, 3)):
+        raise FileFormatError(f"field 'origin' must be [x, y, yaw], got {origin!r}", path=str(ypath))
+    try:
+        ox, oy = float(origin[0]), float(origin[1])
+        yaw = float(origin[2]) if len(origin) == 3 else 0.0
+    except (TypeError, ValueError):
+        raise FileFormatError(f"field 'origin' must hold numbers, got {origin!r}", path=str(ypath)) from None
+    if abs(yaw) > 1e-9:
+        raise FileFormatError(f"field 'origin': a rotated map (yaw {yaw}) is not supported", path=str(ypath))
+    mode = str(meta.get("mode", "trinary"))
+    if mode != "trinary":
+        raise FileFormatError(f"field 'mode': only 'trinary' is supported, got {mode!r}", path=str(ypath))
+    negate = bool(int(meta.get("negate", 0)))
+    occ_t = float(meta.get("occupied_thresh", 0.65))
+    free_t = float(meta.get("free_thresh", 0.196))
+    if not (0 <= free_t <= occ_t <= 1):
+        raise FileFormatError(
+            f"fields 'free_thresh' {free_t} and 'occupied_thresh' {occ_t} must satisfy 0 <= free <= occupied <= 1",
+            path=str(ypath))
+    img_path = _find_image(ypath, str(meta["image"]))
+    try:
+        with Image.open(img_path) as im:
+            if im.mode not in ("L", "I;16", "I"):
+                im = im.convert("L")
+            pixels = np.array(im)
+    except OSError as exc:
+        raise FileFormatError(f"cannot read map image: {exc}", path=str(img_path)) from exc
+    return occupancy_map_from_image(
+        pixels, resolution, (ox, oy), negate=negate, occupied_thresh=occ_t, free_thresh=free_t,
+        name=str(ypath),
+    )
+
+
+def save_map_yaml(grid: OccupancyMap, path: str | os.PathLike) -> Path:
+    """Write a map as a ROS map_server pair: ``<stem>.pgm`` and the YAML at ``path``.
+
+    Pixels: occupied 0, free 254, unknown 205 (map_server's ``map_saver``). Each file is
+    written to a temporary file first and renamed, so a crash never leaves half a map.
+    Returns the YAML path.
+    """
+    from PIL import Image
+
+    ypath = Path(path)
+    ypath.parent.mkdir(parents=True, exist_ok=True)
+    pgm = ypath.with_suffix(".pgm")
+    pixels = np.full(grid.shape, 205, dtype=np.uint8)
+    pixels[grid.cells == FREE] = 254
+    pixels[grid.cells == OCCUPIED] = 0
+    atomic_write(pgm, lambda f: Image.fromarray(pixels[::-1]).save(f, format="PPM"))
+    text = (
+        f"image: {pgm.name}\n"
+        f"resolution: {grid.resolution!r}\n"
+        f"origin: [{grid.origin[0]!r}, {grid.origin[1]!r}, 0.0]\n"
+        "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    atomic_write_text(ypath, text)
+    return ypath
