@@ -82,10 +82,11 @@ def _cmd_info(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------
 
 def _cmd_show_map(args: argparse.Namespace) -> int:
-    from dashkb.perception.figures import draw_world
     from dashkb.perception.world import world_from_name
 
     world = world_from_name(args.world, data_dir=args.data)
+    from dashkb.perception.figures import draw_world
+
     out = draw_world(world, args.out, labels=not args.no_labels)
     print(f"wrote {out}")
     return 0

@@ -1,0 +1,121 @@
+"""Open any recorded source of sensor data by its file, and summarise a stream.
+
+:func:`open_source` tells the formats apart by their content, not their names:
+
+* a folder holding ``metadata.yaml``: a ROS 2 bag;
+* a file starting with ``#ROSBAG``: a ROS 1 bag;
+* anything else (plain or gzip'd text): a CARMEN log.
+
+:func:`summarize` consumes a stream and returns the facts ``dashkb info`` prints (and writes
+with ``--json``): ``format``, ``scans``, ``odometry``, ``beams``, ``time_span_s``,
+``reference_poses``, ``problems`` and the source's ``meta``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dashkb.errors import FileFormatError
+from dashkb.perception.sensors import LaserScan, Odometry, SensorStream
+
+__all__ = ["source_format", "open_source", "summarize"]
+
+
+def source_format(path: str | os.PathLike) -> str:
+    """The format of a recorded source: ``"rosbag2"``, ``"rosbag1"`` or ``"carmen"``.
+
+    Raises:
+        FileFormatError: the path does not exist.
+    """
+    p = Path(path)
+    if p.is_dir():
+        if (p / "metadata.yaml").is_file():
+            return "rosbag2"
+        raise FileFormatError("a folder that is not a ROS 2 bag (no metadata.yaml)", path=str(p))
+    if not p.is_file():
+        raise FileFormatError("no such file", path=str(p))
+    with open(p, "rb") as f:
+        head = f.read(16)
+    if head.startswith(b"#ROSBAG"):
+        return "rosbag1"
+    return "carmen"
+
+
+def open_source(
+    path: str | os.PathLike,
+    *,
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+    strict: bool = False,
+) -> SensorStream:
+    """Open a CARMEN log or a ROS 1/2 bag as a :class:`SensorStream`.
+
+    Args:
+        path: the log file or the bag (a ROS 2 bag is a folder).
+        scan_topic: bag topic of ``sensor_msgs/LaserScan`` (default: the bag's only one).
+        odom_topic: bag topic of ``nav_msgs/Odometry`` (default: the bag's only one).
+        strict: CARMEN only: refuse the file at its first malformed line instead of
+            reporting and skipping it.
+    """
+    fmt = source_format(path)
+    if fmt == "carmen":
+        from dashkb.perception.carmen import read_carmen
+
+        return read_carmen(path, strict=strict)
+    from dashkb.perception.rosbag import read_rosbag
+
+    return read_rosbag(path, scan_topic=scan_topic, odom_topic=odom_topic)
+
+
+def summarize(stream: SensorStream) -> dict:
+    """Consume a stream and return what it held (see the module docstring for the keys)."""
+    n_scans = n_odom = 0
+    t_min, t_max = math.inf, -math.inf
+    beam_counts: dict[int, int] = {}
+    angle_min, angle_max = math.inf, -math.inf
+    range_min, range_max = math.inf, -math.inf
+    no_return = total_beams = 0
+    has_ref = False
+    for msg in stream:
+        t_min = min(t_min, msg.timestamp)
+        t_max = max(t_max, msg.timestamp)
+        if isinstance(msg, LaserScan):
+            n_scans += 1
+            beam_counts[msg.n_beams] = beam_counts.get(msg.n_beams, 0) + 1
+            angle_min = min(angle_min, float(msg.angles[0]))
+            angle_max = max(angle_max, float(msg.angles[-1]))
+            range_min = min(range_min, msg.range_min)
+            range_max = max(range_max, msg.range_max)
+            no_return += int(np.count_nonzero(~msg.hit_mask))
+            total_beams += msg.n_beams
+            has_ref = has_ref or msg.reference_pose is not None
+        elif isinstance(msg, Odometry):
+            n_odom += 1
+    beams: dict = {}
+    if n_scans:
+        common = max(beam_counts, key=beam_counts.get)
+        beams = {
+            "count": common,
+            "counts": {str(k): v for k, v in sorted(beam_counts.items())},
+            "angle_min_deg": math.degrees(angle_min),
+            "angle_max_deg": math.degrees(angle_max),
+            "range_min_m": range_min,
+            "range_max_m": range_max,
+            "no_return_fraction": no_return / total_beams if total_beams else 0.0,
+        }
+    meta = {k: v for k, v in stream.meta.items() if isinstance(v, (str, int, float, bool))}
+    return {
+        "source": stream.source,
+        "format": str(stream.meta.get("format", "unknown")),
+        "scans": n_scans,
+        "odometry": n_odom,
+        "beams": beams,
+        "time_span_s": (t_max - t_min) if n_scans + n_odom else 0.0,
+        "reference_poses": has_ref,
+        "problems": [{"line": int(p["line"]), "message": str(p["message"])} for p in stream.problems],
+        "meta": meta,
+    }
