@@ -6,7 +6,8 @@ The suitability of a location ``i`` of the perceptual grid ``G`` for a place is
 
 with
 
-* ``phi_O``: safety from collisions. With ``d_o`` the distance to the nearest obstacle,
+* ``phi_O``: safety from collisions. With ``d_o`` the distance to the nearest obstacle (by
+  default unknown cells count as obstacles here),
   ``phi_O = 0`` for ``d_o < r`` (the robot radius) and ``1 - exp(-alpha (d_o - r))`` otherwise.
 * ``phi_V = exp(-gamma d_c)``: centrality. ``d_c`` is the distance to the nearest node of the
   Voronoi graph of free space (the generalised Voronoi diagram: free cells with two or more
@@ -39,7 +40,7 @@ import numpy as np
 from scipy import ndimage
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception.maps import FREE, OCCUPIED, OccupancyMap
+from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 __all__ = [
     "PotentialParams",
@@ -68,6 +69,8 @@ class PotentialParams:
         voronoi_min_separation: [m], two nearest obstacle points must lie at least this far
             apart for a free cell to be on the Voronoi graph (filters the spurious branches a
             discrete wall gives).
+        unknown_is_obstacle: whether unknown cells count as obstacles for d_o (phi_O): a
+            placeholder at the frontier then keeps the robot radius from unseen space.
     """
 
     robot_radius: float = 0.25
@@ -77,6 +80,7 @@ class PotentialParams:
     neighbour_distance: float = 0.8
     neighbour_sigma: float = 0.2
     voronoi_min_separation: float = 0.4
+    unknown_is_obstacle: bool = True
 
     def __post_init__(self) -> None:
         for name in ("robot_radius", "alpha", "gamma", "door_width", "neighbour_distance",
@@ -88,9 +92,12 @@ class PotentialParams:
             raise InvalidInputError("PotentialParams.neighbour_sigma must be > 0")
 
 
-def obstacle_distance(grid: OccupancyMap) -> np.ndarray:
-    """Distance [m] from every cell centre to the nearest occupied cell centre (inf if none)."""
+def obstacle_distance(grid: OccupancyMap, unknown_is_obstacle: bool = False) -> np.ndarray:
+    """Distance [m] from every cell centre to the nearest occupied (or, if asked, unknown) cell
+    centre (inf if there is none)."""
     occ = grid.cells == OCCUPIED
+    if unknown_is_obstacle:
+        occ = occ | (grid.cells == UNKNOWN)
     if not occ.any():
         return np.full(grid.shape, np.inf)
     return ndimage.distance_transform_edt(~occ) * grid.resolution
@@ -122,7 +129,7 @@ def voronoi_mask(grid: OccupancyMap, params: PotentialParams = PotentialParams()
 def phi_obstacle(grid: OccupancyMap, params: PotentialParams = PotentialParams(),
                  distance: np.ndarray | None = None) -> np.ndarray:
     """phi_O: 0 within the robot radius of an obstacle, ``1 - exp(-alpha (d_o - r))`` beyond."""
-    d = obstacle_distance(grid) if distance is None else distance
+    d = obstacle_distance(grid, params.unknown_is_obstacle) if distance is None else distance
     with np.errstate(over="ignore"):
         phi = np.where(d < params.robot_radius, 0.0, 1.0 - np.exp(-params.alpha * (d - params.robot_radius)))
     return np.where(np.isinf(d), 1.0, phi)

@@ -1,0 +1,296 @@
+"""Placement of placeholders: the global lattice, MPE of P(E | G), and navigability by A*.
+
+The paper's topological mapping (section 4, "Topological Layer"):
+
+* A global low-resolution **lattice** (0.8 m between points) anchors places. It is extended as
+  the robot moves while keeping existing points: points are ``origin + spacing * (i, j)`` for
+  integer ``(i, j)``, so every extension is consistent by construction. The Voronoi cell of a
+  point of a square lattice is the square of side ``spacing`` centred on it; at most one place
+  (or placeholder) lies in each.
+* **MPE of P(E | G) = 1/Z prod_i phi_I(E_i) phi_N(E)** within the perceptual window, under the
+  one-place-per-lattice-cell constraint. In each free lattice cell the candidate location is the
+  best cell of ``phi_I * phi_N``; cells are decided greedily, best first, and ``phi_N`` is
+  updated after each new placeholder (iterated conditional modes: a local maximum of the
+  joint, which the coupling through ``phi_N`` makes the practical choice; the exact MPE of a
+  model with a pairwise sum potential is intractable). A lattice cell gets no placeholder when
+  its best score is below ``min_score``.
+* **Navigability**: a shortest path over the grid where a cell costs ``-log phi`` per metre
+  (``phi`` the suitability potential, floored at ``phi_floor``); the path probability is
+  ``exp(-accumulated cost / length_scale)``, so a path through ideal space (phi = 1) has
+  probability 1, and a path that must pass a cell of potential 0 (an obstacle, unknown space,
+  closer to a wall than the robot radius) does not exist.
+
+Distances are [m]; grids are :class:`~dashkb.perception.maps.OccupancyMap`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from dashkb.abox.potentials import PotentialParams, phi_neighbourhood, phi_suitability
+from dashkb.errors import InvalidInputError
+from dashkb.perception.maps import OccupancyMap
+
+__all__ = [
+    "Lattice",
+    "PlacementParams",
+    "Candidate",
+    "NavigationResult",
+    "mpe_placeholders",
+    "navigability",
+]
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """The global square lattice of places.
+
+    Attributes:
+        origin: world position (x [m], y [m]) of lattice point (0, 0) (the first robot pose).
+        spacing: distance between neighbouring points [m] (0.8 m in the paper).
+
+    Examples:
+        >>> lat = Lattice((0.0, 0.0), 0.8)
+        >>> lat.index_of([[0.39, -0.41]]).tolist()
+        [[0, -1]]
+        >>> lat.point_of([[1, -1]]).tolist()
+        [[0.8, -0.8]]
+    """
+
+    origin: tuple[float, float] = (0.0, 0.0)
+    spacing: float = 0.8
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.spacing) and self.spacing > 0):
+            raise InvalidInputError(f"Lattice.spacing must be > 0, got {self.spacing!r}")
+        object.__setattr__(self, "origin", (float(self.origin[0]), float(self.origin[1])))
+
+    def index_of(self, xy) -> np.ndarray:
+        """Integer lattice indices (N, 2) of the Voronoi cells points (N, 2) [m] fall into."""
+        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return np.floor((pts - np.array(self.origin)) / self.spacing + 0.5).astype(np.int64)
+
+    def point_of(self, ij) -> np.ndarray:
+        """World positions (N, 2) [m] of lattice points (N, 2)."""
+        idx = np.asarray(ij, dtype=float).reshape(-1, 2)
+        return np.array(self.origin) + idx * self.spacing
+
+    def view_index(self, from_ij, to_ij) -> int:
+        """The view (0..7, view k centred at k * 45 degrees) from one lattice point to a
+        neighbouring one (of its 8 neighbours).
+
+        Examples:
+            >>> Lattice().view_index((0, 0), (1, 0)), Lattice().view_index((0, 0), (-1, -1))
+            (0, 5)
+        """
+        d = np.asarray(to_ij) - np.asarray(from_ij)
+        if np.abs(d).max() != 1:
+            raise InvalidInputError(f"lattice points {tuple(from_ij)} and {tuple(to_ij)} are not neighbours")
+        return int(round(math.degrees(math.atan2(d[1], d[0])) / 45.0)) % 8
+
+
+@dataclass(frozen=True)
+class PlacementParams:
+    """Parameters of placement beyond the potentials.
+
+    Attributes:
+        potentials: the parameters of phi_O, phi_V, phi_P and phi_N.
+        min_score: a lattice cell gets a placeholder only if its best ``phi_I * phi_N`` reaches
+            this value.
+        phi_floor: the potential below which a grid cell is not traversable by a path.
+        length_scale: [m] divides the accumulated cost (``-log phi`` integrated over the
+            path in metres) before the exponential: larger values make paths more probable.
+        max_path_factor: a path longer than this factor times the straight-line distance is
+            not a path between neighbouring places (it would be a detour through other rooms).
+        min_separation: [m] no new placeholder closer than this to an existing place or
+            placeholder. phi_N is a *sum* over places, so a location right next to one place
+            but at d_n from two others still scores well; this hard floor (an addition to the
+            paper's model) keeps places from piling up at lattice-cell borders.
+    """
+
+    potentials: PotentialParams = PotentialParams()
+    min_score: float = 0.2
+    phi_floor: float = 0.05
+    length_scale: float = 1.0
+    max_path_factor: float = 2.5
+    min_separation: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.min_score <= 1):
+            raise InvalidInputError(f"PlacementParams.min_score must be in [0, 1], got {self.min_score!r}")
+        if not (0 < self.phi_floor < 1):
+            raise InvalidInputError(f"PlacementParams.phi_floor must be in (0, 1), got {self.phi_floor!r}")
+        if not self.length_scale > 0:
+            raise InvalidInputError(f"PlacementParams.length_scale must be > 0, got {self.length_scale!r}")
+        if not self.max_path_factor >= 1:
+            raise InvalidInputError(f"PlacementParams.max_path_factor must be >= 1, got {self.max_path_factor!r}")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A placeholder chosen by MPE: its position [m], lattice index and score."""
+
+    xy: tuple[float, float]
+    lattice_index: tuple[int, int]
+    score: float
+
+
+def mpe_placeholders(
+    grid: OccupancyMap,
+    lattice: Lattice,
+    occupied_cells: set[tuple[int, int]],
+    existing_xy: np.ndarray,
+    params: PlacementParams = PlacementParams(),
+    *,
+    phi: np.ndarray | None = None,
+) -> list[Candidate]:
+    """New placeholders in a (perceptual-window) grid by greedy MPE of P(E | G).
+
+    Args:
+        grid: the local occupancy grid.
+        lattice: the global lattice.
+        occupied_cells: lattice indices that already hold a place or placeholder.
+        existing_xy: positions (M, 2) [m] of the existing places and placeholders (for phi_N).
+        params: placement parameters.
+        phi: the suitability potential of ``grid`` if already computed.
+
+    Returns:
+        The new placeholders, best first.
+    """
+    phi_i = phi_suitability(grid, params.potentials) if phi is None else phi
+    if phi_i.shape != grid.shape:
+        raise InvalidInputError(f"phi has shape {phi_i.shape}, the grid {grid.shape}")
+    rows, cols = np.nonzero(phi_i >= params.min_score)
+    if len(rows) == 0:
+        return []
+    xy = grid.world_from_cell(rows, cols).reshape(-1, 2)
+    ij = lattice.index_of(xy)
+    base = phi_i[rows, cols]
+    # group cells by lattice cell; drop the lattice cells that already hold a place
+    keys = [tuple(k) for k in ij.tolist()]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for n, k in enumerate(keys):
+        if k not in occupied_cells:
+            groups.setdefault(k, []).append(n)
+    if not groups:
+        return []
+    existing = np.asarray(existing_xy, dtype=float).reshape(-1, 2)
+    chosen: list[Candidate] = []
+    members = {k: np.array(v) for k, v in groups.items()}
+    while members:
+        best_key, best_n, best_score = None, -1, -1.0
+        placed = np.concatenate([existing, np.array([c.xy for c in chosen]).reshape(-1, 2)])
+        for k, idx in members.items():
+            score = base[idx] * _normalised_neighbourhood(xy[idx], placed, params.potentials)
+            if len(placed):
+                near = np.linalg.norm(xy[idx, None, :] - placed[None], axis=2).min(axis=1)
+                score = np.where(near < params.min_separation, 0.0, score)
+            j = int(np.argmax(score))
+            if score[j] > best_score:
+                best_key, best_n, best_score = k, int(idx[j]), float(score[j])
+        if best_key is None or best_score < params.min_score:
+            break
+        chosen.append(Candidate((float(xy[best_n, 0]), float(xy[best_n, 1])), best_key, best_score))
+        del members[best_key]
+    return chosen
+
+
+def _normalised_neighbourhood(pts: np.ndarray, places: np.ndarray, p: PotentialParams) -> np.ndarray:
+    """phi_N capped at 1: one neighbour at exactly d_n already makes a location ideal, and more
+    neighbours do not make it better than ideal (the sum is a preference, not a count)."""
+    if len(places) == 0:
+        return np.ones(len(pts))
+    return np.minimum(phi_neighbourhood(pts, places, p), 1.0)
+
+
+@dataclass(frozen=True)
+class NavigationResult:
+    """The outcome of a navigability check between two points.
+
+    Attributes:
+        reachable: whether a path exists through cells of potential >= phi_floor.
+        probability: the path probability in [0, 1] (0 when not reachable).
+        length_m: the path length [m] (inf when not reachable).
+        path_xy: the path's cell centres (K, 2) [m] (empty when not reachable).
+    """
+
+    reachable: bool
+    probability: float
+    length_m: float
+    path_xy: np.ndarray
+
+
+def _grid_graph(cost: np.ndarray, res: float) -> csr_matrix:
+    """8-connected graph over traversable cells; edge weight = step length x mean cell cost."""
+    h, w = cost.shape
+    ok = np.isfinite(cost)
+    idx = np.arange(h * w).reshape(h, w)
+    src, dst, wt = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r0, r1 = max(0, -dr), h - max(0, dr)
+        c0, c1 = max(0, -dc), w - max(0, dc)
+        a = (slice(r0, r1), slice(c0, c1))
+        b = (slice(r0 + dr, r1 + dr), slice(c0 + dc, c1 + dc))
+        both = ok[a] & ok[b]
+        step = res * math.hypot(dr, dc)
+        wts = step * 0.5 * (cost[a] + cost[b])
+        # zero-cost edges would vanish from a sparse matrix: keep a tiny positive weight
+        wts = np.maximum(wts, 1e-9)
+        src.append(idx[a][both]); dst.append(idx[b][both]); wt.append(wts[both])
+    s, d, ww = np.concatenate(src), np.concatenate(dst), np.concatenate(wt)
+    return csr_matrix((np.concatenate([ww, ww]), (np.concatenate([s, d]), np.concatenate([d, s]))), shape=(h * w, h * w))
+
+
+def navigability(
+    grid: OccupancyMap,
+    start_xy,
+    goals_xy,
+    params: PlacementParams = PlacementParams(),
+    *,
+    phi: np.ndarray | None = None,
+) -> list[NavigationResult]:
+    """Navigability from a start to each goal through the grid, by a shortest-path search over
+    the potential (Dijkstra from the start: A* with a zero heuristic, done once for all goals).
+
+    Args:
+        grid: the local grid.
+        start_xy: (2,) [m] the start (a place).
+        goals_xy: (N, 2) [m] the goals (placeholders or places).
+        params: placement parameters (``phi_floor``, ``length_scale``, ``max_path_factor``).
+        phi: the suitability potential of ``grid`` if already computed.
+    """
+    phi_i = phi_suitability(grid, params.potentials) if phi is None else phi
+    goals = np.asarray(goals_xy, dtype=float).reshape(-1, 2)
+    start = np.asarray(start_xy, dtype=float).reshape(2)
+    cost = np.where(phi_i >= params.phi_floor, -np.log(np.maximum(phi_i, 1e-12)), np.inf)
+    h, w = grid.shape
+    sr, sc = (int(v[0]) for v in grid.cell_from_world(start[None]))
+    if not grid.contains(sr, sc) or not np.isfinite(cost[sr, sc]):
+        return [NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))) for _ in goals]
+    graph = _grid_graph(cost, grid.resolution)
+    dist, pred = dijkstra(graph, indices=sr * w + sc, return_predecessors=True)
+    gr, gc = grid.cell_from_world(goals)
+    out = []
+    for r, c, g in zip(gr, gc, goals):
+        if not grid.contains(r, c) or not np.isfinite(dist[r * w + c]):
+            out.append(NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))))
+            continue
+        node = int(r * w + c)
+        chain = [node]
+        while chain[-1] != sr * w + sc:
+            chain.append(int(pred[chain[-1]]))
+        cells = np.array(chain[::-1])
+        path = grid.world_from_cell(cells // w, cells % w).reshape(-1, 2)
+        length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+        straight = float(np.linalg.norm(g - start))
+        if straight > 0 and length > params.max_path_factor * straight + 2 * grid.resolution:
+            out.append(NavigationResult(False, 0.0, length, path))
+            continue
+        prob = math.exp(-float(dist[node]) / params.length_scale)
+        out.append(NavigationResult(True, prob, length, path))
+    return out
