@@ -1,0 +1,255 @@
+"""The topological layer: places, placeholders, views and paths, grown from the perceptual layer.
+
+The layer is a networkx graph with stable integer node ids (never reused). Node attributes:
+
+* ``kind``: ``"place"`` (visited) or ``"placeholder"`` (a candidate place in unexplored space);
+* ``xy``: position (x [m], y [m]) in the global frame;
+* ``lattice``: the lattice index (i, j) the node is associated with (one node per lattice cell);
+* ``created``: the update step at which it was added; ``visited``: the step it became a place
+  (None for placeholders).
+
+Edge (path) attributes: ``probability`` (navigability in [0, 1], from the accumulated potential),
+``travelled`` (whether the robot went along it), ``length_m``, and ``views``: a dict node id ->
+the view index (0..7) of that endpoint the path leaves through. Views are the 8 discrete headings
+of a place, pointing from its lattice point to its 8 lattice neighbours (view k at k * 45 deg),
+so a path between lattice neighbours is tied to exactly one view at each end.
+
+One update (:meth:`TopologicalLayer.update`) takes the perceptual window and the robot
+position: the robot's position becomes a place when it reaches a placeholder (or starts in a
+cell with no node); placeholders are added by MPE of P(E | G) in the window and joined by
+paths to the places in neighbouring lattice cells that can reach them; the probabilities of
+paths inside the window are refreshed; the path just driven is marked travelled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+from dashkb.abox.placement import Lattice, PlacementParams, mpe_placeholders, navigability
+from dashkb.abox.potentials import phi_suitability
+from dashkb.errors import InvalidInputError
+from dashkb.perception.maps import OccupancyMap
+
+__all__ = ["TopologyParams", "UpdateReport", "TopologicalLayer"]
+
+_NEIGHBOURS = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
+
+
+@dataclass(frozen=True)
+class TopologyParams:
+    """Parameters of the topological layer.
+
+    Attributes:
+        placement: potentials and MPE / navigability parameters.
+        lattice_spacing: [m] the lattice (0.8 m in the paper).
+        reach_distance: [m] the robot has reached a placeholder when this close to it.
+        window_margin: [m] nodes closer than this to the window's border are not re-evaluated
+            (paths to them would be cut by the border).
+    """
+
+    placement: PlacementParams = PlacementParams()
+    lattice_spacing: float = 0.8
+    reach_distance: float = 0.4
+    window_margin: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.reach_distance > 0:
+            raise InvalidInputError(f"TopologyParams.reach_distance must be > 0, got {self.reach_distance!r}")
+
+
+@dataclass
+class UpdateReport:
+    """What one update changed: node ids added or promoted, paths added or removed."""
+
+    new_places: list[int] = field(default_factory=list)
+    new_placeholders: list[int] = field(default_factory=list)
+    new_paths: list[tuple[int, int]] = field(default_factory=list)
+    removed_paths: list[tuple[int, int]] = field(default_factory=list)
+    removed_placeholders: list[int] = field(default_factory=list)
+    current_place: int | None = None
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.new_places or self.new_placeholders or self.new_paths
+                    or self.removed_paths or self.removed_placeholders)
+
+
+class TopologicalLayer:
+    """Places, placeholders and paths on a global lattice (see the module docstring).
+
+    Args:
+        origin: the lattice origin (x [m], y [m]), normally the robot's first position.
+        params: layer parameters.
+    """
+
+    def __init__(self, origin: tuple[float, float] = (0.0, 0.0), params: TopologyParams = TopologyParams()):
+        self.params = params
+        self.lattice = Lattice(origin, params.lattice_spacing)
+        self.graph = nx.Graph()
+        self._next_id = 0
+        self._by_lattice: dict[tuple[int, int], int] = {}
+        self.step = 0
+        self.current_place: int | None = None
+
+    # -- queries ----------------------------------------------------------------------------
+    def places(self) -> list[int]:
+        return [n for n, d in self.graph.nodes(data=True) if d["kind"] == "place"]
+
+    def placeholders(self) -> list[int]:
+        return [n for n, d in self.graph.nodes(data=True) if d["kind"] == "placeholder"]
+
+    def xy(self, node: int) -> np.ndarray:
+        return np.array(self.graph.nodes[node]["xy"])
+
+    def node_at_lattice(self, ij: tuple[int, int]) -> int | None:
+        return self._by_lattice.get(tuple(ij))
+
+    def views(self, place: int) -> list[dict]:
+        """The 8 views of a place: view index, the lattice neighbour it points to, the node
+        there (or None) and the path through it (or None)."""
+        ij = self.graph.nodes[place]["lattice"]
+        out = []
+        for k, (di, dj) in enumerate(_NEIGHBOURS):
+            nb = (ij[0] + di, ij[1] + dj)
+            node = self._by_lattice.get(nb)
+            path = (place, node) if node is not None and self.graph.has_edge(place, node) else None
+            out.append({"view": k, "lattice": nb, "node": node, "path": path})
+        return out
+
+    # -- mutation ---------------------------------------------------------------------------
+    def _add_node(self, kind: str, xy, ij) -> int:
+        nid = self._next_id
+        self._next_id += 1
+        ij = (int(ij[0]), int(ij[1]))
+        self.graph.add_node(nid, kind=kind, xy=(float(xy[0]), float(xy[1])), lattice=ij,
+                            created=self.step, visited=self.step if kind == "place" else None)
+        self._by_lattice[ij] = nid
+        return nid
+
+    def _add_path(self, a: int, b: int, probability: float, length_m: float) -> None:
+        ia, ib = self.graph.nodes[a]["lattice"], self.graph.nodes[b]["lattice"]
+        views = {a: self.lattice.view_index(ia, ib), b: self.lattice.view_index(ib, ia)}
+        self.graph.add_edge(a, b, probability=float(probability), travelled=False,
+                            length_m=float(length_m), views=views)
+
+    def promote(self, placeholder: int) -> None:
+        """Turn a placeholder into a place (the robot reached it)."""
+        d = self.graph.nodes[placeholder]
+        if d["kind"] != "placeholder":
+            raise InvalidInputError(f"node {placeholder} is a {d['kind']}, not a placeholder")
+        d["kind"] = "place"
+        d["visited"] = self.step
+
+    def update(self, window: OccupancyMap, robot_xy) -> UpdateReport:
+        """One update of the layer from the perceptual window and the robot position [m]."""
+        self.step += 1
+        rep = UpdateReport()
+        robot = np.asarray(robot_xy, dtype=float).reshape(2)
+        p = self.params.placement
+        phi = phi_suitability(window, p.potentials)
+        prev = self.current_place
+
+        # 1. the robot's place: reaching a placeholder promotes it; an empty cell gets a place
+        ij = tuple(int(v) for v in self.lattice.index_of(robot[None])[0])
+        here = self._by_lattice.get(ij)
+        if here is None:
+            here = self._add_node("place", robot, ij)
+            rep.new_places.append(here)
+        elif self.graph.nodes[here]["kind"] == "placeholder":
+            if np.linalg.norm(self.xy(here) - robot) <= self.params.reach_distance:
+                self.promote(here)
+                rep.new_places.append(here)
+            else:
+                here = self.current_place if self.current_place is not None else here
+        if self.graph.nodes[here]["kind"] == "place":
+            self.current_place = here
+        rep.current_place = self.current_place
+        if prev is not None and self.current_place is not None and prev != self.current_place:
+            if self.graph.has_edge(prev, self.current_place):
+                self.graph.edges[prev, self.current_place]["travelled"] = True
+            elif self._neighbours(prev, self.current_place):
+                length = float(np.linalg.norm(self.xy(prev) - self.xy(self.current_place)))
+                self._add_path(prev, self.current_place, 1.0, length)
+                self.graph.edges[prev, self.current_place]["travelled"] = True
+                rep.new_paths.append((prev, self.current_place))
+
+        # 2. new placeholders by MPE in the window
+        inside = self._nodes_inside(window)
+        occupied = set(self._by_lattice)
+        existing = np.array([self.graph.nodes[n]["xy"] for n in inside]).reshape(-1, 2)
+        cands = mpe_placeholders(window, self.lattice, occupied, existing, p, phi=phi)
+        places_inside = [n for n in inside if self.graph.nodes[n]["kind"] == "place"]
+        for c in cands:
+            sources = [q for q in places_inside if self._neighbours_ij(self.graph.nodes[q]["lattice"], c.lattice_index)]
+            if not sources:
+                continue
+            links = []
+            for q in sources:
+                nav = navigability(window, self.xy(q), [c.xy], p, phi=phi)[0]
+                if nav.reachable:
+                    links.append((q, nav))
+            if not links:
+                continue
+            nid = self._add_node("placeholder", c.xy, c.lattice_index)
+            rep.new_placeholders.append(nid)
+            for q, nav in links:
+                self._add_path(q, nid, nav.probability, nav.length_m)
+                rep.new_paths.append((q, nid))
+
+        # 3. refresh paths inside the window, add paths between neighbouring places
+        inside = self._nodes_inside(window)
+        inside_set = set(inside)
+        for q in [n for n in inside if self.graph.nodes[n]["kind"] == "place"]:
+            qi, qj = self.graph.nodes[q]["lattice"]
+            # each pair of places once (from the smaller id); placeholders from every place
+            targets = [t for t in (self._by_lattice.get((qi + di, qj + dj)) for di, dj in _NEIGHBOURS)
+                       if t is not None and t in inside_set
+                       and (t > q or self.graph.nodes[t]["kind"] == "placeholder")]
+            if not targets:
+                continue
+            navs = navigability(window, self.xy(q), [self.xy(t) for t in targets], p, phi=phi)
+            for t, nav in zip(targets, navs):
+                has = self.graph.has_edge(q, t)
+                if nav.reachable:
+                    if has:
+                        e = self.graph.edges[q, t]
+                        if not e["travelled"]:
+                            e["probability"] = nav.probability
+                            e["length_m"] = nav.length_m
+                    else:
+                        self._add_path(q, t, nav.probability, nav.length_m)
+                        rep.new_paths.append((q, t))
+                elif has and not self.graph.edges[q, t]["travelled"]:
+                    self.graph.remove_edge(q, t)
+                    rep.removed_paths.append((q, t))
+        # placeholders left without any path are dropped (their space turned out unreachable)
+        for n in [n for n in self.placeholders() if self.graph.degree(n) == 0]:
+            self._remove_node(n)
+            rep.removed_placeholders.append(n)
+        return rep
+
+    def _remove_node(self, n: int) -> None:
+        ij = self.graph.nodes[n]["lattice"]
+        self.graph.remove_node(n)
+        if self._by_lattice.get(ij) == n:
+            del self._by_lattice[ij]
+
+    @staticmethod
+    def _neighbours_ij(a, b) -> bool:
+        return max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1
+
+    def _neighbours(self, a: int, b: int) -> bool:
+        return self._neighbours_ij(self.graph.nodes[a]["lattice"], self.graph.nodes[b]["lattice"])
+
+    def _nodes_inside(self, window: OccupancyMap) -> list[int]:
+        x0, x1, y0, y1 = window.extent
+        m = self.params.window_margin
+        out = []
+        for n, d in self.graph.nodes(data=True):
+            x, y = d["xy"]
+            if x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m:
+                out.append(n)
+        return out

@@ -1,0 +1,85 @@
+"""The topological layer grown from windows of a known map as a robot moves through it."""
+
+import numpy as np
+import pytest
+
+from dashkb.abox.topological import TopologicalLayer
+from dashkb.errors import InvalidInputError
+from dashkb.perception.maps import FREE, OCCUPIED, OccupancyMap
+
+
+def _two_rooms(res=0.05):
+    """Two 4 x 3 m rooms side by side, joined by a 0.9 m door at (4, 1.5)."""
+    cells = np.zeros((int(3 / res), int(8 / res)), np.uint8)
+    cells[0, :] = cells[-1, :] = OCCUPIED
+    cells[:, 0] = cells[:, -1] = OCCUPIED
+    cells[:, int(4 / res)] = OCCUPIED
+    cells[int(1.05 / res):int(1.95 / res), int(4 / res)] = FREE
+    return OccupancyMap(cells, res)
+
+
+def _drive(layer, world, route, window=10.0):
+    reports = []
+    for xy in route:
+        win = world.crop(xy[0] - window / 2, xy[1] - window / 2, xy[0] + window / 2, xy[1] + window / 2)
+        reports.append(layer.update(win, xy))
+    return reports
+
+
+def test_first_update_makes_a_place_and_placeholders_around_it():
+    world = _two_rooms()
+    layer = TopologicalLayer(origin=(1.0, 1.5))
+    rep = _drive(layer, world, [(1.0, 1.5)])[0]
+    assert rep.new_places == [0] and layer.current_place == 0
+    assert len(rep.new_placeholders) >= 3
+    g = layer.graph
+    ij = [g.nodes[n]["lattice"] for n in g]
+    assert len(ij) == len(set(ij))  # one node per lattice cell
+    for a, b, d in g.edges(data=True):
+        assert 0 < d["probability"] <= 1 and not d["travelled"]
+        # a path is tied to one view at each end, pointing at the other end's lattice cell
+        va, vb = d["views"][a], d["views"][b]
+        assert layer.views(a)[va]["node"] == b if g.nodes[a]["kind"] == "place" else True
+        assert (va + 4) % 8 == vb
+
+
+def test_placeholders_turn_into_places_along_a_route_and_paths_get_travelled():
+    world = _two_rooms()
+    layer = TopologicalLayer(origin=(1.0, 1.5))
+    route = [(x, 1.5) for x in np.arange(1.0, 7.01, 0.2)]
+    reps = _drive(layer, world, route)
+    places = layer.places()
+    assert len(places) >= 6
+    promoted = [p for r in reps for p in r.new_places]
+    assert len(promoted) == len(set(promoted)) == len(places)
+    travelled = [(a, b) for a, b, d in layer.graph.edges(data=True) if d["travelled"]]
+    assert len(travelled) >= len(places) - 1
+    # the places of the left room and of the right room are joined only through the door
+    left = [p for p in places if layer.xy(p)[0] < 4.0]
+    right = [p for p in places if layer.xy(p)[0] > 4.0]
+    assert left and right
+    for a, b in layer.graph.edges():
+        xa, xb = layer.xy(a)[0], layer.xy(b)[0]
+        if (xa - 4.0) * (xb - 4.0) < 0:  # a path across the wall
+            mid_y = (layer.xy(a)[1] + layer.xy(b)[1]) / 2
+            assert 1.0 <= mid_y <= 2.0
+    # every node stays in free space
+    for n in layer.graph:
+        assert world.state_at(layer.xy(n)[None])[0] == FREE
+
+
+def test_no_placeholder_behind_a_closed_wall():
+    world = _two_rooms()
+    cells = world.cells.copy()
+    cells[:, 80] = OCCUPIED  # close the door
+    closed = OccupancyMap(cells, world.resolution)
+    layer = TopologicalLayer(origin=(1.0, 1.5))
+    _drive(layer, closed, [(x, 1.5) for x in np.arange(1.0, 3.41, 0.2)])
+    assert all(layer.xy(n)[0] < 4.0 for n in layer.graph)
+
+
+def test_promote_rejects_a_place():
+    layer = TopologicalLayer()
+    _drive(layer, _two_rooms(), [(1.0, 1.5)])
+    with pytest.raises(InvalidInputError, match="not a placeholder"):
+        layer.promote(0)
