@@ -1,0 +1,1161 @@
+"""Generated worlds: seeded office floors shaped like the COLD-Stockholm floors, and a catalogue
+of tiny named worlds with known answers.
+
+:func:`generated_office_floor` builds one office floor per seed: a corridor spine (straight, or
+with an L or T branch), rooms on both sides of it (small offices ``1PO``, large offices ``2PO`` /
+``MPO`` / ``LO``, at least one meeting room ``MR``, a kitchen ``KT``, an elevator ``EV``,
+sometimes a living room ``LR``), each joined to the corridor by one doorway that is annotated
+as its own small ``DW`` polygon straddling the wall, as COLD does. Rooms hold furniture as
+occupied cells (desks and chairs in offices, a big table and chairs in meeting rooms, counters
+and a table in kitchens, sofas in living rooms, cabinets in the corridor, nothing in the
+elevator). Proportions follow COLD-Stockholm floor 5 (rooms about 5 m deep, a corridor about
+2 m wide, 1PO about 12 m^2, 2PO/MPO about 16-24 m^2, doorways 0.8-1.0 m wide in polygons about
+1.1 m deep); the floor (everything inside the outer walls) covers 300-450 m^2, cells outside
+the building are UNKNOWN.
+
+The tiny worlds (:data:`TINY_WORLDS`, :func:`tiny_world`) are a few metres across, with walls on
+cell boundaries, and carry their known answers in ``World.meta["known"]`` (wall distances along
+headings from the start, points visible or hidden from the start, door centre and width,
+whether a path exists) for tests of every layer.
+
+Examples:
+    >>> w = tiny_world("empty_room")
+    >>> w.meta["known"]["ranges_from_start"][0]
+    (0.0, 2.0)
+    >>> w.map.state_at(np.array([[2.2, 1.7], [4.25, 1.7]])).tolist()  # free centre, east wall
+    [0, 1]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dashkb.errors import InvalidInputError, WorldNotFoundError
+from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from dashkb.perception.sensors import Pose2D
+from dashkb.perception.world import Room, World
+
+__all__ = [
+    "LARGE_OFFICE_CODES",
+    "FLOOR_AREA_RANGE",
+    "generated_office_floor",
+    "TINY_WORLDS",
+    "tiny_world",
+]
+
+#: Codes of the large offices a generated floor uses (by area: 2PO < 20 m^2 <= MPO < 25 m^2 <= LO).
+LARGE_OFFICE_CODES: tuple[str, ...] = ("2PO", "MPO", "LO")
+
+#: Range [m^2] of the floor area (everything inside the outer walls) of a generated floor.
+FLOOR_AREA_RANGE: tuple[float, float] = (300.0, 450.0)
+
+# Layout is drawn on a 2 cm grid: with any resolution that divides into 1 cm steps the
+# boundaries never pass through cell centres (see _snap).
+_GRID = 0.02
+_EPS = 1e-9
+
+# Room categories placed in rows: (area_min, area_max) [m^2], (width_min, width_max) [m] along
+# the corridor, nominal area range used for sampling [m^2]. "LARGE" becomes 2PO/MPO/LO by area.
+_ROW_CODES: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+    "1PO": ((8.0, 14.0), (2.1, 3.2), (9.5, 13.0)),
+    "LARGE": ((15.0, 30.0), (3.0, 6.2), (17.0, 27.0)),
+    "MR": ((14.0, 30.0), (3.2, 6.0), (16.0, 25.0)),
+    "KT": ((12.0, 30.0), (3.0, 6.0), (15.0, 25.0)),
+    "LR": ((15.0, 32.0), (3.5, 6.5), (18.0, 28.0)),
+}
+
+
+def _snap(v: float) -> float:
+    return round(round(v / _GRID) * _GRID, 6)
+
+
+# --------------------------------------------------------------------------------------------
+# layout types (internal)
+# --------------------------------------------------------------------------------------------
+Rect = tuple[float, float, float, float]  # (x0, y0, x1, y1) [m], x0 < x1, y0 < y1
+
+
+@dataclass
+class _Row:
+    """A row of rooms along one side of a corridor segment.
+
+    ``axis`` is the direction the row runs in ('x' or 'y'); the rooms span ``[s0, s1]`` along
+    it; ``face`` is the coordinate (y for axis 'x', x for axis 'y') of the rooms' door-side wall
+    face, and ``sign`` (+1/-1) the direction in which the rooms extend from it by ``depth``.
+    ``wall`` is the thickness of the wall between the corridor and the rooms.
+    """
+
+    name: str
+    axis: str
+    s0: float
+    s1: float
+    face: float
+    sign: int
+    depth: float
+    wall: float
+    must: list[str] = field(default_factory=list)
+    ev_end: str | None = None  # 'start' / 'end': the elevator goes into this row's end slot
+
+    @property
+    def length(self) -> float:
+        return self.s1 - self.s0
+
+
+@dataclass
+class _Space:
+    """A room of the layout: interior rectangle and its door (in the row's frame)."""
+
+    code: str
+    axis: str
+    a: float  # along-axis start of the interior
+    b: float  # along-axis end
+    face: float
+    sign: int
+    depth: float
+    wall: float
+    door: tuple[float, float] = (0.0, 0.0)  # along-axis interval of the opening
+    dw_ext: float = 0.4  # how far the DW polygon reaches into room and corridor [m]
+    end: bool = False  # the room across the corridor's end (its door in the end wall)
+    id: str = ""
+    items: list[tuple] = field(default_factory=list)
+
+    # local frame: u along the door wall from a, v from the door wall into the room
+    def world_xy(self, u: float, v: float) -> tuple[float, float]:
+        along = self.a + u
+        perp = self.face + self.sign * v
+        return (along, perp) if self.axis == "x" else (perp, along)
+
+    def world_rect(self, u0: float, v0: float, u1: float, v1: float) -> Rect:
+        p = self.world_xy(u0, v0)
+        q = self.world_xy(u1, v1)
+        return (min(p[0], q[0]), min(p[1], q[1]), max(p[0], q[0]), max(p[1], q[1]))
+
+    @property
+    def U(self) -> float:
+        return self.b - self.a
+
+    @property
+    def interior(self) -> Rect:
+        return self.world_rect(0.0, 0.0, self.U, self.depth)
+
+    @property
+    def opening(self) -> Rect:
+        return self.world_rect(self.door[0] - self.a, -self.wall, self.door[1] - self.a, 0.0)
+
+    @property
+    def dw_rect(self) -> Rect:
+        return self.world_rect(self.door[0] - self.a, -self.wall - self.dw_ext, self.door[1] - self.a, self.dw_ext)
+
+    @property
+    def door_centre(self) -> tuple[float, float]:
+        return self.world_xy(0.5 * (self.door[0] + self.door[1]) - self.a, -0.5 * self.wall)
+
+    @property
+    def normal(self) -> tuple[float, float]:
+        """Unit vector from the corridor into the room."""
+        return (0.0, float(self.sign)) if self.axis == "x" else (float(self.sign), 0.0)
+
+
+def _rect_poly(r: Rect) -> np.ndarray:
+    x0, y0, x1, y1 = r
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
+
+
+def _union_area(rects: list[Rect]) -> float:
+    """Exact area [m^2] of a union of axis-aligned rectangles (coordinate compression)."""
+    xs = np.unique([c for r in rects for c in (r[0], r[2])])
+    ys = np.unique([c for r in rects for c in (r[1], r[3])])
+    cover = np.zeros((len(ys) - 1, len(xs) - 1), dtype=bool)
+    for x0, y0, x1, y1 in rects:
+        i0, i1 = np.searchsorted(ys, [y0, y1])
+        j0, j1 = np.searchsorted(xs, [x0, x1])
+        cover[i0:i1, j0:j1] = True
+    cell = np.outer(np.diff(ys), np.diff(xs))
+    return float(cell[cover].sum())
+
+
+# --------------------------------------------------------------------------------------------
+# rasterisation
+# --------------------------------------------------------------------------------------------
+class _Raster:
+    """Cells of a map under construction; shapes are drawn by cell centre (a cell belongs to a
+    shape when its centre lies inside it)."""
+
+    def __init__(self, bounds: Rect, resolution: float, margin: float):
+        res = resolution
+        self.res = res
+        ox = math.floor((bounds[0] - margin) / res + _EPS) * res
+        oy = math.floor((bounds[1] - margin) / res + _EPS) * res
+        w = int(math.ceil((bounds[2] + margin - ox) / res - _EPS))
+        h = int(math.ceil((bounds[3] + margin - oy) / res - _EPS))
+        self.origin = (round(ox, 9), round(oy, 9))
+        self.cells = np.full((h, w), UNKNOWN, dtype=np.uint8)
+
+    def slices(self, r: Rect) -> tuple[slice, slice]:
+        ox, oy = self.origin
+        res = self.res
+        h, w = self.cells.shape
+        c0 = max(0, int(math.ceil((r[0] - ox) / res - 0.5 - _EPS)))
+        c1 = min(w, int(math.ceil((r[2] - ox) / res - 0.5 - _EPS)))
+        r0 = max(0, int(math.ceil((r[1] - oy) / res - 0.5 - _EPS)))
+        r1 = min(h, int(math.ceil((r[3] - oy) / res - 0.5 - _EPS)))
+        return slice(r0, max(r0, r1)), slice(c0, max(c0, c1))
+
+    def rect(self, r: Rect, state: int) -> None:
+        self.cells[self.slices(r)] = state
+
+    def disc(self, cx: float, cy: float, radius: float, state: int) -> None:
+        rs, cs = self.slices((cx - radius, cy - radius, cx + radius, cy + radius))
+        if rs.stop <= rs.start or cs.stop <= cs.start:
+            return
+        ox, oy = self.origin
+        yc = oy + (np.arange(rs.start, rs.stop) + 0.5) * self.res
+        xc = ox + (np.arange(cs.start, cs.stop) + 0.5) * self.res
+        inside = (yc[:, None] - cy) ** 2 + (xc[None, :] - cx) ** 2 <= radius * radius
+        block = self.cells[rs, cs]
+        block[inside] = state
+
+    def item(self, it: tuple, state: int = OCCUPIED) -> None:
+        if it[0] == "rect":
+            self.rect(it[1], state)
+        else:
+            self.disc(it[1], it[2], it[3], state)
+
+
+def _overlaps(a: Rect, b: Rect, gap: float = 0.0) -> bool:
+    return a[0] < b[2] + gap and b[0] < a[2] + gap and a[1] < b[3] + gap and b[1] < a[3] + gap
+
+
+# --------------------------------------------------------------------------------------------
+# furniture (local room frame: u along the door wall, v from it into the room)
+# --------------------------------------------------------------------------------------------
+class _Furnisher:
+    """Collects furniture of one room in its local frame, refusing pieces that overlap the
+    door's clearance zone or each other."""
+
+    def __init__(self, sp: _Space, rng: np.random.Generator):
+        self.sp = sp
+        self.rng = rng
+        self.U = sp.U
+        self.V = sp.depth
+        d0, d1 = sp.door[0] - sp.a, sp.door[1] - sp.a
+        self.door_mid = 0.5 * (d0 + d1)
+        self.keep_clear: list[Rect] = [(d0 - 0.25, -1.0, d1 + 0.25, 1.3)]
+        self.placed: list[Rect] = []
+        self.items: list[tuple] = []
+
+    @property
+    def door_near_low(self) -> bool:
+        """Whether the door is nearer the u = 0 end of the door wall."""
+        return self.door_mid < 0.5 * self.U
+
+    def box(self, u0: float, v0: float, u1: float, v1: float, *, gap: float = 0.02) -> bool:
+        u0, u1 = max(0.0, u0), min(self.U, u1)
+        v0, v1 = max(0.0, v0), min(self.V, v1)
+        if u1 - u0 < 0.1 or v1 - v0 < 0.1:
+            return False
+        r = (u0, v0, u1, v1)
+        if any(_overlaps(r, k) for k in self.keep_clear) or any(_overlaps(r, p, gap) for p in self.placed):
+            return False
+        self.placed.append(r)
+        self.items.append(("rect", self.sp.world_rect(u0, v0, u1, v1)))
+        return True
+
+    def chair(self, u: float, v: float, radius: float | None = None) -> bool:
+        r = float(self.rng.uniform(0.2, 0.25)) if radius is None else radius
+        if u - r < 0.05 or u + r > self.U - 0.05 or v - r < 0.05 or v + r > self.V - 0.05:
+            return False
+        bb = (u - r, v - r, u + r, v + r)
+        if any(_overlaps(bb, k) for k in self.keep_clear) or any(_overlaps(bb, p, 0.03) for p in self.placed):
+            return False
+        self.placed.append(bb)
+        x, y = self.sp.world_xy(u, v)
+        self.items.append(("disc", x, y, r))
+        return True
+
+
+def _furnish_office(f: _Furnisher, n_desks: int) -> None:
+    rng, U, V = f.rng, f.U, f.V
+    far_high = f.door_near_low  # the side wall away from the door is at u = U
+    # desks along the back (window) wall, flush with the side wall away from the door
+    dd = float(rng.uniform(0.7, 0.8))
+    n_back = max(1, min(n_desks, int((U - 0.3) // 1.5)))
+    dl = min(float(rng.uniform(1.4, 1.8)), (U - 0.15) / n_back)
+    start = U - n_back * dl if far_high else 0.0
+    for k in range(n_back):
+        u0 = start + k * dl
+        if f.box(u0, V - dd, u0 + dl - 0.02, V, gap=-0.01):
+            f.chair(u0 + 0.5 * dl + float(rng.uniform(-0.15, 0.15)), V - dd - float(rng.uniform(0.32, 0.42)))
+    left = n_desks - n_back
+    # desks along the side wall away from the door, facing the wall
+    side_u0, side_u1 = (U - dd, U) if far_high else (0.0, dd)
+    v_top = V - dd - 0.75
+    v = v_top
+    while left > 0 and v - 1.5 > 1.4:
+        if f.box(side_u0, v - 1.5, side_u1, v):
+            cu = side_u0 - 0.38 if far_high else side_u1 + 0.38
+            f.chair(cu, v - 0.75)
+            left -= 1
+        v -= 1.6
+    # an island of two facing desks in the middle of a big room
+    if left > 0 and U >= 4.6 and V >= 4.6:
+        cu = 0.5 * U + float(rng.uniform(-0.2, 0.2))
+        cv = 0.5 * (1.3 + V - dd - 0.8)
+        if f.box(cu - 0.8, cv - 0.75, cu + 0.8, cv + 0.75):
+            f.chair(cu, cv - 0.75 - 0.38)
+            f.chair(cu, cv + 0.75 + 0.38)
+    # cabinets / a bookshelf along the side wall next to the door, behind the door zone
+    if rng.random() < 0.75:
+        depth = float(rng.uniform(0.35, 0.45))
+        length = float(rng.uniform(0.8, 2.0))
+        v0 = float(rng.uniform(1.4, 1.8))
+        if far_high:
+            f.box(0.0, v0, depth, min(v0 + length, V - 0.1))
+        else:
+            f.box(U - depth, v0, U, min(v0 + length, V - 0.1))
+    # a filing cabinet by the door, on the far side of it
+    if rng.random() < 0.4:
+        u0, u1 = (U - 0.5, U) if far_high else (0.0, 0.5)
+        f.box(u0, 0.05, u1, 0.05 + float(rng.uniform(0.45, 0.6)))
+
+
+def _furnish_meeting(f: _Furnisher) -> None:
+    rng, U, V = f.rng, f.U, f.V
+    margin = float(rng.uniform(1.05, 1.3))
+    cu, cv = 0.5 * U, 0.5 * V + 0.15
+    tu, tv = U - 2 * margin, V - 0.3 - 2 * margin
+    width = float(rng.uniform(1.0, 1.4))
+    along_u = tu >= tv
+    if along_u:
+        tv = min(tv, width)
+    else:
+        tu = min(tu, width)
+    if tu < 0.8 or tv < 0.8:  # a small room: a round table
+        rad = float(rng.uniform(0.45, 0.6))
+        if f.chair(cu, cv, radius=rad):
+            for k in range(4):
+                a = 0.5 * math.pi * k
+                f.chair(cu + (rad + 0.32) * math.cos(a), cv + (rad + 0.32) * math.sin(a))
+        return
+    if not f.box(cu - tu / 2, cv - tv / 2, cu + tu / 2, cv + tv / 2):
+        return
+    long_len = tu if along_u else tv
+    n = max(1, int((long_len - 0.3) // 0.65))
+    offs = (np.arange(n) - (n - 1) / 2) * (long_len - 0.3) / max(n, 1)
+    for o in offs:
+        for side in (-1, 1):
+            if along_u:
+                f.chair(cu + o, cv + side * (tv / 2 + 0.36))
+            else:
+                f.chair(cu + side * (tu / 2 + 0.36), cv + o)
+    if rng.random() < 0.6:  # chairs at the table's ends
+        for side in (-1, 1):
+            if along_u:
+                f.chair(cu + side * (tu / 2 + 0.36), cv)
+            else:
+                f.chair(cu, cv + side * (tv / 2 + 0.36))
+    if rng.random() < 0.5:  # a sideboard against the back wall
+        length = min(U - 0.6, float(rng.uniform(1.2, 2.0)))
+        f.box(cu - length / 2, V - 0.45, cu + length / 2, V)
+
+
+def _furnish_kitchen(f: _Furnisher) -> None:
+    rng, U, V = f.rng, f.U, f.V
+    depth = float(rng.uniform(0.6, 0.65))
+    far_high = f.door_near_low
+    # a fridge at the door-side end of the back wall, a counter along the rest of it, and
+    # (often) a counter along the side wall away from the door
+    if far_high:
+        f.box(0.0, V - 0.7, 0.7, V, gap=-0.01)
+        f.box(0.72, V - depth, U, V, gap=-0.01)
+    else:
+        f.box(U - 0.7, V - 0.7, U, V, gap=-0.01)
+        f.box(0.0, V - depth, U - 0.72, V, gap=-0.01)
+    side = rng.random() < 0.7
+    if side:
+        if far_high:
+            f.box(U - depth, 1.4, U, V - depth, gap=-0.01)
+        else:
+            f.box(0.0, 1.4, depth, V - depth, gap=-0.01)
+    # a table with chairs in the middle
+    cu = 0.5 * U + (0.0 if not side else (-0.5 * depth if far_high else 0.5 * depth))
+    cv = 0.5 * (1.4 + V - depth)
+    if rng.random() < 0.5:
+        rad = float(rng.uniform(0.4, 0.5))
+        if f.chair(cu, cv, radius=rad):
+            for k in rng.permutation(4)[: int(rng.integers(2, 5))]:
+                a = 0.5 * math.pi * k
+                f.chair(cu + (rad + 0.32) * math.cos(a), cv + (rad + 0.32) * math.sin(a))
+    else:
+        tl = float(rng.uniform(1.2, 1.6))
+        tw = 0.8
+        if f.box(cu - tl / 2, cv - tw / 2, cu + tl / 2, cv + tw / 2):
+            for o in (-tl / 4, tl / 4):
+                f.chair(cu + o, cv - tw / 2 - 0.33)
+                f.chair(cu + o, cv + tw / 2 + 0.33)
+
+
+def _furnish_living(f: _Furnisher) -> None:
+    rng, U, V = f.rng, f.U, f.V
+    sd = float(rng.uniform(0.85, 0.95))
+    sl = min(U - 0.8, float(rng.uniform(1.8, 2.3)))
+    cu = 0.5 * U + float(rng.uniform(-0.3, 0.3))
+    if f.box(cu - sl / 2, V - sd, cu + sl / 2, V):
+        ct = (cu - 0.55, V - sd - 0.45 - 0.6, cu + 0.55, V - sd - 0.45)
+        if f.box(*ct):
+            f.box(ct[0] - 0.45 - 0.8, ct[1] - 0.1, ct[0] - 0.45, ct[3] + 0.1)  # armchairs
+            f.box(ct[2] + 0.45, ct[1] - 0.1, ct[2] + 0.45 + 0.8, ct[3] + 0.1)
+    if rng.random() < 0.5:  # a second sofa along the side wall away from the door
+        u0, u1 = (U - sd, U) if f.door_near_low else (0.0, sd)
+        f.box(u0, 1.5, u1, min(1.5 + sl, V - sd - 0.1))
+    if rng.random() < 0.7:  # a bookshelf on the door wall, away from the door
+        length = float(rng.uniform(1.0, 1.8))
+        if f.door_near_low:
+            f.box(U - length, 0.0, U, 0.38)
+        else:
+            f.box(0.0, 0.0, length, 0.38)
+
+
+def _furnish(sp: _Space, rng: np.random.Generator) -> list[tuple]:
+    f = _Furnisher(sp, rng)
+    if sp.code == "1PO":
+        _furnish_office(f, 1)
+    elif sp.code == "2PO":
+        _furnish_office(f, 2)
+    elif sp.code == "MPO":
+        _furnish_office(f, int(rng.integers(3, 5)))
+    elif sp.code == "LO":
+        _furnish_office(f, int(rng.integers(4, 7)))
+    elif sp.code == "MR":
+        _furnish_meeting(f)
+    elif sp.code == "KT":
+        _furnish_kitchen(f)
+    elif sp.code == "LR":
+        _furnish_living(f)
+    # EV: nothing
+    return f.items
+
+
+# --------------------------------------------------------------------------------------------
+# reachability (robot of radius r on the cell grid)
+# --------------------------------------------------------------------------------------------
+def _fits(free: np.ndarray, radius_cells: float) -> np.ndarray:
+    """Cells where a disc robot fits: free, and every non-free cell centre farther than the
+    radius. The array border does not count as an obstacle."""
+    from scipy import ndimage
+
+    if not free.any():
+        return free.copy()
+    return ndimage.distance_transform_edt(free) > radius_cells
+
+
+def _room_reachable(raster: _Raster, sp: _Space, radius: float, min_fraction: float) -> bool:
+    """Whether, in a window around the room, a robot entering through its door reaches the
+    room side of the door and at least ``min_fraction`` of the room's cells where it fits."""
+    from scipy import ndimage
+
+    x0, y0, x1, y1 = sp.interior
+    pad = sp.wall + 0.7
+    win = (x0 - pad, y0 - pad, x1 + pad, y1 + pad)
+    rs, cs = raster.slices(win)
+    sub = raster.cells[rs, cs]
+    fits = _fits(sub == FREE, radius / raster.res)
+    labels, _ = ndimage.label(fits)
+    ox, oy = raster.origin
+    res = raster.res
+
+    def cell(xy):
+        r = int(math.floor((xy[1] - oy) / res)) - rs.start
+        c = int(math.floor((xy[0] - ox) / res)) - cs.start
+        return r, c
+
+    mid = 0.5 * (sp.door[0] + sp.door[1]) - sp.a
+    outside = cell(sp.world_xy(mid, -sp.wall - 0.45))
+    inside = cell(sp.world_xy(mid, 0.6))
+    lab = labels[outside]
+    if lab == 0 or labels[inside] != lab:
+        return False
+    irs, ics = raster.slices(sp.interior)
+    room_fits = fits[irs.start - rs.start : irs.stop - rs.start, ics.start - cs.start : ics.stop - cs.start]
+    room_lab = labels[irs.start - rs.start : irs.stop - rs.start, ics.start - cs.start : ics.stop - cs.start]
+    total = int(room_fits.sum())
+    return total > 0 and (room_lab == lab).sum() >= min_fraction * total
+
+
+# --------------------------------------------------------------------------------------------
+# the layout
+# --------------------------------------------------------------------------------------------
+def _fill_row(row: _Row, t_in: float, rng: np.random.Generator, ev_width: float) -> list[tuple[str, float]]:
+    """Room codes and widths [m] along a row, summing (with the walls between them) exactly to
+    the row's length; each width within its category's limits for the row's depth."""
+    D = row.depth
+    L = row.length - (ev_width + t_in if row.ev_end else 0.0)
+
+    def limits(code):
+        (amin, amax), (wmin, wmax), _ = _ROW_CODES[code]
+        return max(wmin, amin / D), min(wmax, amax / D)
+
+    def sample(code):
+        lo, hi = limits(code)
+        (_, _, (nlo, nhi)) = _ROW_CODES[code]
+        w = float(rng.uniform(nlo, nhi)) / D
+        return min(max(w, lo), hi)
+
+    for _attempt in range(200):
+        codes = list(row.must)
+        rng.shuffle(codes)
+        widths = [sample(c) for c in codes]
+        candidates = []
+        while True:
+            total = sum(widths) + t_in * (len(widths) - 1)
+            if total >= L:
+                candidates.append((list(codes), list(widths)))
+                if len(codes) > len(row.must):
+                    candidates.append((codes[:-1], widths[:-1]))
+                break
+            code = "1PO" if rng.random() < 0.55 else "LARGE"
+            codes.append(code)
+            widths.append(sample(code))
+        best = None
+        for cc, ww in candidates:
+            if not cc:
+                continue
+            resid = L - (sum(ww) + t_in * (len(ww) - 1))
+            lims = [limits(c) for c in cc]
+            room = sum((hi - w) if resid > 0 else (w - lo) for w, (lo, hi) in zip(ww, lims))
+            if room <= 0 or abs(resid) > room:
+                continue
+            new = [
+                w + resid * ((hi - w) if resid > 0 else (w - lo)) / room for w, (lo, hi) in zip(ww, lims)
+            ]
+            score = abs(resid) / room
+            if best is None or score < best[0]:
+                best = (score, cc, new)
+        if best is not None:
+            _, cc, ww = best
+            order = rng.permutation(len(cc))
+            out = [(cc[i], ww[i]) for i in order]
+            if row.ev_end == "start":
+                out.insert(0, ("EV", ev_width))
+            elif row.ev_end == "end":
+                out.append(("EV", ev_width))
+            return out
+    raise RuntimeError(f"could not fill row {row.name} of length {row.length:.2f} m")  # pragma: no cover
+
+
+def _large_code(area: float) -> str:
+    return "2PO" if area < 20.0 else ("MPO" if area < 25.0 else "LO")
+
+
+@dataclass
+class _Layout:
+    kind: str
+    corridors: list[Rect]
+    corridor_poly: np.ndarray
+    spaces: list[_Space]
+    footprint: list[Rect]
+    start: tuple[float, float, float]
+    wc: float
+    area: float
+
+
+def _layout(rng: np.random.Generator) -> _Layout:
+    """One attempt at a floor layout (geometry only, no furniture)."""
+    wc = _snap(rng.uniform(1.6, 2.2))
+    t_c = _snap(rng.uniform(0.12, 0.2))
+    t_in = _snap(rng.uniform(0.1, 0.15))
+    t_out = _snap(rng.uniform(0.2, 0.26))
+    d_s = _snap(rng.uniform(4.0, 5.6))
+    d_n = _snap(rng.uniform(4.0, 5.6))
+    kind = str(rng.choice(["straight", "L", "T"], p=[0.4, 0.3, 0.3]))
+    target = float(rng.uniform(330.0, 420.0))
+    has_end = rng.random() < 0.5
+    ev_w = _snap(rng.uniform(1.8, 2.4))
+    ev_d = _snap(rng.uniform(1.2, 1.6))
+
+    w_a = d_s + d_n + wc + 2 * t_c + 2 * t_out
+    end_d = _snap(rng.uniform(3.6, 5.0))
+    end_lo = _snap(rng.uniform(0.5, 1.5))
+    end_hi = _snap(rng.uniform(0.5, 1.5))
+    end_area = (end_d + t_c) * (wc + 2 * t_c + end_lo + end_hi + 2 * t_out) if has_end else 0.0
+
+    rows: list[_Row] = []
+    corridors: list[Rect] = []
+    if kind == "straight":
+        la = _snap((target - end_area) / w_a - 2 * t_out)
+        corridors.append((0.0, 0.0, la, wc))
+        rows.append(_Row("N", "x", 0.0, la, wc + t_c, +1, d_n, t_c))
+        poly = _rect_poly(corridors[0])
+    else:
+        d_w = _snap(rng.uniform(4.0, 5.6))
+        d_e = _snap(rng.uniform(4.0, 5.6))
+        w_b = d_w + d_e + wc + 2 * t_c + 2 * t_out
+        lb = _snap(rng.uniform(5.0, 10.0))
+        y_b0 = _snap(wc + t_c + d_n + t_in)
+        y_b1 = _snap(y_b0 + lb)
+        if kind == "L":
+            # branch area: the west row above the north row, the east row from y = 0, the corridor
+            extra = lb * (d_w + t_c + t_out) + (y_b1 + t_out) * (d_e + t_c + t_out) + (y_b0 - wc) * (wc + t_c)
+            la = _snap((target - end_area - extra) / w_a - 2 * t_out + wc)
+            la = max(la, _snap(wc + t_c + d_w + 4.0))
+            xb = _snap(la - wc)
+            corridors += [(0.0, 0.0, la, wc), (xb, 0.0, la, y_b1)]
+            rows.append(_Row("N", "x", 0.0, xb - t_c, wc + t_c, +1, d_n, t_c))
+            rows.append(_Row("W", "y", y_b0, y_b1, xb - t_c, -1, d_w, t_c))
+            rows.append(_Row("E", "y", 0.0, y_b1, la + t_c, +1, d_e, t_c))
+            poly = np.array([[0, 0], [la, 0], [la, y_b1], [xb, y_b1], [xb, wc], [0, wc]], dtype=float)
+        else:
+            extra = lb * w_b + (y_b0 - wc) * wc
+            la = _snap((target - end_area - extra) / w_a - 2 * t_out)
+            la = max(la, _snap(d_w + d_e + wc + 2 * t_c + 5.0))
+            lo_x = d_w + t_c + 0.5
+            hi_x = la - wc - t_c - d_e - 0.5
+            xb = _snap(rng.uniform(lo_x, max(lo_x, hi_x)))
+            corridors += [(0.0, 0.0, la, wc), (xb, wc, xb + wc, y_b1)]
+            rows.append(_Row("NW", "x", 0.0, xb - t_c, wc + t_c, +1, d_n, t_c))
+            rows.append(_Row("NE", "x", xb + wc + t_c, la, wc + t_c, +1, d_n, t_c))
+            rows.append(_Row("W", "y", y_b0, y_b1, xb - t_c, -1, d_w, t_c))
+            rows.append(_Row("E", "y", y_b0, y_b1, xb + wc + t_c, +1, d_e, t_c))
+            poly = np.array(
+                [[0, 0], [la, 0], [la, wc], [xb + wc, wc], [xb + wc, y_b1], [xb, y_b1], [xb, wc], [0, wc]],
+                dtype=float,
+            )
+    south = _Row("S", "x", 0.0, la, -t_c, -1, d_s, t_c, ev_end=str(rng.choice(["start", "end"])))
+    rows.insert(0, south)
+
+    # the rooms every floor has, spread over the rows (and the end room)
+    pool = ["MR", "KT", "1PO", "LARGE"] + (["LR"] if rng.random() < 0.4 else [])
+    end_code = None
+    if has_end:
+        end_code = str(rng.choice(["KT", "MR", "LR"], p=[0.4, 0.35, 0.25]))
+        if end_code in pool:
+            pool.remove(end_code)
+    lengths = np.array([r.length - (ev_w if r.ev_end else 0.0) for r in rows])
+    for code in pool:
+        for _ in range(20):
+            i = int(rng.choice(len(rows), p=lengths / lengths.sum()))
+            need = sum(
+                max(_ROW_CODES[c][1][0], _ROW_CODES[c][0][0] / rows[i].depth) + t_in for c in rows[i].must + [code]
+            )
+            if need <= lengths[i]:
+                rows[i].must.append(code)
+                break
+        else:
+            raise RuntimeError("could not place the required rooms")  # pragma: no cover
+
+    spaces: list[_Space] = []
+    for row in rows:
+        s = row.s0
+        for code, width in _fill_row(row, t_in, rng, ev_w):
+            a, b = _snap(s), min(_snap(s + width), _snap(row.s1))
+            depth = ev_d if code == "EV" else row.depth
+            if code == "LARGE":
+                code = _large_code((b - a) * depth)
+            spaces.append(_Space(code, row.axis, a, b, row.face, row.sign, depth, row.wall))
+            s = b + t_in
+    if has_end:
+        spaces.append(
+            _Space(end_code, "y", _snap(-t_c - end_lo), _snap(wc + t_c + end_hi), -t_c, -1, end_d, t_c, end=True)
+        )
+
+    # doors: 0.8-1.0 m, near one end of the door wall (most offices) or centred
+    for sp in spaces:
+        w = _snap(rng.uniform(0.8, 1.0))
+        lo, hi = sp.a + 0.12, sp.b - 0.12 - w
+        if sp.code == "EV" or sp.end:
+            if sp.end:  # the end room: its door in the corridor's end wall
+                lo, hi = 0.1, wc - 0.1 - w
+            c = 0.5 * (lo + hi)
+            d0 = _snap(c + float(rng.uniform(-0.2, 0.2)) * (hi > lo + 0.4))
+        elif rng.random() < 0.75:
+            off = float(rng.uniform(0.15, 0.45))
+            d0 = _snap(lo + off if rng.random() < 0.5 else hi - off)
+        else:
+            d0 = _snap(0.5 * (lo + hi))
+        d0 = min(max(d0, _snap(lo)), _snap(hi))
+        sp.door = (d0, _snap(d0 + w))
+        sp.dw_ext = _snap(rng.uniform(0.32, 0.45))
+
+    footprint = [(x0 - t_out, y0 - t_out, x1 + t_out, y1 + t_out) for x0, y0, x1, y1 in corridors]
+    footprint += [
+        (r[0] - t_out, r[1] - t_out, r[2] + t_out, r[3] + t_out) for r in (sp.interior for sp in spaces)
+    ]
+    area = _union_area(footprint)
+    x_start = _snap(rng.uniform(1.0, max(1.0, min(4.0, la / 3))))
+    return _Layout(kind, corridors, poly, spaces, footprint, (x_start, _snap(wc / 2), 0.0), wc, area)
+
+
+def _corridor_cabinets(lay: _Layout, rng: np.random.Generator) -> list[tuple]:
+    """Cabinets against the corridor walls, clear of doorways, junctions and each other."""
+    out: list[Rect] = []
+    doors = [sp.dw_rect for sp in lay.spaces]
+    (ax0, ay0, ax1, ay1) = lay.corridors[0]
+    walls = [("x", ay0, +1, ax0, ax1), ("x", ay1, -1, ax0, ax1)]
+    if len(lay.corridors) > 1:
+        bx0, by0, bx1, by1 = lay.corridors[1]
+        walls += [("y", bx0, +1, max(by0, ay1), by1), ("y", bx1, -1, max(by0, ay1), by1)]
+    # keep the junction of the corridors clear
+    blocked = [(r[0] - 0.8, ay0 - 0.1, r[2] + 0.8, ay1 + 0.8) for r in lay.corridors[1:]]
+    for axis, face, sign, s0, s1 in walls:
+        n = int(rng.poisson((s1 - s0) / 7.0))
+        for _ in range(n):
+            length = _snap(rng.uniform(0.8, 1.4))
+            depth = _snap(rng.uniform(0.4, 0.5))
+            s = _snap(rng.uniform(s0 + 0.3, max(s0 + 0.3, s1 - 0.3 - length)))
+            p0, p1 = sorted((face, face + sign * depth))
+            r = (s, p0, s + length, p1) if axis == "x" else (p0, s, p1, s + length)
+            gap_r = (r[0] - 0.4, r[1] - 0.4, r[2] + 0.4, r[3] + 0.4)
+            if any(_overlaps(gap_r, d) for d in doors) or any(_overlaps(r, b) for b in blocked):
+                continue
+            # at most one cabinet across the corridor at any place, with room to pass
+            across = (r[0] - 1.0, r[1] - 3.0, r[2] + 1.0, r[3] + 3.0) if axis == "x" else (
+                r[0] - 3.0, r[1] - 1.0, r[2] + 3.0, r[3] + 1.0)
+            if any(_overlaps(across, o) for o in out):
+                continue
+            out.append(r)
+    return [("rect", r) for r in out]
+
+
+def generated_office_floor(
+    seed: int = 0,
+    *,
+    resolution: float = 0.02,
+    floor: int | str = 1,
+    robot_radius: float = 0.2,
+    furniture: bool = True,
+    name: str | None = None,
+) -> World:
+    """A seeded office floor like the COLD-Stockholm floors.
+
+    The floor has a corridor spine 1.6-2.2 m wide (straight, or with an L or a T branch) with
+    rooms about 4-5.6 m deep on both sides; every room opens onto the corridor through one
+    doorway 0.8-1.0 m wide in a wall 0.12-0.2 m thick. Room ids follow COLD,
+    ``<floor>-<CODE>-<n>``: ``CR`` the corridor (one polygon), ``1PO`` small offices
+    (8-14 m^2), ``2PO`` / ``MPO`` / ``LO`` large offices (15-30 m^2), at least one ``MR``, one
+    ``KT``, exactly one ``EV`` (a shallow room at an end of a row), sometimes an ``LR``, and
+    one ``DW`` polygon per doorway, straddling the wall (it overlaps the corridor and the room,
+    like COLD's). Furniture is drawn as occupied cells; furniture that would cut a room off
+    from its doorway for a robot of ``robot_radius`` is left out. Outside the building the map
+    is UNKNOWN, inside it FREE or OCCUPIED.
+
+    Args:
+        seed: the layout's seed (``np.random.default_rng(seed)``); the same seed gives the
+            same floor at the same resolution.
+        resolution: cell size [m/cell], in (0, 0.2].
+        floor: the floor number used in room ids (the elevator too, unlike COLD's shared
+            ``0-EV-1``).
+        robot_radius: radius [m] of the robot every room must be reachable for.
+        furniture: whether to furnish the rooms and the corridor.
+        name: the world's name (default ``generated:<seed>``).
+
+    Returns:
+        A :class:`World` whose ``meta`` holds ``seed``, ``floor``, ``layout`` ('straight',
+        'L' or 'T'), ``corridor_width`` [m], ``floor_area_m2`` (cells inside the outer walls),
+        ``doorways`` (list of dicts: ``id``, ``room``, ``centre`` (x, y) [m] in the middle of the
+        opening, ``width`` [m], ``wall_thickness`` [m], ``normal`` (unit vector from the corridor
+        into the room)), ``door_centres`` (N, 2) [m], ``start_pose`` (a :class:`Pose2D` on
+        the corridor's centre line), ``route`` (M, 2) [m] (waypoints from the start through
+        every doorway into every room and back, each where a robot of ``robot_radius`` fits)
+        and ``robot_radius``.
+
+    Raises:
+        InvalidInputError: a negative or non-integer seed, or a resolution outside (0, 0.2].
+
+    Examples:
+        >>> w = generated_office_floor(0, resolution=0.05)
+        >>> 300 <= w.meta["floor_area_m2"] <= 450
+        True
+        >>> {"CR", "DW", "1PO", "MR", "KT", "EV"} <= {r.code for r in w.rooms}
+        True
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInputError(f"seed must be a non-negative integer, got {seed!r}")
+    res = float(resolution)
+    if not (math.isfinite(res) and 0 < res <= 0.2):
+        raise InvalidInputError(f"resolution must be in (0, 0.2] m/cell, got {resolution!r}")
+    if not (math.isfinite(float(robot_radius)) and 0 <= float(robot_radius) < 0.4):
+        raise InvalidInputError(f"robot_radius must be in [0, 0.4) m, got {robot_radius!r}")
+    seed = int(seed)
+    rng = np.random.default_rng(seed)
+    lo_a, hi_a = FLOOR_AREA_RANGE
+    for _ in range(100):
+        lay = _layout(rng)
+        if lo_a + 10.0 <= lay.area <= hi_a - 10.0:
+            break
+    else:  # pragma: no cover - the area target is well inside the range
+        raise RuntimeError(f"seed {seed}: no layout within {FLOOR_AREA_RANGE} m^2")
+
+    # ids, COLD style, numbered per code in placement order
+    counts: dict[str, int] = {}
+
+    def new_id(code: str) -> str:
+        counts[code] = counts.get(code, 0) + 1
+        return f"{floor}-{code}-{counts[code]}"
+
+    cr_id = new_id("CR")
+    for sp in lay.spaces:
+        sp.id = new_id(sp.code)
+
+    xs = [r[0] for r in lay.footprint] + [r[2] for r in lay.footprint]
+    ys = [r[1] for r in lay.footprint] + [r[3] for r in lay.footprint]
+    raster = _Raster((min(xs), min(ys), max(xs), max(ys)), res, margin=0.5)
+    for r in lay.footprint:
+        raster.rect(r, OCCUPIED)
+    for r in lay.corridors:
+        raster.rect(r, FREE)
+    for sp in lay.spaces:
+        raster.rect(sp.interior, FREE)
+        raster.rect(sp.opening, FREE)
+
+    if furniture:
+        for it in _corridor_cabinets(lay, rng):
+            raster.item(it)
+        for sp in lay.spaces:
+            items = _furnish(sp, rng)
+            for it in items:
+                raster.item(it)
+            # leave out the last pieces while they cut the room off from its doorway
+            while items and not _room_reachable(raster, sp, robot_radius, 0.9):
+                items.pop()
+                raster.rect(sp.interior, FREE)
+                for it in items:
+                    raster.item(it)
+            sp.items = items
+
+    grid = OccupancyMap(raster.cells, res, raster.origin, name=name or f"generated:{seed}")
+    rooms: list[Room] = [Room(cr_id, "CR", lay.corridor_poly)]
+    rooms += [Room(sp.id, sp.code, _rect_poly(sp.interior)) for sp in lay.spaces]
+    doorways = []
+    for sp in lay.spaces:
+        dw_id = new_id("DW")
+        rooms.append(Room(dw_id, "DW", _rect_poly(sp.dw_rect)))
+        doorways.append(
+            {
+                "id": dw_id,
+                "room": sp.id,
+                "centre": tuple(round(v, 6) for v in sp.door_centre),
+                "width": round(sp.door[1] - sp.door[0], 6),
+                "wall_thickness": sp.wall,
+                "normal": sp.normal,
+            }
+        )
+
+    # the route: from the start along the corridor, into each room and back
+    wc = lay.wc
+    ax1 = lay.corridors[0][2]
+
+    def corridor_point(sp: _Space) -> tuple[float, float]:
+        mid = 0.5 * (sp.door[0] + sp.door[1]) - sp.a
+        back = 0.6 if sp.end else wc / 2
+        return sp.world_xy(mid, -sp.wall - back)
+
+    def order_key(sp: _Space) -> tuple[float, float]:
+        cx, cy = sp.door_centre
+        if sp.axis == "x" or sp.end:
+            return (-1.0 if sp.end else cx, 0.0)
+        xb = lay.corridors[1][0]
+        return (xb + wc / 2 if xb + wc < ax1 - 1e-6 else ax1, cy)
+
+    sx, sy, sth = lay.start
+    route = [(sx, sy)]
+    for sp in sorted(lay.spaces, key=order_key):
+        mid = 0.5 * (sp.door[0] + sp.door[1]) - sp.a
+        cp = corridor_point(sp)
+        route += [cp, sp.world_xy(mid, 0.7), cp]
+    meta = {
+        "seed": seed,
+        "floor": str(floor),
+        "layout": lay.kind,
+        "resolution": res,
+        "corridor_width": wc,
+        "floor_area_m2": float((raster.cells != UNKNOWN).sum() * res * res),
+        "doorways": doorways,
+        "door_centres": np.array([d["centre"] for d in doorways], dtype=float),
+        "start_pose": Pose2D(sx, sy, sth),
+        "route": np.round(np.array(route, dtype=float), 6),
+        "robot_radius": float(robot_radius),
+    }
+    return World(name or f"generated:{seed}", grid, tuple(rooms), meta)
+
+
+# --------------------------------------------------------------------------------------------
+# tiny worlds with known answers
+# --------------------------------------------------------------------------------------------
+#: The tiny named worlds: name -> one-line description. Build one with :func:`tiny_world`.
+TINY_WORLDS: dict[str, str] = {
+    "empty_room": "a 4 x 3 m room, 0.1 m walls all round, start at the centre; known wall distances",
+    "corridor": "a straight corridor 10 m long and 1.8 m wide, closed at both ends",
+    "two_rooms": "a 4 x 3 m room and a 3 x 3 m room joined by one 0.9 m doorway (labelled DW)",
+    "pillar": "a 6 x 4 m room with a 0.6 m square pillar; a point behind it is in its shadow",
+    "wall_behind": "two rooms side by side with no opening; the other room is invisible from the start",
+    "blocked_door": "two_rooms with a box closing the doorway on the far side: no path",
+    "l_corridor": "an L-shaped corridor 1.6 m wide; the far end is hidden behind the corner",
+    "office_corridor": "a corridor with one small office (1PO) and its doorway, with a desk",
+}
+
+_TINY_RES = 0.05
+_TINY_WALL = 0.1
+_TINY_MARGIN = 0.1
+
+
+def _tiny_build(
+    name: str,
+    size: tuple[float, float],
+    spaces: list[Rect],
+    *,
+    openings: list[Rect] = (),
+    obstacles: list[Rect] = (),
+    rooms: list[Room] = (),
+    start: tuple[float, float, float],
+    known: dict,
+    doorways: list[dict] = (),
+) -> World:
+    """A tiny world: walls (0.1 m) around each free space, openings carved, obstacles added."""
+    raster = _Raster((0.0, 0.0, size[0], size[1]), _TINY_RES, margin=0.0)
+    w = _TINY_WALL
+    for x0, y0, x1, y1 in spaces:
+        raster.rect((x0 - w, y0 - w, x1 + w, y1 + w), OCCUPIED)
+    for r in spaces:
+        raster.rect(r, FREE)
+    for r in openings:
+        raster.rect(r, FREE)
+    for r in obstacles:
+        raster.rect(r, OCCUPIED)
+    grid = OccupancyMap(raster.cells, _TINY_RES, raster.origin, name=f"tiny:{name}")
+    meta = {
+        "description": TINY_WORLDS[name],
+        "resolution": _TINY_RES,
+        "start_pose": Pose2D(*start),
+        "known": known,
+        "doorways": list(doorways),
+    }
+    return World(f"tiny:{name}", grid, tuple(rooms), meta)
+
+
+def _tiny_empty_room() -> World:
+    interior = (0.2, 0.2, 4.2, 3.2)
+    known = {
+        "interior": interior,
+        "n_rooms": 1,
+        "ranges_from_start": (
+            (0.0, 2.0),
+            (math.pi / 2, 1.5),
+            (math.pi, 2.0),
+            (-math.pi / 2, 1.5),
+            (math.atan2(1.5, 2.0), 2.5),  # to the north-east corner
+        ),
+        "free_cells": 80 * 60,
+        "area_m2": 12.0,
+        "visible_from_start": ((0.3, 0.3), (4.1, 3.1), (0.3, 3.1), (4.1, 0.3)),
+        "hidden_from_start": (),
+        "all_free_cells_visible_from_start": True,
+    }
+    return _tiny_build(
+        "empty_room", (4.4, 3.4), [interior], rooms=[Room("1-1PO-1", "1PO", _rect_poly(interior))],
+        start=(2.2, 1.7, 0.0), known=known,
+    )
+
+
+def _tiny_corridor() -> World:
+    interior = (0.2, 0.2, 10.2, 2.0)
+    known = {
+        "interior": interior,
+        "width": 1.8,
+        "length": 10.0,
+        "n_rooms": 1,
+        "ranges_from_start": ((0.0, 9.5), (math.pi / 2, 0.9), (math.pi, 0.5), (-math.pi / 2, 0.9)),
+        "visible_from_start": ((10.1, 1.1), (10.1, 0.3), (10.1, 1.9)),
+        "hidden_from_start": (),
+    }
+    return _tiny_build(
+        "corridor", (10.4, 2.2), [interior], rooms=[Room("1-CR-1", "CR", _rect_poly(interior))],
+        start=(0.7, 1.1, 0.0), known=known,
+    )
+
+
+def _two_rooms_parts():
+    a = (0.2, 0.2, 4.2, 3.2)
+    b = (4.3, 0.2, 7.3, 3.2)
+    opening = (4.2, 1.25, 4.3, 2.15)
+    dw = (3.85, 1.25, 4.65, 2.15)
+    rooms = [
+        Room("1-1PO-1", "1PO", _rect_poly(a)),
+        Room("1-2PO-1", "2PO", _rect_poly(b)),
+        Room("1-DW-1", "DW", _rect_poly(dw)),
+    ]
+    doorway = {
+        "id": "1-DW-1", "room": "1-2PO-1", "centre": (4.25, 1.7), "width": 0.9,
+        "wall_thickness": 0.1, "normal": (1.0, 0.0),
+    }
+    return a, b, opening, rooms, doorway
+
+
+def _tiny_two_rooms() -> World:
+    a, b, opening, rooms, doorway = _two_rooms_parts()
+    known = {
+        "n_rooms": 2,
+        "door_centre": (4.25, 1.7),
+        "door_width": 0.9,
+        "wall_thickness": 0.1,
+        "ranges_from_start": ((0.0, 5.1), (math.pi / 2, 1.5), (math.pi, 2.0), (-math.pi / 2, 1.5)),
+        "goal": (5.8, 1.7),
+        "path_exists": True,
+        "shortest_path_length": 3.6,  # straight through the doorway
+        "visible_from_start": ((6.8, 1.7), (5.8, 2.0)),
+        "hidden_from_start": ((5.0, 0.4), (5.0, 3.0)),
+    }
+    return _tiny_build(
+        "two_rooms", (7.5, 3.4), [a, b], openings=[opening], rooms=rooms,
+        start=(2.2, 1.7, 0.0), known=known, doorways=[doorway],
+    )
+
+
+def _tiny_pillar() -> World:
+    interior = (0.2, 0.2, 6.2, 4.2)
+    pillar = (2.9, 1.9, 3.5, 2.5)
+    known = {
+        "interior": interior,
+        "pillar": pillar,
+        "n_rooms": 1,
+        "ranges_from_start": ((0.0, 1.7), (math.pi / 2, 2.0), (math.pi, 1.0), (-math.pi / 2, 2.0)),
+        "shadow_half_angle": math.atan2(0.3, 1.7),  # seen from the start, about its heading 0
+        "visible_from_start": ((5.2, 3.8), (5.2, 0.6), (2.0, 2.2)),
+        "hidden_from_start": ((5.2, 2.2), (4.0, 2.2), (6.1, 2.5)),
+    }
+    return _tiny_build(
+        "pillar", (6.4, 4.4), [interior], obstacles=[pillar],
+        rooms=[Room("1-LO-1", "LO", _rect_poly(interior))], start=(1.2, 2.2, 0.0), known=known,
+    )
+
+
+def _tiny_wall_behind() -> World:
+    a = (0.2, 0.2, 4.2, 3.2)
+    b = (4.4, 0.2, 7.4, 3.2)  # a 0.2 m wall between them, x in [4.2, 4.4]
+    known = {
+        "n_rooms": 2,
+        "wall_thickness": 0.2,
+        "ranges_from_start": ((0.0, 2.0), (math.pi / 2, 1.5), (math.pi, 2.0), (-math.pi / 2, 1.5)),
+        "hidden_room": "1-1PO-2",
+        "goal": (5.9, 1.7),
+        "path_exists": False,
+        "visible_from_start": ((4.1, 1.7), (0.3, 0.3)),
+        "hidden_from_start": ((5.9, 1.7), (4.5, 0.3), (7.3, 3.1)),
+    }
+    rooms = [Room("1-1PO-1", "1PO", _rect_poly(a)), Room("1-1PO-2", "1PO", _rect_poly(b))]
+    return _tiny_build("wall_behind", (7.6, 3.4), [a, b], rooms=rooms, start=(2.2, 1.7, 0.0), known=known)
+
+
+def _tiny_blocked_door() -> World:
+    a, b, opening, rooms, doorway = _two_rooms_parts()
+    box = (4.3, 1.05, 4.8, 2.35)  # against the wall on room B's side, 0.2 m past each jamb
+    known = {
+        "n_rooms": 2,
+        "door_centre": (4.25, 1.7),
+        "door_width": 0.9,
+        "obstacle": box,
+        "ranges_from_start": ((0.0, 2.1), (math.pi / 2, 1.5), (math.pi, 2.0), (-math.pi / 2, 1.5)),
+        "goal": (5.8, 1.7),
+        "path_exists": False,
+        "visible_from_start": ((4.25, 1.7),),
+        "hidden_from_start": ((5.8, 1.7), (6.8, 1.7)),
+    }
+    return _tiny_build(
+        "blocked_door", (7.5, 3.4), [a, b], openings=[opening], obstacles=[box], rooms=rooms,
+        start=(2.2, 1.7, 0.0), known=known, doorways=[doorway],
+    )
+
+
+def _tiny_l_corridor() -> World:
+    h = (0.2, 0.2, 6.2, 1.8)
+    v = (4.6, 0.2, 6.2, 6.2)
+    poly = np.array([[0.2, 0.2], [6.2, 0.2], [6.2, 6.2], [4.6, 6.2], [4.6, 1.8], [0.2, 1.8]])
+    known = {
+        "width": 1.6,
+        "n_rooms": 1,
+        "ranges_from_start": ((0.0, 5.2), (math.pi / 2, 0.8), (math.pi, 0.8), (-math.pi / 2, 0.8)),
+        "goal": (5.4, 5.4),
+        "inner_corner": (4.6, 1.8),
+        "path_exists": True,
+        # a point robot's shortest path: start -> inner corner -> goal
+        "shortest_path_length": 2 * math.hypot(3.6, 0.8),
+        "visible_from_start": ((6.1, 1.0), (5.4, 1.7)),
+        "hidden_from_start": ((5.4, 5.4), (4.7, 6.1)),
+    }
+    return _tiny_build(
+        "l_corridor", (6.4, 6.4), [h, v], rooms=[Room("1-CR-1", "CR", poly)], start=(1.0, 1.0, 0.0), known=known,
+    )
+
+
+def _tiny_office_corridor() -> World:
+    cr = (0.2, 0.2, 8.2, 2.0)
+    office = (2.0, 2.1, 4.6, 6.6)  # 2.6 x 4.5 m = 11.7 m^2, a 0.1 m wall at y in [2.0, 2.1]
+    opening = (2.2, 2.0, 3.1, 2.1)
+    dw = (2.2, 1.65, 3.1, 2.45)
+    desk = (3.0, 5.85, 4.6, 6.6)
+    rooms = [
+        Room("1-CR-1", "CR", _rect_poly(cr)),
+        Room("1-1PO-1", "1PO", _rect_poly(office)),
+        Room("1-DW-1", "DW", _rect_poly(dw)),
+    ]
+    doorway = {
+        "id": "1-DW-1", "room": "1-1PO-1", "centre": (2.65, 2.05), "width": 0.9,
+        "wall_thickness": 0.1, "normal": (0.0, 1.0),
+    }
+    known = {
+        "n_rooms": 2,
+        "codes": ("CR", "1PO", "DW"),
+        "door_centre": (2.65, 2.05),
+        "door_width": 0.9,
+        "office_area_m2": 11.7,
+        "desk": desk,
+        "ranges_from_start": ((0.0, 6.7), (math.pi / 2, 0.9), (math.pi, 1.3), (-math.pi / 2, 0.9)),
+        "goal": (2.65, 4.0),
+        "path_exists": True,
+        "visible_from_start": ((7.0, 1.1), (4.0, 4.0)),
+        "hidden_from_start": ((2.1, 6.0), (4.5, 2.3)),
+    }
+    return _tiny_build(
+        "office_corridor", (8.4, 6.8), [cr, office], openings=[opening], obstacles=[desk], rooms=rooms,
+        start=(1.5, 1.1, 0.0), known=known, doorways=[doorway],
+    )
+
+
+_TINY_BUILDERS = {
+    "empty_room": _tiny_empty_room,
+    "corridor": _tiny_corridor,
+    "two_rooms": _tiny_two_rooms,
+    "pillar": _tiny_pillar,
+    "wall_behind": _tiny_wall_behind,
+    "blocked_door": _tiny_blocked_door,
+    "l_corridor": _tiny_l_corridor,
+    "office_corridor": _tiny_office_corridor,
+}
+
+
+def tiny_world(name: str) -> World:
+    """One of the tiny named worlds of :data:`TINY_WORLDS`, built fresh.
+
+    Every tiny world has 0.05 m cells, 0.1 m walls on cell boundaries (unless its facts say
+    otherwise), UNKNOWN outside, a ``meta["start_pose"]`` and its known answers in
+    ``meta["known"]``: ``ranges_from_start`` ((heading [rad], distance [m]) pairs from the
+    start position to the first obstacle face; headings are absolute), ``visible_from_start``
+    and ``hidden_from_start`` (points (x, y) [m] in free cells whose straight line from the
+    start is clear or blocked), ``n_rooms`` (rooms, not counting doorways), and per world
+    ``door_centre`` / ``door_width`` [m], ``goal``, ``path_exists``, ``shortest_path_length``
+    [m] (a point robot's), ``width`` [m] of corridors, ``pillar`` / ``obstacle`` rectangles
+    (x0, y0, x1, y1) [m].
+
+    Raises:
+        WorldNotFoundError: an unknown name (the message lists the known names).
+
+    Examples:
+        >>> tiny_world("corridor").meta["known"]["width"]
+        1.8
+    """
+    builder = _TINY_BUILDERS.get(name) if isinstance(name, str) else None
+    if builder is None:
+        raise WorldNotFoundError(f"unknown tiny world {name!r}; known: {', '.join(sorted(TINY_WORLDS))}")
+    return builder()
