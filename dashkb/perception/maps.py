@@ -22,7 +22,6 @@ Examples:
 
 from __future__ import annotations
 
-import logging
 import math
 import os
 import warnings
@@ -44,7 +43,6 @@ __all__ = [
     "occupancy_map_from_image",
 ]
 
-log = logging.getLogger(__name__)
 
 #: Cell states of a trinary map (uint8). The same codes are used by polar grids.
 FREE: int = 0
@@ -202,7 +200,6 @@ def _find_image(yaml_path: Path, image: str) -> Path:
         if sib.is_file():
             msg = f"{yaml_path}: image {image!r} does not exist; using {sib.name} beside it"
             warnings.warn(msg, stacklevel=3)
-            log.warning(msg)
             return sib
     raise FileFormatError(
         f"field 'image': {image!r} does not exist (nor any of "
