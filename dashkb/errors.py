@@ -18,6 +18,8 @@ __all__ = [
     "TopicNotFoundError",
     "WorldNotFoundError",
     "DataNotFoundError",
+    "NoPathError",
+    "StoreError",
 ]
 
 
@@ -58,3 +60,12 @@ class WorldNotFoundError(DashkbError, FileNotFoundError):
 
 class DataNotFoundError(DashkbError, FileNotFoundError):
     """A data folder (for example ``../shared/data``) is absent or incomplete."""
+
+
+class NoPathError(DashkbError, ValueError):
+    """No collision-free path joins two points of a map. The message names both points."""
+
+
+class StoreError(DashkbError, OSError):
+    """A triple store failed: a SPARQL server is unreachable or answered with an HTTP error, or
+    an embedded store could not be opened. The message names the store (its URL or folder)."""

@@ -8,7 +8,8 @@
 
 :func:`summarize` consumes a stream and returns the facts ``dashkb info`` prints (and writes
 with ``--json``): ``format``, ``scans``, ``odometry``, ``beams``, ``time_span_s``,
-``reference_poses``, ``problems`` and the source's ``meta``.
+``reference_poses``, ``problems`` and the source's ``meta``. ``time_span_s`` is None when the
+source has no clock (CARMEN logs whose timestamps are all equal).
 """
 
 from __future__ import annotations
@@ -108,13 +109,16 @@ def summarize(stream: SensorStream) -> dict:
             "no_return_fraction": no_return / total_beams if total_beams else 0.0,
         }
     meta = {k: v for k, v in stream.meta.items() if isinstance(v, (str, int, float, bool))}
+    span: float | None = (t_max - t_min) if n_scans + n_odom else 0.0
+    if "time_span_s" in stream.meta:  # the source knows better (e.g. a log without a clock: None)
+        span = stream.meta["time_span_s"]
     return {
         "source": stream.source,
         "format": str(stream.meta.get("format", "unknown")),
         "scans": n_scans,
         "odometry": n_odom,
         "beams": beams,
-        "time_span_s": (t_max - t_min) if n_scans + n_odom else 0.0,
+        "time_span_s": span,
         "reference_poses": has_ref,
         "problems": [{"line": int(p["line"]), "message": str(p["message"])} for p in stream.problems],
         "meta": meta,
