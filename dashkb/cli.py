@@ -63,10 +63,13 @@ def _cmd_info(args: argparse.Namespace) -> int:
     if b:
         print(f"  beams:       {b['count']} from {b['angle_min_deg']:.2f} to {b['angle_max_deg']:.2f} deg, "
               f"range {b['range_min_m']:.2f}-{b['range_max_m']:.2f} m, no return {100 * b['no_return_fraction']:.1f} %")
-    print(f"  time span:   {summary['time_span_s']:.3f} s")
+    span = summary["time_span_s"]
+    print(f"  time span:   {'unknown (the file has no clock)' if span is None else f'{span:.3f} s'}")
     print(f"  reference:   {'yes' if summary['reference_poses'] else 'no'}")
-    for key, value in summary.get("meta", {}).items():
-        print(f"  {key + ':':<12} {value}")
+    shown = {"format", "scans", "odometry", "beams", "time_span_s"}
+    details = {k: v for k, v in summary.get("meta", {}).items() if k not in shown}
+    if details:
+        print("  details:     " + ", ".join(f"{k}={v}" for k, v in details.items()))
     probs = summary["problems"]
     print(f"  problems:    {len(probs)}")
     for p in probs[:50]:
@@ -86,8 +89,69 @@ def _cmd_show_map(args: argparse.Namespace) -> int:
 
     world = world_from_name(args.world, data_dir=args.data)
     from dashkb.perception.figures import draw_world
+    from dashkb.tbox.ontology import categories
 
-    out = draw_world(world, args.out, labels=not args.no_labels)
+    cats = categories()  # room names from ontology/categories.ttl, e.g. "one-person office (1PO)"
+
+    def label_of(room) -> str:
+        cat = cats.get(room.code)
+        return f"{cat.label} ({room.code})" if cat is not None else room.code
+
+    out = draw_world(world, args.out, labels=not args.no_labels, label_of=label_of)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cold_root(data: str | None) -> Path:
+    """The COLD folder: ``DIR/cold-graphspn`` if it exists, else ``DIR`` itself (when it holds
+    ``topomaps/``), for ``--data DIR``; default ``<shared data>/cold-graphspn``."""
+    from dashkb.perception.io import default_data_dir
+
+    base = Path(data) if data else default_data_dir()
+    if (base / "cold-graphspn").is_dir() or not (base / "topomaps").is_dir():
+        return base / "cold-graphspn"
+    return base
+
+
+def _cmd_show_place(args: argparse.Namespace) -> int:
+    from dashkb.errors import InvalidInputError
+    from dashkb.perception.place_figure import draw_places
+
+    if args.dataset:
+        from dashkb.tbox.dataset import example_indices, load_dataset, place_panels
+
+        ds = load_dataset(args.dataset)
+        indices = list(args.index or [])
+        if args.sequence is not None or args.node is not None:
+            if args.sequence is None or args.node is None:
+                raise InvalidInputError("--sequence and --node go together")
+            indices.append(ds.index_of(args.sequence, args.node))
+        if args.per_class:
+            indices.extend(example_indices(ds, rng=args.seed))
+        if not indices:
+            raise InvalidInputError("with --dataset, give --index I, --sequence S --node N, or --per-class")
+        panels = place_panels(ds, indices, _cold_root(args.data))
+        for i, (_, _, title) in zip(indices, panels):
+            print(f"place {i}: {title}")
+    elif args.world:
+        import math
+
+        from dashkb.perception.polar import local_grid_at, polar_grid_from_occupancy_map
+        from dashkb.perception.world import world_from_name
+
+        if args.pose is None:
+            raise InvalidInputError("--world needs --pose X Y")
+        world = world_from_name(args.world, data_dir=args.data)
+        heading = math.radians(args.heading)
+        polar = polar_grid_from_occupancy_map(world.map, tuple(args.pose), heading=heading)
+        local = local_grid_at(world.map, tuple(args.pose))
+        room = world.room_at([args.pose])[0]
+        where = f", room {room.id}" if room is not None else ""
+        panels = [(local, polar, f"{world.name} at ({args.pose[0]:.2f}, {args.pose[1]:.2f}) m{where}")]
+    else:
+        raise InvalidInputError("give a dataset entry (--dataset FILE --index I) or a pose on a map "
+                                "(--world WORLD --pose X Y)")
+    out = draw_places(panels, args.out, columns=args.columns)
     print(f"wrote {out}")
     return 0
 
@@ -113,6 +177,44 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     summary = run_demo(args.out, data_dir=args.data, world=args.world)
     _write_json(args.json, summary)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# dashkb dataset
+# ---------------------------------------------------------------------------------------------
+
+def _cmd_dataset_cold(args: argparse.Namespace) -> int:
+    import time
+
+    from dashkb.tbox.dataset import build_cold_place_dataset, dataset_counts, save_dataset
+
+    root = _cold_root(args.data)
+    t0 = time.perf_counter()
+    ds = build_cold_place_dataset(root, args.building, progress=True)
+    seconds = time.perf_counter() - t0
+    out = save_dataset(ds, args.out)
+    counts = dataset_counts(ds)
+    floors = list(counts["by_floor"])
+    codes = list(counts["by_category"])
+    name_of = {str(c): str(n) for c, n in zip(ds.codes, ds.categories)}
+    cls_of = {str(c): (str(k) or ("unlabelled" if u else "novel"))
+              for c, k, u in zip(ds.codes, ds.classes, ds.is_unlabelled)}
+    print(f"{ds.building}: {counts['places']} places from {len(set(ds.sequences.tolist()))} sequences "
+          f"in {seconds:.1f} s -> {out}")
+    head = f"{'code':<5} {'category':<22} {'class':<13}" + "".join(f"{'floor ' + f:>9}" for f in floors) + f"{'total':>8}"
+    print(head)
+    for c in codes:
+        row = "".join(f"{counts['by_floor'][f].get(c, 0):>9}" for f in floors)
+        print(f"{c:<5} {name_of[c][:22]:<22} {cls_of[c]:<13}{row}{counts['by_category'][c]:>8}")
+    print("-" * len(head))
+    for k in counts["by_class"]:
+        row = "".join(f"{counts['by_floor_class'][f].get(k, 0):>9}" for f in floors)
+        print(f"{'':<5} {'':<22} {k:<13}{row}{counts['by_class'][k]:>8}")
+    total_row = "".join(f"{sum(counts['by_floor'][f].values()):>9}" for f in floors)
+    print(f"{'':<5} {'all':<22} {'':<13}{total_row}{counts['places']:>8}")
+    _write_json(args.json, {**counts, "building": ds.building, "build_seconds": round(seconds, 3),
+                            "out": str(out)})
     return 0
 
 
@@ -142,6 +244,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-labels", action="store_true", help="do not write category names")
     _add_data(p)
     p.set_defaults(func=_cmd_show_map)
+    p = show_sub.add_parser("place", help="draw places: the visible local grid beside the polar grid (DASH Fig. 2)")
+    p.add_argument("--dataset", metavar="FILE", help="a place dataset (from `dashkb dataset cold`)")
+    p.add_argument("--index", type=int, action="append", metavar="I", help="place I of the dataset (repeatable)")
+    p.add_argument("--sequence", metavar="S", help="with --node: the place of node N in sequence S")
+    p.add_argument("--node", type=int, metavar="N", help="node id (with --sequence)")
+    p.add_argument("--per-class", action="store_true", help="one random place of each known class")
+    p.add_argument("--seed", type=int, default=0, help="seed of --per-class (default 0)")
+    p.add_argument("--world", metavar="WORLD", help="or a world: generated[:SEED] | tiny:NAME | cold:stockholm-N | map.yaml")
+    p.add_argument("--pose", type=float, nargs=2, metavar=("X", "Y"), help="with --world: the place's position [m]")
+    p.add_argument("--heading", type=float, default=0.0, help="with --world: direction of polar column 0 [deg] (default 0)")
+    p.add_argument("--columns", type=int, default=2, help="places per row of the figure (default 2)")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    _add_data(p)
+    p.set_defaults(func=_cmd_show_place)
     # [cli:show-parsers] (helpers add `show` subparsers above this line)
 
     p = sub.add_parser("simulate", help="drive the simulated robot through every room of a world; draw the scans")
@@ -161,6 +277,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(p)
     p.set_defaults(func=_cmd_demo)
 
+    dataset = sub.add_parser("dataset", help="build data sets")
+    dataset_sub = dataset.add_subparsers(dest="what", metavar="WHAT")
+    p = dataset_sub.add_parser("cold", help="the COLD place dataset: a polar grid per topological-map place")
+    _add_data(p)
+    p.add_argument("--building", default="Stockholm", help="COLD building folder (default Stockholm)")
+    p.add_argument("--out", required=True, metavar="FILE", help="dataset file to write (.npz)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_dataset_cold)
+
     # [cli:parsers] (helpers add subparsers above this line)
     return parser
 
@@ -179,6 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
