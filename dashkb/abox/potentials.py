@@ -160,9 +160,13 @@ def phi_passage(grid: OccupancyMap, params: PotentialParams = PotentialParams())
     cells), and clipped to 1. So phi_P is 0 in open space, 1 in a doorway or any narrower
     passage, and independent of the map's resolution.
     """
+    from scipy.signal import fftconvolve
+
     disk = _disk(params.door_width / grid.resolution)
     occ = (grid.cells == OCCUPIED).astype(float)
-    count = ndimage.convolve(occ, disk, mode="constant", cval=0.0)
+    # FFT convolution (the disk is large: 37 x 37 cells at 0.05 m); rounding removes its
+    # floating-point residue, since the exact result is an integer count
+    count = np.rint(fftconvolve(occ, disk, mode="same"))
     reference = max(params.door_width / grid.resolution, 1.0)
     return np.clip(count / reference, 0.0, 1.0)
 

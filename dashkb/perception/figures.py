@@ -157,7 +157,7 @@ def _display_rgb(grid: OccupancyMap, factor: int) -> np.ndarray:
 
 def draw_world(
     world: World,
-    out_path: str | os.PathLike,
+    out_path: str | os.PathLike | None,
     *,
     labels: bool = True,
     label_of: Callable[[Room], str] | None = None,
@@ -178,7 +178,8 @@ def draw_world(
 
     Args:
         world: the world to draw.
-        out_path: the PNG to write (atomically; parent folders are created).
+        out_path: the PNG to write (atomically; parent folders are created); None: only draw
+            into ``ax`` (the caller adds to the figure and saves it).
         labels: write the room names and the legend.
         label_of: the name of a room (e.g. from the ontology); default ``room.code``.
         ax: draw into this matplotlib Axes and save its figure (``figsize`` is then ignored);
@@ -191,7 +192,7 @@ def draw_world(
             world without rooms), not the whole grid.
 
     Returns:
-        The path written.
+        The path written (None when ``out_path`` is None).
     """
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch, Polygon
@@ -203,7 +204,9 @@ def draw_world(
     if figsize is not None:
         if len(figsize) != 2 or not all(math.isfinite(v) and v > 0 for v in figsize):
             raise InvalidInputError(f"figsize must be (width, height) > 0 [inch], got {figsize!r}")
-    out = Path(out_path)
+    if out_path is None and ax is None:
+        raise InvalidInputError("draw_world needs an out_path, an ax, or both")
+    out = Path(out_path) if out_path is not None else None
     grid = world.map
 
     x0, x1, y0, y1 = _view_bounds(world) if crop else grid.extent
@@ -281,5 +284,7 @@ def draw_world(
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(world.name)
+    if out is None:
+        return None
     atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=dpi))
     return out
