@@ -1,0 +1,645 @@
+"""The Deep Generative Spatial Model (DGSM; Pronobis and Rao 2017) as an estimator.
+
+The DGSM is one SPN over the place category C, a place descriptor, 8 view descriptors and the
+cells of a peripersonal polar grid (56 angles x 21 rings = 1176 cells; FREE = 0,
+OCCUPIED = 1, UNKNOWN = 2). It is assembled from three levels (``../shared/paper/NOTES.md``):
+
+1. per class and per view (45 degrees: 7 angular columns x 21 rings, view ``k`` centred at
+   ``k * 45`` degrees): a dense random sub-SPN over the view's cells (1 decomposition,
+   2 subsets, 4 mixtures) under ``n_view_components = 14`` sums, the view descriptor D^V;
+2. per class: a dense random sub-SPN over the 8 x 14 view components (4 decompositions,
+   4 subsets, 5 mixtures) whose root sum is the class's sub-SPN (place descriptor D^P);
+3. a root sum over the classes whose weights are the class priors (training frequencies),
+   its latent the category C, set to the label during learning.
+
+The class sub-SPNs are compiled separately (:mod:`dashkb.tbox.engine`) and level 3 is
+computed here: ``log p(x, c) = log prior_c + log S_c(x)``. That is the single SPN exactly
+(:meth:`DGSM.to_spn` returns it as one structure with the class variable), but a training
+sample then only runs through its own class.
+
+Cells: with ``unknown="state"`` (the default, as in the paper: "three indicators ... for
+empty, occupied and unknown space"; 77,444 weights per class, NOTES.md's "about 77
+thousand") UNKNOWN is a third state of every cell; with ``unknown="missing"`` cells are
+binary and UNKNOWN cells are missing evidence (marginalised; 64,772 weights per class).
+Either way the ``mask`` argument marks cells as missing (all their indicators 1).
+
+Examples:
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> grids = rng.integers(0, 3, size=(6, 56, 21))
+    >>> model = DGSM(n_view_components=2, view_mixtures=1, place_decomps=1, place_mixtures=1,
+    ...              max_epochs=2, random_state=0).fit(grids, [0, 0, 0, 1, 1, 1])
+    >>> model.predict_proba(grids).shape, model.complete(grids[:1], np.ones((1, 56, 21), bool)).shape
+    ((6, 2), (1, 56, 21))
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.tbox.spn import SPNStructure, class_mixture_structure, dgsm_class_structure
+
+__all__ = [
+    "N_ANGLES",
+    "N_RINGS",
+    "N_CELLS",
+    "N_VIEWS",
+    "view_cells",
+    "DGSM",
+    "DGSMDescriptors",
+]
+
+#: Polar grid size: angular columns x rings (cell index = angle * N_RINGS + ring).
+N_ANGLES: int = 56
+N_RINGS: int = 21
+N_CELLS: int = N_ANGLES * N_RINGS
+#: Views (45 degree sectors) per place.
+N_VIEWS: int = 8
+
+_FORMAT = "dashkb-dgsm"
+_VERSION = 1
+_LEARNING = ("hard_em", "soft_em", "gd_ll", "gd_cll")
+
+
+def view_cells(n_angles: int = N_ANGLES, n_rings: int = N_RINGS, n_views: int = N_VIEWS) -> list[np.ndarray]:
+    """The flat cell indices of each view: view ``k`` is centred on angular column
+    ``k * n_angles / n_views`` (``k * 45`` degrees when column ``j`` is centred at
+    ``j * 360 / n_angles`` degrees) and spans ``n_angles / n_views`` columns, all rings.
+
+    Examples:
+        >>> v = view_cells()
+        >>> len(v), v[0].size, sorted({int(c) // 21 for c in v[0]})
+        (8, 147, [0, 1, 2, 3, 53, 54, 55])
+    """
+    if n_angles % n_views:
+        raise InvalidInputError(f"n_angles {n_angles} must be a multiple of n_views {n_views}")
+    w = n_angles // n_views
+    out = []
+    for k in range(n_views):
+        cols = (k * w - w // 2 + np.arange(w)) % n_angles
+        out.append((cols[:, None] * n_rings + np.arange(n_rings)[None, :]).reshape(-1).astype(np.int64))
+    return out
+
+
+@dataclass(frozen=True)
+class DGSMDescriptors:
+    """Descriptors of places, read off the MPE explanation.
+
+    Attributes:
+        category: (N,) the class of the MPE explanation (a value of ``classes_``).
+        view: (N, n_views) int, the view descriptor D^V of each view: which of the
+            ``n_view_components`` view components the explanation uses.
+        place: (N, n_place_sums) int, the place descriptor D^P: the latent value (best child,
+            weights included, max-product values) of every place-level sum of the MPE class,
+            the class root last (-1 pads classes with fewer place sums).
+    """
+
+    category: np.ndarray
+    view: np.ndarray
+    place: np.ndarray
+
+
+class DGSM:
+    """The Deep Generative Spatial Model, shaped like a scikit-learn estimator.
+
+    Args (hyper-parameters, stored as given):
+        n_view_components: sums at the top of each view (the view descriptor's values).
+        view_decomps, view_subsets, view_mixtures: the view-level dense generator.
+        place_decomps, place_subsets, place_mixtures: the place-level dense generator.
+        unknown: ``"state"`` (UNKNOWN is a third cell state) or ``"missing"`` (binary cells,
+            UNKNOWN marginalised).
+        learning: ``"hard_em"`` (the authors' unweighted hard EM), ``"soft_em"``, ``"gd_ll"``
+            (Adam on the log-likelihood of each class) or ``"gd_cll"`` (Adam on the
+            conditional log-likelihood of the class, all classes jointly).
+        pseudo_count: EM start count per weight (hard EM) or Dirichlet prior (soft EM).
+        tol: stop when the mean training objective changes by less than this per epoch.
+        max_epochs: epoch limit.
+        batch_size: samples per update and per inference batch.
+        learning_rate: Adam step size for the gradient options.
+        grid_shape: (angles, rings) of the polar grids.
+        n_views: views per place.
+        random_state: seed of everything random (structures, initial weights, batch order).
+        progress: tqdm bars on stderr while fitting.
+
+    Learned attributes: ``classes_`` (sorted labels), ``class_prior_``, ``structure_seeds_``,
+    ``spns_`` (one :class:`~dashkb.tbox.engine.CompiledSPN` per class), ``n_weights_``
+    (weights per class), ``fit_results_``, ``fit_seconds_``, ``n_features_in_``.
+    """
+
+    def __init__(self, *, n_view_components: int = 14, view_decomps: int = 1, view_subsets: int = 2,
+                 view_mixtures: int = 4, place_decomps: int = 4, place_subsets: int = 4,
+                 place_mixtures: int = 5, unknown: str = "state", learning: str = "hard_em",
+                 pseudo_count: float = 20.0, tol: float = 0.05, max_epochs: int = 100,
+                 batch_size: int = 256, learning_rate: float = 0.05,
+                 grid_shape: tuple[int, int] = (N_ANGLES, N_RINGS), n_views: int = N_VIEWS,
+                 random_state: int | None = None, progress: bool = False):
+        self.n_view_components = n_view_components
+        self.view_decomps = view_decomps
+        self.view_subsets = view_subsets
+        self.view_mixtures = view_mixtures
+        self.place_decomps = place_decomps
+        self.place_subsets = place_subsets
+        self.place_mixtures = place_mixtures
+        self.unknown = unknown
+        self.learning = learning
+        self.pseudo_count = pseudo_count
+        self.tol = tol
+        self.max_epochs = max_epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.grid_shape = grid_shape
+        self.n_views = n_views
+        self.random_state = random_state
+        self.progress = progress
+
+    _PARAMS = ("n_view_components", "view_decomps", "view_subsets", "view_mixtures", "place_decomps",
+               "place_subsets", "place_mixtures", "unknown", "learning", "pseudo_count", "tol",
+               "max_epochs", "batch_size", "learning_rate", "grid_shape", "n_views", "random_state",
+               "progress")
+
+    def get_params(self) -> dict:
+        """The hyper-parameters, as given to the constructor."""
+        return {k: getattr(self, k) for k in self._PARAMS}
+
+    def __repr__(self) -> str:
+        return f"DGSM({', '.join(f'{k}={getattr(self, k)!r}' for k in self._PARAMS)})"
+
+    # -- checks and conversions -------------------------------------------------------------
+
+    def _check_params(self) -> None:
+        if self.unknown not in ("state", "missing"):
+            raise InvalidInputError(f"unknown must be 'state' or 'missing', got {self.unknown!r}")
+        if self.learning not in _LEARNING:
+            raise InvalidInputError(f"learning must be one of {_LEARNING}, got {self.learning!r}")
+        for name in ("n_view_components", "view_decomps", "view_subsets", "view_mixtures",
+                     "place_decomps", "place_subsets", "place_mixtures", "max_epochs", "batch_size",
+                     "n_views"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise InvalidInputError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("view_subsets", "place_subsets"):
+            if getattr(self, name) < 2:
+                raise InvalidInputError(f"{name} must be >= 2, got {getattr(self, name)}")
+        if not self.pseudo_count > 0:
+            raise InvalidInputError(f"pseudo_count must be > 0, got {self.pseudo_count}")
+        if not self.tol >= 0:
+            raise InvalidInputError(f"tol must be >= 0, got {self.tol}")
+        shape = tuple(self.grid_shape)
+        if len(shape) != 2 or min(shape) < 1:
+            raise InvalidInputError(f"grid_shape must be (angles, rings), got {self.grid_shape!r}")
+
+    @property
+    def _n_cells(self) -> int:
+        return int(self.grid_shape[0]) * int(self.grid_shape[1])
+
+    @property
+    def _n_states(self) -> int:
+        return 3 if self.unknown == "state" else 2
+
+    def _cells(self, grids, name: str = "grids") -> tuple[np.ndarray, tuple]:
+        """(N, n_cells) int64 cells and the batch shape of the input, after checks."""
+        g = np.asarray(grids)
+        a, r = int(self.grid_shape[0]), int(self.grid_shape[1])
+        if g.ndim == 3 and g.shape[1:] == (a, r):
+            flat = g.reshape(g.shape[0], a * r)
+        elif g.ndim == 2 and g.shape[1] == a * r:
+            flat = g
+        else:
+            raise InvalidInputError(
+                f"{name} must have shape (N, {a}, {r}) or (N, {a * r}), got {g.shape}")
+        if g.dtype == bool or not np.issubdtype(g.dtype, np.integer):
+            raise InvalidInputError(f"{name} must hold integer cell states 0/1/2, got dtype {g.dtype}")
+        flat = flat.astype(np.int64, copy=False)
+        if flat.size and (flat.min() < 0 or flat.max() > 2):
+            bad = np.argwhere((flat < 0) | (flat > 2))[0]
+            raise InvalidInputError(
+                f"{name}[{bad[0]}] cell {bad[1]} = {flat[bad[0], bad[1]]}: cells must be FREE=0, "
+                f"OCCUPIED=1 or UNKNOWN=2")
+        return flat, g.shape
+
+    def _mask(self, mask, shape: tuple, n: int) -> np.ndarray | None:
+        if mask is None:
+            return None
+        m = np.asarray(mask)
+        if m.shape != tuple(shape):
+            raise InvalidInputError(f"mask has shape {m.shape}, grids have shape {tuple(shape)}")
+        return m.reshape(n, self._n_cells).astype(bool)
+
+    def _evidence(self, cells: np.ndarray, mask: np.ndarray | None):
+        """(states, missing) for the class SPNs: UNKNOWN is a state or missing, per ``unknown``."""
+        import torch
+
+        x = cells.copy()
+        miss = np.zeros(x.shape, dtype=bool) if mask is None else mask.copy()
+        if self.unknown == "missing":
+            unk = x == 2
+            miss |= unk
+            x[unk] = 0
+        x[miss] = 0
+        return torch.as_tensor(x), torch.as_tensor(miss)
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "spns_"):
+            raise InvalidInputError("this DGSM is not fitted yet: call fit(grids, labels) first")
+
+    def _views(self) -> list[np.ndarray]:
+        return view_cells(int(self.grid_shape[0]), int(self.grid_shape[1]), int(self.n_views))
+
+    def _structure(self, seed: int) -> SPNStructure:
+        return dgsm_class_structure(
+            self._views(), self._n_states, n_view_components=self.n_view_components,
+            view_decomps=self.view_decomps, view_subsets=self.view_subsets,
+            view_mixtures=self.view_mixtures, place_decomps=self.place_decomps,
+            place_subsets=self.place_subsets, place_mixtures=self.place_mixtures,
+            rng=np.random.default_rng(seed))
+
+    # -- learning ---------------------------------------------------------------------------
+
+    def fit(self, grids, labels, mask=None) -> DGSM:
+        """Learn the model from polar grids and their class labels.
+
+        Args:
+            grids: (N, angles, rings) or (N, cells) int cell states (0/1/2).
+            labels: (N,) int class labels (any integers; ``classes_`` is their sorted set).
+            mask: optional bool array of the shape of ``grids``, True = missing cell.
+
+        Returns:
+            self.
+        """
+        import torch
+
+        from dashkb.tbox.engine import CompiledSPN, fit_gradient, fit_hard_em, fit_soft_em
+
+        self._check_params()
+        cells, shape = self._cells(grids)
+        n = cells.shape[0]
+        y = np.asarray(labels)
+        if y.shape != (n,) or not (np.issubdtype(y.dtype, np.integer) and y.dtype != bool):
+            raise InvalidInputError(
+                f"labels must be {n} integer class labels (one per grid), got shape {y.shape} "
+                f"dtype {y.dtype}")
+        if n == 0:
+            raise InvalidInputError("fit needs at least one grid")
+        miss = self._mask(mask, shape, n)
+        x, m = self._evidence(cells, miss)
+        classes, counts = np.unique(y, return_counts=True)
+        rng = np.random.default_rng(self.random_state)
+        seeds = rng.integers(0, 2**62, size=(classes.size, 3))
+        t0 = time.perf_counter()
+        spns, results = [], []
+        for c, (s_struct, s_init, s_fit) in zip(classes, seeds):
+            structure = self._structure(int(s_struct))
+            spns.append(CompiledSPN(structure, rng=np.random.default_rng(s_init), check=False))
+        self.classes_ = classes
+        self.class_prior_ = counts / n
+        self.structure_seeds_ = [int(s) for s in seeds[:, 0]]
+        self.spns_ = spns
+        self.n_weights_ = [s.n_weights for s in spns]
+        self.n_features_in_ = self._n_cells
+        if self.learning == "gd_cll":
+            results = self._fit_gd_cll(x, m, y, np.random.default_rng(seeds[0, 2]))
+        else:
+            for k, c in enumerate(classes):
+                idx = torch.as_tensor(np.flatnonzero(y == c))
+                xs, ms = x[idx], m[idx]
+                gen = np.random.default_rng(seeds[k, 2])
+                common = dict(tol=self.tol, max_epochs=self.max_epochs, batch_size=self.batch_size,
+                              rng=gen, progress=self.progress)
+                if self.learning == "hard_em":
+                    r = fit_hard_em(spns[k], xs, ms, pseudo_count=self.pseudo_count, **common)
+                elif self.learning == "soft_em":
+                    r = fit_soft_em(spns[k], xs, ms, pseudo_count=self.pseudo_count, **common)
+                else:
+                    r = fit_gradient(spns[k], xs, ms, objective="ll",
+                                     learning_rate=self.learning_rate, **common)
+                results.append(r)
+        self.fit_results_ = results
+        self.fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    def _fit_gd_cll(self, x, m, y, gen: np.random.Generator) -> list:
+        """Adam on the mean conditional log-likelihood log p(c | x) of all classes jointly."""
+        import torch
+
+        from dashkb.tbox.engine import Adam, FitResult
+
+        lab = torch.as_tensor(np.searchsorted(self.classes_, y))
+        log_prior = torch.as_tensor(np.log(self.class_prior_), dtype=torch.float32)
+        thetas = [torch.nn.Parameter(s.log_weights.detach().clone()) for s in self.spns_]
+        opt = Adam(thetas, lr=self.learning_rate)
+        hist: list[float] = []
+        converged = False
+        t0 = time.perf_counter()
+        n = x.shape[0]
+        bs = min(int(self.batch_size), n)
+        for _ in range(int(self.max_epochs)):
+            order = torch.as_tensor(gen.permutation(n))
+            total = 0.0
+            for i in range(0, n, bs):
+                idx = order[i:i + bs]
+                with torch.enable_grad():
+                    joint = torch.stack([
+                        s.upward(x[idx], m[idx], mode="sum", log_weights=s.normalize(t),
+                                 validate=False).root
+                        for s, t in zip(self.spns_, thetas)], dim=1) + log_prior
+                    cll = joint.gather(1, lab[idx].unsqueeze(1)).squeeze(1) - torch.logsumexp(joint, 1)
+                    loss = -cll.mean()
+                    opt.zero_grad()
+                    loss.backward()
+                opt.step()
+                total += float(cll.detach().double().sum())
+            hist.append(total / n)
+            if len(hist) >= 2 and abs(hist[-1] - hist[-2]) < self.tol:
+                converged = True
+                break
+        for s, t in zip(self.spns_, thetas):
+            s.set_log_weights(s.normalize(t.detach()))
+        r = FitResult(np.asarray(hist), len(hist), converged, time.perf_counter() - t0, None)
+        return [r] * len(self.spns_)
+
+    # -- inference --------------------------------------------------------------------------
+
+    def _batches(self, n: int):
+        bs = max(1, int(self.batch_size))
+        return [slice(i, min(i + bs, n)) for i in range(0, n, bs)]
+
+    def class_log_likelihood(self, grids, mask=None) -> np.ndarray:
+        """(N, n_classes) ``log p(x | c)``: each class's sub-SPN, missing cells marginalised."""
+        import torch
+
+        self._check_fitted()
+        cells, shape = self._cells(grids)
+        x, m = self._evidence(cells, self._mask(mask, shape, cells.shape[0]))
+        out = np.empty((cells.shape[0], len(self.spns_)), dtype=np.float64)
+        with torch.no_grad():
+            for sl in self._batches(cells.shape[0]):
+                for k, s in enumerate(self.spns_):
+                    out[sl, k] = s.upward(x[sl], m[sl], mode="sum", validate=False).root.double().numpy()
+        return out
+
+    def _joint(self, grids, mask) -> np.ndarray:
+        return self.class_log_likelihood(grids, mask) + np.log(self.class_prior_)
+
+    def predict_log_proba(self, grids, mask=None) -> np.ndarray:
+        """(N, n_classes) ``log p(c | x)`` (columns in the order of ``classes_``)."""
+        j = self._joint(grids, mask)
+        mx = j.max(axis=1, keepdims=True)
+        mx = np.where(np.isfinite(mx), mx, 0.0)
+        return j - (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))
+
+    def predict_proba(self, grids, mask=None) -> np.ndarray:
+        """(N, n_classes) ``p(c | x)``, missing cells (``mask``) marginalised."""
+        return np.exp(self.predict_log_proba(grids, mask))
+
+    def predict(self, grids, mask=None) -> np.ndarray:
+        """(N,) the most probable class of each grid (a value of ``classes_``)."""
+        j = self._joint(grids, mask)
+        return self.classes_[np.argmax(j, axis=1)]
+
+    def score_samples(self, grids, mask=None) -> np.ndarray:
+        """(N,) ``log p(x) = log sum_c p(x | c) p(c)``, the novelty score (low = novel)."""
+        j = self._joint(grids, mask)
+        mx = j.max(axis=1, keepdims=True)
+        mx = np.where(np.isfinite(mx), mx, 0.0)
+        return (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))[:, 0]
+
+    def _mpe(self, x, m, want_descriptors: bool = False):
+        """MPE over class, latents and missing cells: (states, class index, view, place)."""
+        import torch
+
+        log_prior = np.log(self.class_prior_)
+        ups = [s.upward(x, m, mode="max", validate=False) for s in self.spns_]
+        value = torch.stack([u.root.double() for u in ups], dim=1) + torch.as_tensor(log_prior)
+        best = value.argmax(dim=1)
+        states = x.clone()
+        view = place = None
+        if want_descriptors:
+            n_place = max(s.structure.groups["place_sums"].size for s in self.spns_)
+            view = torch.zeros((x.shape[0], int(self.n_views)), dtype=torch.int64)
+            place = torch.full((x.shape[0], n_place), -1, dtype=torch.int64)
+        for k, (s, u) in enumerate(zip(self.spns_, ups)):
+            rows = torch.nonzero(best == k).squeeze(1)
+            if rows.numel() == 0:
+                continue
+            g = s.structure.groups
+            st, on, _ = s.mpe_path(x, m, g["view_components"] if want_descriptors else None,
+                                   rows=rows, upward=u)
+            states[rows] = st
+            if want_descriptors:
+                view[rows] = on.to(torch.int64).argmax(dim=-1)
+                ps = g["place_sums"]
+                place[rows, :ps.size] = s.latent_argmax(x[rows], m[rows], ps, mode="max",
+                                                        upward=u.rows(rows))
+        return states, best, view, place
+
+    def complete(self, grids, mask) -> np.ndarray:
+        """Fill the masked cells with the MPE explanation; other cells are returned unchanged.
+
+        The explanation maximises over the class, all latent variables and the masked cells
+        (with ``unknown="missing"``, UNKNOWN cells are missing too but are left as UNKNOWN).
+
+        Args:
+            grids: (N, angles, rings) or (N, cells) cell states.
+            mask: bool array of the same shape, True = cell to fill.
+
+        Returns:
+            The grids, same shape and dtype, with the masked cells filled.
+        """
+        import torch
+
+        self._check_fitted()
+        if mask is None:
+            raise InvalidInputError("complete needs a mask (True = cell to fill)")
+        g = np.asarray(grids)
+        cells, shape = self._cells(g)
+        msk = self._mask(mask, shape, cells.shape[0])
+        x, m = self._evidence(cells, msk)
+        out = cells.copy()
+        with torch.no_grad():
+            for sl in self._batches(cells.shape[0]):
+                st, _, _, _ = self._mpe(x[sl], m[sl])
+                blk = out[sl]
+                mm = msk[sl]
+                blk[mm] = st.numpy()[mm]
+                out[sl] = blk
+        return out.reshape(shape).astype(g.dtype, copy=False)
+
+    def generate(self, category) -> np.ndarray:
+        """The prototypical grid of a class: the MPE explanation with no evidence given C.
+
+        Args:
+            category: a class label (a value of ``classes_``).
+
+        Returns:
+            (angles, rings) uint8 cell states (the paper's Fig. 7).
+        """
+        import torch
+
+        self._check_fitted()
+        hits = np.flatnonzero(self.classes_ == category)
+        if hits.size != 1:
+            raise InvalidInputError(f"category {category!r} is not one of the classes {self.classes_.tolist()}")
+        s = self.spns_[int(hits[0])]
+        n = self._n_cells
+        x = torch.zeros((1, n), dtype=torch.int64)
+        m = torch.ones((1, n), dtype=torch.bool)
+        st, _ = s.mpe(x, m)
+        return st.numpy().reshape(int(self.grid_shape[0]), int(self.grid_shape[1])).astype(np.uint8)
+
+    def descriptors(self, grids, mask=None) -> DGSMDescriptors:
+        """View and place descriptors of each grid (the latent values of the MPE explanation)."""
+        import torch
+
+        self._check_fitted()
+        cells, shape = self._cells(grids)
+        x, m = self._evidence(cells, self._mask(mask, shape, cells.shape[0]))
+        cats, views, places = [], [], []
+        with torch.no_grad():
+            for sl in self._batches(cells.shape[0]):
+                _, best, view, place = self._mpe(x[sl], m[sl], want_descriptors=True)
+                cats.append(self.classes_[best.numpy()])
+                views.append(view.numpy())
+                places.append(place.numpy())
+        return DGSMDescriptors(np.concatenate(cats), np.concatenate(views), np.concatenate(places))
+
+    def to_spn(self) -> tuple[SPNStructure, np.ndarray]:
+        """The whole model as one SPN over (cells, C): its structure and log-weights.
+
+        C is the last variable (state ``k`` = ``classes_[k]``); the root sums over
+        ``[C = k] * S_k`` with weights ``class_prior_``. With ``unknown="missing"`` cells are
+        binary and UNKNOWN must be given as missing.
+        """
+        self._check_fitted()
+        structure = class_mixture_structure([s.structure for s in self.spns_])
+        lw = np.concatenate([s.log_weights.detach().numpy().astype(np.float64) for s in self.spns_]
+                            + [np.log(self.class_prior_)])
+        return structure, lw
+
+    # -- persistence ------------------------------------------------------------------------
+
+    def _config(self) -> dict:
+        params = self.get_params()
+        params["grid_shape"] = [int(v) for v in self.grid_shape]
+        return {
+            "format": _FORMAT,
+            "version": _VERSION,
+            "params": params,
+            "classes": [int(c) for c in self.classes_],
+            "structure_seeds": self.structure_seeds_,
+            "structure_digests": [s.structure.digest() for s in self.spns_],
+            "n_weights": self.n_weights_,
+            "training": [{"epochs": int(r.n_epochs), "converged": bool(r.converged),
+                          "objective": [float(v) for v in r.objective]} for r in self.fit_results_],
+            "fit_seconds": float(getattr(self, "fit_seconds_", 0.0)),
+        }
+
+    def save(self, path) -> None:
+        """Write the fitted model as plain tensors plus a JSON config, in one file.
+
+        The format is safetensors when the ``safetensors`` package is installed (the JSON in
+        its metadata under ``"dgsm_config"``), else a ``torch.save`` dict of tensors (the JSON
+        as a uint8 tensor ``"__config__"``), read back with ``torch.load(weights_only=True)``.
+        Structures are not stored: they are regenerated from their seeds and checked against
+        the stored digests, so a loaded model is bit-identical.
+        """
+        import torch
+
+        from dashkb.perception.io import atomic_write
+
+        self._check_fitted()
+        tensors = {
+            "classes": torch.as_tensor(np.asarray(self.classes_, dtype=np.int64)),
+            "class_prior": torch.as_tensor(np.asarray(self.class_prior_, dtype=np.float64)),
+        }
+        for k, s in enumerate(self.spns_):
+            tensors[f"log_weights.{k}"] = s.log_weights.detach().clone().contiguous()
+        config = json.dumps(self._config())
+        try:
+            from safetensors.torch import save as st_save
+            data = st_save(tensors, metadata={"dgsm_config": config})
+        except ImportError:
+            import io
+
+            buf = io.BytesIO()
+            tensors["__config__"] = torch.frombuffer(bytearray(config.encode()), dtype=torch.uint8)
+            torch.save(tensors, buf)
+            data = buf.getvalue()
+        atomic_write(path, lambda f: f.write(data))
+
+    @classmethod
+    def load(cls, path) -> DGSM:
+        """Read a model written by :meth:`save` (never unpickles objects)."""
+        import torch
+
+        from dashkb.tbox.engine import CompiledSPN
+
+        p = Path(path)
+        try:
+            raw = p.read_bytes()
+        except OSError as e:
+            raise FileFormatError(f"cannot read DGSM model: {e}", path=str(p)) from e
+        if raw[:2] == b"PK":
+            import io
+
+            try:
+                tensors = torch.load(io.BytesIO(raw), weights_only=True)
+            except Exception as e:  # noqa: BLE001 - any failure is a format error
+                raise FileFormatError(f"not a DGSM model: {e}", path=str(p)) from e
+            if not isinstance(tensors, dict) or "__config__" not in tensors:
+                raise FileFormatError("not a DGSM model (no __config__ tensor)", path=str(p))
+            config_text = bytes(tensors.pop("__config__").numpy().tobytes()).decode()
+        else:
+            try:
+                from safetensors.torch import load as st_load
+            except ImportError as e:
+                raise FileFormatError("the model is a safetensors file and the safetensors "
+                                      "package is not installed", path=str(p)) from e
+            try:
+                tensors = st_load(raw)
+                header_len = int.from_bytes(raw[:8], "little")
+                header = json.loads(raw[8:8 + header_len])
+                config_text = header.get("__metadata__", {}).get("dgsm_config")
+            except Exception as e:  # noqa: BLE001
+                raise FileFormatError(f"not a DGSM model: {e}", path=str(p)) from e
+            if config_text is None:
+                raise FileFormatError("not a DGSM model (no dgsm_config metadata)", path=str(p))
+        try:
+            config = json.loads(config_text)
+        except json.JSONDecodeError as e:
+            raise FileFormatError(f"DGSM config is not JSON: {e}", path=str(p)) from e
+        if config.get("format") != _FORMAT or config.get("version") != _VERSION:
+            raise FileFormatError(
+                f"not a {_FORMAT} v{_VERSION} model (format {config.get('format')!r}, "
+                f"version {config.get('version')!r})", path=str(p))
+        params = dict(config["params"])
+        params["grid_shape"] = tuple(params["grid_shape"])
+        model = cls(**params)
+        spns = []
+        for k, (seed, digest) in enumerate(zip(config["structure_seeds"], config["structure_digests"])):
+            structure = model._structure(int(seed))
+            if structure.digest() != digest:
+                raise FileFormatError(
+                    f"class {k}: the structure regenerated from seed {seed} differs from the saved "
+                    f"one (digest {structure.digest()[:12]} != {digest[:12]})", path=str(p))
+            key = f"log_weights.{k}"
+            if key not in tensors:
+                raise FileFormatError(f"missing tensor {key!r}", path=str(p))
+            spns.append(CompiledSPN(structure, log_weights=tensors[key], check=False))
+        model.classes_ = tensors["classes"].numpy().copy()
+        model.class_prior_ = tensors["class_prior"].numpy().copy()
+        model.structure_seeds_ = [int(s) for s in config["structure_seeds"]]
+        model.spns_ = spns
+        model.n_weights_ = [s.n_weights for s in spns]
+        model.n_features_in_ = model._n_cells
+        from dashkb.tbox.engine import FitResult
+
+        model.fit_results_ = [FitResult(np.asarray(t["objective"]), t["epochs"], t["converged"], 0.0)
+                              for t in config.get("training", [])]
+        model.fit_seconds_ = float(config.get("fit_seconds", 0.0))
+        return model

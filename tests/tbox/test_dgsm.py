@@ -1,0 +1,253 @@
+"""The DGSM estimator on small synthetic polar-like grids (reduced hyper-parameters, fast)."""
+
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.tbox.dgsm import DGSM, N_ANGLES, N_RINGS, view_cells
+from dashkb.tbox.engine import compile_spn
+
+FREE, OCC, UNK = 0, 1, 2
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Small tensors: one thread is faster than two on a shared machine (restored after)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _ring_edges():
+    widths = 0.04 * 1.15 ** np.arange(N_RINGS)
+    return 0.3 + np.concatenate([[0.0], np.cumsum(widths)])      # 22 edges, last ~5.05 m
+
+
+def _grid_from_ranges(r):
+    """Polar grid from the range [m] of the first wall along each angular column's centre."""
+    edges = _ring_edges()
+    g = np.full((N_ANGLES, N_RINGS), UNK, dtype=np.int64)
+    for j, rj in enumerate(r):
+        g[j, edges[1:] <= rj] = FREE
+        hit = (edges[:-1] <= rj) & (rj < edges[1:])
+        g[j, hit] = OCC
+    return g
+
+
+def synthetic_grids(n_per_class, rng, noise=0.03):
+    """Three place classes seen from the robot: corridor, small room, large room."""
+    theta = np.arange(N_ANGLES) * 2 * np.pi / N_ANGLES
+    grids, labels = [], []
+    for label in range(3):
+        for _ in range(n_per_class):
+            # corridors run along the robot's heading (it drives along them); rooms turn freely
+            phi = rng.normal(0, 0.2) if label == 0 else rng.uniform(0, 2 * np.pi)
+            c, s = np.cos(theta - phi), np.sin(theta - phi)
+            with np.errstate(divide="ignore"):
+                if label == 0:      # corridor: two parallel walls
+                    a, b = rng.uniform(0.6, 1.2, size=2)
+                    r = np.where(s > 1e-9, a / s, np.where(s < -1e-9, b / -s, np.inf))
+                else:               # rectangular room, robot inside
+                    w, h = (rng.uniform(2.4, 3.4, 2) if label == 1 else rng.uniform(6.0, 9.0, 2))
+                    x0, y0 = rng.uniform(0.25, 0.75) * w, rng.uniform(0.25, 0.75) * h
+                    rx = np.where(c > 1e-9, (w - x0) / c, np.where(c < -1e-9, x0 / -c, np.inf))
+                    ry = np.where(s > 1e-9, (h - y0) / s, np.where(s < -1e-9, y0 / -s, np.inf))
+                    r = np.minimum(rx, ry)
+            g = _grid_from_ranges(r)
+            flip = rng.random(g.shape) < noise
+            g[flip] = (g[flip] + rng.integers(1, 3, size=flip.sum())) % 3
+            grids.append(g)
+            labels.append(label)
+    return np.asarray(grids), np.asarray(labels)
+
+
+SMALL = dict(n_view_components=4, view_mixtures=2, place_decomps=2, place_subsets=4,
+             place_mixtures=2, max_epochs=8, batch_size=64, random_state=0)
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    train = synthetic_grids(40, rng)
+    test = synthetic_grids(20, rng)
+    return train, test
+
+
+@pytest.fixture(scope="module")
+def model(data):
+    (xtr, ytr), _ = data
+    return DGSM(**SMALL).fit(xtr, ytr)
+
+
+def test_fit_sets_learned_attributes(model, data):
+    (xtr, ytr), _ = data
+    assert model.classes_.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(model.class_prior_, [1 / 3] * 3)
+    assert len(model.spns_) == 3 and len(model.structure_seeds_) == 3
+    assert model.n_weights_ == [s.n_weights for s in model.spns_]
+    for r in model.fit_results_:
+        assert r.objective[-1] > r.objective[0]        # hard EM raised the likelihood
+    assert DGSM().get_params()["n_view_components"] == 14
+    assert "place_mixtures=5" in repr(DGSM())
+
+
+def test_classifies_above_chance(model, data):
+    _, (xte, yte) = data
+    pred = model.predict(xte)
+    acc = np.mean([np.mean(pred[yte == c] == c) for c in range(3)])
+    assert acc > 0.8, acc                               # chance is 1/3
+    p = model.predict_proba(xte)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-9)
+    assert (model.classes_[p.argmax(axis=1)] == pred).all()
+
+
+def test_missing_cells_are_marginalised(model, data):
+    _, (xte, _) = data
+    all_missing = np.ones(xte[:4].shape, bool)
+    # nothing observed: p(x) = 1 and the posterior is the prior
+    np.testing.assert_allclose(model.score_samples(xte[:4], all_missing), 0.0, atol=1e-4)
+    np.testing.assert_allclose(model.predict_proba(xte[:4], all_missing), [model.class_prior_] * 4, atol=1e-4)
+    # marginalising a view: log p(x_observed) >= log p(x) (a marginal is a sum over more states)
+    mask = np.zeros(xte.shape, bool)
+    mask[:, :7] = True
+    assert (model.score_samples(xte, mask) >= model.score_samples(xte) - 1e-3).all()
+
+
+def test_score_samples_flags_novel_grids(model, data):
+    _, (xte, _) = data
+    rng = np.random.default_rng(5)
+    novel = rng.integers(0, 3, size=(20,) + xte.shape[1:])
+    known = model.score_samples(xte)
+    assert np.median(known) > np.max(model.score_samples(novel))
+    joint = model.class_log_likelihood(xte) + np.log(model.class_prior_)
+    np.testing.assert_allclose(known, np.logaddexp.reduce(joint, axis=1), rtol=1e-9)
+
+
+def test_completes_masked_sectors_better_than_chance(model, data):
+    (xtr, _), (xte, _) = data
+    rng = np.random.default_rng(6)
+    mask = np.zeros(xte.shape, bool)
+    for i in range(len(xte)):                            # 14 consecutive columns: 90 degrees
+        cols = (rng.integers(N_ANGLES) + np.arange(14)) % N_ANGLES
+        mask[i, cols] = True
+    filled = model.complete(xte, mask)
+    assert filled.shape == xte.shape and filled.dtype == xte.dtype
+    assert (filled[~mask] == xte[~mask]).all()
+    ratio = np.mean(filled[mask] == xte[mask])
+    freq = np.bincount(xtr.ravel(), minlength=3) / xtr.size
+    chance = float(np.sum(freq ** 2))                    # guessing from the state frequencies
+    assert ratio > chance + 0.2, (ratio, chance)
+    # flat cells work too
+    flat = model.complete(xte[:2].reshape(2, -1), mask[:2].reshape(2, -1))
+    assert (flat.reshape(2, N_ANGLES, N_RINGS) == filled[:2]).all()
+
+
+def test_generate_prototypes_are_their_class(model):
+    for c in model.classes_:
+        g = model.generate(c)
+        assert g.shape == (N_ANGLES, N_RINGS) and g.dtype == np.uint8
+        assert set(np.unique(g)) <= {0, 1, 2}
+        assert model.predict(g[None].astype(np.int64))[0] == c
+    with pytest.raises(InvalidInputError, match="not one of the classes"):
+        model.generate(7)
+
+
+def test_descriptors(model, data):
+    _, (xte, _) = data
+    d = model.descriptors(xte[:10])
+    assert d.category.shape == (10,) and d.view.shape == (10, 8)
+    assert (d.view >= 0).all() and (d.view < SMALL["n_view_components"]).all()
+    n_place = model.spns_[0].structure.groups["place_sums"].size
+    assert d.place.shape == (10, n_place) and (d.place >= 0).all()
+    # the MPE class agrees with the MPE of the whole model computed another way
+    st, lw = model.to_spn()
+    joint = compile_spn(st, log_weights=lw, dtype=torch.float32)
+    x = np.column_stack([xte[:10].reshape(10, -1), np.zeros(10, np.int64)])
+    m = np.zeros(x.shape, bool)
+    m[:, -1] = True
+    states, _ = joint.mpe(x, m)
+    assert (model.classes_[states[:, -1].numpy()] == d.category).all()
+
+
+def test_single_spn_equals_class_combination(model, data):
+    _, (xte, _) = data
+    st, lw = model.to_spn()
+    joint = compile_spn(st, log_weights=lw, dtype=torch.float32)
+    x = np.column_stack([xte.reshape(len(xte), -1), np.zeros(len(xte), np.int64)])
+    m = np.zeros(x.shape, bool)
+    m[:, -1] = True
+    np.testing.assert_allclose(joint.log_likelihood(x, m).numpy(), model.score_samples(xte), rtol=1e-5)
+
+
+@pytest.mark.parametrize("fallback", [False, True])
+def test_save_load_round_trip_is_exact(model, data, tmp_path, monkeypatch, fallback):
+    _, (xte, _) = data
+    if fallback:   # no safetensors: torch.save of plain tensors, torch.load(weights_only=True)
+        monkeypatch.setitem(sys.modules, "safetensors.torch", None)
+    path = tmp_path / "model.dgsm"
+    model.save(path)
+    if fallback:
+        assert path.read_bytes()[:2] == b"PK"
+    loaded = DGSM.load(path)
+    assert loaded.get_params() == model.get_params()
+    assert loaded.structure_seeds_ == model.structure_seeds_
+    for a, b in zip(model.spns_, loaded.spns_):
+        assert torch.equal(a.log_weights, b.log_weights)
+        assert a.structure.digest() == b.structure.digest()
+    assert np.array_equal(loaded.score_samples(xte), model.score_samples(xte))
+    mask = np.zeros(xte.shape, bool)
+    mask[:, 10:24] = True
+    assert np.array_equal(loaded.complete(xte, mask), model.complete(xte, mask))
+    assert np.array_equal(loaded.generate(1), model.generate(1))
+
+
+def test_load_rejects_other_files(tmp_path):
+    p = tmp_path / "junk.dgsm"
+    p.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{\"a\": 1}        ")
+    with pytest.raises(FileFormatError, match="junk.dgsm"):
+        DGSM.load(p)
+    with pytest.raises(FileFormatError, match="cannot read"):
+        DGSM.load(tmp_path / "absent.dgsm")
+
+
+def test_input_checks(model, data):
+    (xtr, ytr), _ = data
+    with pytest.raises(InvalidInputError, match=r"shape \(N, 56, 21\) or \(N, 1176\)"):
+        model.predict(xtr[:, :10])
+    bad = xtr[:2].copy()
+    bad[0, 3, 4] = 3
+    with pytest.raises(InvalidInputError, match="cell 67 = 3"):
+        model.predict(bad)
+    with pytest.raises(InvalidInputError, match="labels must be 120 integer class labels"):
+        DGSM(**SMALL).fit(xtr, ytr[:5])
+    with pytest.raises(InvalidInputError, match="not fitted"):
+        DGSM().predict(xtr[:1])
+    with pytest.raises(InvalidInputError, match="unknown must be"):
+        DGSM(unknown="maybe").fit(xtr[:3], ytr[:3])
+    with pytest.raises(InvalidInputError, match="mask has shape"):
+        model.complete(xtr[:2], np.ones((2, 5), bool))
+
+
+def test_unknown_as_missing_and_other_learning_options(data):
+    (xtr, ytr), (xte, yte) = data
+    small = dict(SMALL, max_epochs=3)
+    m = DGSM(unknown="missing", **small).fit(xtr, ytr)
+    assert m.spns_[0].structure.n_states.max() == 2
+    filled = m.complete(xte[:3], np.ones(xte[:3].shape, bool))
+    assert set(np.unique(filled)) <= {0, 1}             # binary cells: filled as FREE/OCCUPIED
+    assert np.mean(m.predict(xte) == yte) > 0.45      # chance 1/3; UNKNOWN is informative here
+    two = ytr < 2
+    for learning in ("soft_em", "gd_ll", "gd_cll"):
+        mm = DGSM(learning=learning, **dict(small, max_epochs=1, pseudo_count=1.0)).fit(xtr[two][::4], ytr[two][::4])
+        assert np.isfinite(mm.score_samples(xte[:4])).all()
+
+
+def test_view_cells_cover_the_grid():
+    v = view_cells()
+    assert sorted(np.concatenate(v).tolist()) == list(range(N_ANGLES * N_RINGS))
+    # view 2 is centred on column 14 (90 degrees)
+    assert sorted({int(c) // N_RINGS for c in v[2]}) == list(range(11, 18))

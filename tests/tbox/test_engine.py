@@ -1,0 +1,296 @@
+"""The layer-wise SPN engine against brute-force enumeration on small SPNs."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dashkb.errors import InvalidInputError
+from dashkb.tbox.engine import (
+    TIE_TOLERANCE,
+    compile_spn,
+    fit_gradient,
+    fit_hard_em,
+    fit_soft_em,
+)
+from dashkb.tbox.spn import LEAF, PRODUCT, SPNBuilder, class_mixture_structure, dense_spn
+
+F64 = torch.float64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Small tensors: one thread is faster than two on a shared machine (restored after)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _reference(structure, log_w, x, missing, mode):
+    """Node-by-node evaluation in plain Python floats (the definition, no vectorisation)."""
+    s = structure
+    off = s.weight_offsets()
+    val = [0.0] * s.n_nodes
+    for i in range(s.n_nodes):
+        if s.kind[i] == LEAF:
+            v = int(s.leaf_var[i])
+            val[i] = 1.0 if missing[v] or x[v] == s.leaf_state[i] else 0.0
+        elif s.kind[i] == PRODUCT:
+            val[i] = math.prod(val[c] for c in s.children(i))
+        else:
+            terms = [math.exp(log_w[off[i] + j]) * val[c] for j, c in enumerate(s.children(i))]
+            val[i] = max(terms) if mode == "max" else sum(terms)
+    return val
+
+
+def _states(n_states):
+    return np.array(list(itertools.product(*[range(k) for k in n_states])), dtype=np.int64)
+
+
+SMALL = [
+    dict(n_states=[2, 2, 2], num_decomps=1, num_subsets=2, num_mixtures=2, num_roots=1, rng=0),
+    dict(n_states=[2, 3, 2, 2], num_decomps=2, num_subsets=2, num_mixtures=3, num_roots=2, rng=1),
+    dict(n_states=[3, 2, 2, 2, 2], num_decomps=2, num_subsets=3, num_mixtures=2, num_roots=3, rng=2),
+]
+
+
+def _spn(cfg, seed=0, dtype=F64):
+    cfg = dict(cfg)
+    ns = cfg.pop("n_states")
+    return compile_spn(dense_spn(ns, **cfg), rng=seed, dtype=dtype)
+
+
+@pytest.mark.parametrize("cfg", SMALL)
+def test_joint_sums_to_one_and_matches_reference(cfg):
+    spn = _spn(cfg)
+    s = spn.structure
+    X = _states(s.n_states)
+    ll = spn.log_likelihood(X)
+    assert abs(float(ll.exp().sum()) - 1.0) < 1e-12
+    lw = spn.log_weights.numpy()
+    for row, got in zip(X[:7], ll[:7]):
+        ref = _reference(s, lw, row, np.zeros(s.n_vars, bool), "sum")[s.root]
+        assert math.isclose(float(got.exp()), ref, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("cfg", SMALL)
+def test_missing_data_marginalisation_equals_sum_over_hidden_states(cfg):
+    spn = _spn(cfg, seed=3)
+    s = spn.structure
+    X = _states(s.n_states)
+    p = spn.log_likelihood(X).exp().numpy().reshape(tuple(s.n_states))
+    for r in range(1, s.n_vars + 1):
+        for hidden in itertools.combinations(range(s.n_vars), r):
+            mask = np.zeros(X.shape, bool)
+            mask[:, list(hidden)] = True
+            got = spn.log_likelihood(X, mask).exp().numpy().reshape(tuple(s.n_states))
+            want = p.sum(axis=hidden, keepdims=True)
+            np.testing.assert_allclose(got, np.broadcast_to(want, got.shape), rtol=1e-11)
+
+
+def test_all_missing_gives_log_likelihood_zero():
+    for dtype, tol in ((F64, 1e-12), (torch.float32, 1e-5)):
+        spn = _spn(SMALL[1], dtype=dtype)
+        x = torch.zeros((3, spn.structure.n_vars), dtype=torch.int64)
+        ll = spn.log_likelihood(x, torch.ones_like(x, dtype=torch.bool))
+        assert ll.abs().max() < tol
+
+
+@pytest.mark.parametrize("cfg", SMALL)
+def test_mpe_equals_brute_force(cfg):
+    spn = _spn(cfg, seed=5)
+    s = spn.structure
+    X = _states(s.n_states)
+    lw = spn.log_weights.numpy()
+    ref_max = np.array([_reference(s, lw, row, np.zeros(s.n_vars, bool), "max")[s.root] for row in X])
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        evidence = X[rng.integers(len(X))]
+        hidden = rng.random(s.n_vars) < 0.6
+        consistent = (X[:, ~hidden] == evidence[~hidden]).all(axis=1)
+        best = np.flatnonzero(consistent)[np.argmax(ref_max[consistent])]
+        states, value = spn.mpe(evidence[None], hidden[None])
+        assert states[0].tolist() == X[best].tolist()
+        assert math.isclose(float(value[0].exp()), ref_max[best], rel_tol=1e-12)
+        # the max-product value of the evidence with the hidden variables maximised
+        ref = _reference(s, lw, evidence, hidden, "max")[s.root]
+        assert math.isclose(float(value[0].exp()), ref, rel_tol=1e-12)
+
+
+def test_mpe_fills_missing_leaf_with_its_best_state():
+    # p(x0, x1) = [x0 = 1] * (0.3 [x1 = 0] + 0.7 [x1 = 1]) inside a mixture with another component
+    b = SPNBuilder([2, 2])
+    s1 = b.sum([b.indicator(1, 0), b.indicator(1, 1)])
+    s0 = b.sum([b.indicator(0, 0), b.indicator(0, 1)])
+    s1b = b.sum([b.indicator(1, 0), b.indicator(1, 1)])
+    root = b.sum([b.product([b.indicator(0, 1), s1]), b.product([s0, s1b])])
+    st = b.build(root)
+    w = {s1: [0.3, 0.7], s0: [0.5, 0.5], s1b: [0.9, 0.1], root: [0.6, 0.4]}
+    off = st.weight_offsets()
+    lw = np.zeros(st.n_weights)
+    for node, ws in w.items():
+        lw[off[node]:off[node] + 2] = np.log(ws)
+    spn = compile_spn(st, log_weights=lw, dtype=F64)
+    states, value = spn.mpe([[0, 0]], [[True, True]])
+    # max(0.6 * 0.7, 0.4 * 0.5 * 0.9) = 0.42 with x = (1, 1)
+    assert states.tolist() == [[1, 1]]
+    assert math.isclose(float(value.exp()), 0.42, rel_tol=1e-12)
+    states, value = spn.mpe([[0, 0]], [[False, True]])
+    assert states.tolist() == [[0, 0]] and math.isclose(float(value.exp()), 0.4 * 0.5 * 0.9)
+    # latent of the root: child 0 for x0 missing, child 1 when x0 = 0 is observed
+    assert spn.latent_argmax([[0, 0], [0, 0]], [[True, True], [False, True]], [root]).tolist() == [[0], [1]]
+    on, _, _ = None, None, None
+    _, on, _ = spn.mpe_path([[0, 0]], [[True, True]], [s1, s0, s1b])
+    assert on.tolist() == [[True, False, False]]
+
+
+def test_latent_argmax_matches_reference():
+    spn = _spn(SMALL[1], seed=9)
+    s = spn.structure
+    lw = spn.log_weights.numpy()
+    off = s.weight_offsets()
+    sums = np.flatnonzero(s.kind == 2)
+    X = _states(s.n_states)[::5]
+    got_max = spn.latent_argmax(X, None, sums, mode="max").numpy()
+    got_sum = spn.latent_argmax(X, None, sums, mode="sum").numpy()
+    for r, row in enumerate(X):
+        for mode, got in (("max", got_max), ("sum", got_sum)):
+            val = _reference(s, lw, row, np.zeros(s.n_vars, bool), mode)
+            for j, i in enumerate(sums):
+                scores = [lw[off[i] + q] + (math.log(val[c]) if val[c] > 0 else -math.inf)
+                          for q, c in enumerate(s.children(i))]
+                assert got[r, j] == int(np.argmax(scores))
+
+
+def _sample_data(spn, n, rng):
+    """Samples from an SPN by enumeration of its joint (small SPNs only)."""
+    X = _states(spn.structure.n_states)
+    p = spn.log_likelihood(X).exp().numpy()
+    return X[rng.choice(len(X), size=n, p=p / p.sum())]
+
+
+def test_hard_em_increases_training_log_likelihood():
+    rng = np.random.default_rng(0)
+    teacher = _spn(SMALL[2], seed=11)
+    with torch.no_grad():  # a peaked teacher: random log-weights with spread
+        teacher.set_log_weights(teacher.normalize(torch.as_tensor(rng.normal(0, 2.0, teacher.n_weights))))
+    data = _sample_data(teacher, 400, rng)
+    student = _spn(SMALL[2], seed=12, dtype=torch.float32)
+    before = float(student.log_likelihood(data).mean())
+    res = fit_hard_em(student, data, pseudo_count=1.0, tol=1e-4, max_epochs=12, batch_size=200, rng=0)
+    after = float(student.log_likelihood(data).mean())
+    assert after > before + 0.3
+    assert res.objective[-1] > res.objective[0]
+    assert res.n_epochs >= 2
+    # counts: pseudo-counts plus one count per sample and epoch at the root
+    off = student.structure.weight_offsets()
+    root = student.structure.root
+    root_counts = res.counts[off[root]:off[root + 1]]
+    n_children = off[root + 1] - off[root]
+    assert math.isclose(root_counts.sum(), 1.0 * n_children + 400 * res.n_epochs, rel_tol=1e-9)
+
+
+def test_hard_em_counts_unweighted_choice():
+    # root = 0.9 * A + 0.1 * B over one binary variable; A, B sums on indicators (weighted)
+    b = SPNBuilder([2])
+    a = b.sum([b.indicator(0, 0), b.indicator(0, 1)])
+    c = b.sum([b.indicator(0, 0), b.indicator(0, 1)])
+    root = b.sum([b.product([a]), b.product([c])])
+    st = b.build(root)
+    off = st.weight_offsets()
+    lw = np.zeros(st.n_weights)
+    lw[off[a]:off[a] + 2] = np.log([0.8, 0.2])
+    lw[off[c]:off[c] + 2] = np.log([0.1, 0.9])
+    lw[off[root]:off[root] + 2] = np.log([0.9, 0.1])
+    spn = compile_spn(st, log_weights=lw, dtype=F64)
+    counts, ll = spn.hard_em_counts([[1]])
+    # unweighted at the root: child values 0.2 (A) vs 0.9 (B): B wins although w_A = 0.9
+    assert counts[off[root]:off[root] + 2].tolist() == [0.0, 1.0]
+    assert counts[off[c]:off[c] + 2].tolist() == [0.0, 1.0]
+    assert counts[off[a]:off[a] + 2].tolist() == [0.0, 0.0]
+    assert math.isclose(float(ll[0].exp()), 0.9 * 0.2 + 0.1 * 0.9)
+    # missing: all child values 1, a tie: the weights decide (root -> A, A on indicators -> 0)
+    counts, _ = spn.hard_em_counts([[0]], [[True]])
+    assert counts[off[root]:off[root] + 2].tolist() == [1.0, 0.0]
+    assert counts[off[a]:off[a] + 2].tolist() == [1.0, 0.0]
+    assert TIE_TOLERANCE > 0
+
+
+def test_soft_em_counts_are_posteriors_and_em_improves():
+    rng = np.random.default_rng(1)
+    teacher = _spn(SMALL[1], seed=21)
+    with torch.no_grad():
+        teacher.set_log_weights(teacher.normalize(torch.as_tensor(rng.normal(0, 2.0, teacher.n_weights))))
+    data = _sample_data(teacher, 300, rng)
+    student = _spn(SMALL[1], seed=22)
+    counts, _ = student.soft_em_counts(data)
+    off = student.structure.weight_offsets()
+    root = student.structure.root
+    assert math.isclose(float(counts[off[root]:off[root + 1]].sum()), 300.0, rel_tol=1e-9)
+    before = float(student.log_likelihood(data).mean())
+    res = fit_soft_em(student, data, pseudo_count=0.1, tol=1e-6, max_epochs=15, batch_size=128, rng=0)
+    assert np.all(np.diff(res.objective) > -1e-9)  # EM never decreases the likelihood
+    assert float(student.log_likelihood(data).mean()) > before + 0.05
+
+
+def test_gradient_descent_ll_and_cll():
+    rng = np.random.default_rng(2)
+    teacher = _spn(SMALL[0], seed=31)
+    with torch.no_grad():
+        teacher.set_log_weights(teacher.normalize(torch.as_tensor(rng.normal(0, 2.0, teacher.n_weights))))
+    data = _sample_data(teacher, 300, rng)
+    student = _spn(SMALL[0], seed=32)
+    before = float(student.log_likelihood(data).mean())
+    fit_gradient(student, data, objective="ll", learning_rate=0.1, tol=0, max_epochs=15, batch_size=None, rng=0)
+    assert float(student.log_likelihood(data).mean()) > before + 0.05
+    # conditional: the class variable is 0 (x0 == x1) else 1, in a class mixture
+    cls = (data[:, 0] != data[:, 1]).astype(np.int64)
+    parts = [dense_spn([2, 2, 2], num_mixtures=2, rng=r) for r in (0, 1)]
+    joint = compile_spn(class_mixture_structure(parts), rng=0, dtype=F64)
+    xy = np.column_stack([data, cls])
+
+    def cll():
+        m = np.zeros(xy.shape, bool)
+        m[:, -1] = True
+        return float((joint.log_likelihood(xy) - joint.log_likelihood(xy, m)).mean())
+
+    c0 = cll()
+    res = fit_gradient(joint, xy, objective="cll", class_var=3, learning_rate=0.2, tol=0,
+                       max_epochs=15, batch_size=None, rng=0)
+    assert cll() > c0 + 0.2 and res.objective[-1] > res.objective[0]
+    with pytest.raises(InvalidInputError, match="class_var"):
+        fit_gradient(joint, xy, objective="cll")
+
+
+def test_rows_are_independent_and_dtype_agrees():
+    spn64 = _spn(SMALL[2], seed=4)
+    spn32 = compile_spn(spn64.structure, log_weights=spn64.log_weights.detach(), dtype=torch.float32)
+    rng = np.random.default_rng(3)
+    X = _states(spn64.structure.n_states)[rng.permutation(48)[:40]]
+    mask = rng.random(X.shape) < 0.3
+    full = spn64.log_likelihood(X, mask)
+    for i in (0, 17, 39):
+        assert float(spn64.log_likelihood(X[i:i + 1], mask[i:i + 1])[0]) == pytest.approx(float(full[i]), abs=1e-12)
+    np.testing.assert_allclose(spn32.log_likelihood(X, mask).numpy(), full.numpy(), atol=1e-5)
+    s64, _ = spn64.mpe(X, mask)
+    s32, _ = spn32.mpe(X, mask)
+    assert (s64 == s32).float().mean() > 0.95
+
+
+def test_invalid_evidence_and_structures_are_refused():
+    spn = _spn(SMALL[0])
+    with pytest.raises(InvalidInputError, match=r"evidence\[0, 1\] = 2 is not a state of variable 1"):
+        spn.log_likelihood([[0, 2, 0]])
+    spn.log_likelihood([[0, 2, 0]], [[False, True, False]])   # masked: any value is fine
+    with pytest.raises(InvalidInputError, match="2 variables per row, the SPN has 3"):
+        spn.log_likelihood([[0, 1]])
+    with pytest.raises(InvalidInputError, match="mask has shape"):
+        spn.log_likelihood([[0, 1, 0]], [[True]])
+    b = SPNBuilder([2, 2])
+    bad = b.sum([b.indicator(0, 0), b.indicator(1, 0)])
+    st = b.build(bad, check=False)
+    with pytest.raises(InvalidInputError, match=f"sum node {bad} is not complete"):
+        compile_spn(st)
