@@ -218,6 +218,216 @@ def _cmd_dataset_cold(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------
+# dashkb evaluate cold / train / test (the DGSM experiments; keys in the README)
+# ---------------------------------------------------------------------------------------------
+
+def _hyper(pairs: list[str] | None) -> dict:
+    """``KEY=VALUE`` pairs as DGSM hyper-parameters (VALUE read as JSON, else as text)."""
+    from dashkb.errors import InvalidInputError
+
+    out = {}
+    for item in pairs or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InvalidInputError(f"--hyper wants KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _dgsm_factory(args: argparse.Namespace):
+    from dashkb.tbox.evaluation import default_model_factory
+
+    hyper = {"random_state": args.seed, **_hyper(args.hyper)}
+    return default_model_factory(**hyper)
+
+
+def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
+    from dashkb.tbox.dataset import build_cold_place_dataset, load_dataset
+    from dashkb.tbox.evaluation import AUTHORS_NOVEL_CODES, evaluate_cold, format_table
+
+    root = _cold_root(args.data)
+    if args.dataset:
+        ds = load_dataset(args.dataset)
+    else:
+        ds = build_cold_place_dataset(root, args.building, progress=True)
+    novel = None if args.novel == ["all"] else (args.novel or list(AUTHORS_NOVEL_CODES))
+    svm_grid = (args.svm_C, args.svm_gamma) if args.svm_C or args.svm_gamma else None
+    if svm_grid is not None:
+        from dashkb.tbox.baselines import DEFAULT_CS, DEFAULT_GAMMAS
+
+        svm_grid = (svm_grid[0] or DEFAULT_CS, svm_grid[1] or DEFAULT_GAMMAS)
+    oc_grid = (args.oc_nu, args.oc_gamma) if args.oc_nu or args.oc_gamma else None
+    if oc_grid is not None:
+        from dashkb.tbox.baselines import DEFAULT_NUS, DEFAULT_OC_GAMMAS
+
+        oc_grid = (oc_grid[0] or DEFAULT_NUS, oc_grid[1] or DEFAULT_OC_GAMMAS)
+    result = evaluate_cold(ds, cold_root=root, make_model=_dgsm_factory(args), floors=args.floors,
+                           novel_codes=novel, svm_grid=svm_grid, ocsvm_grid=oc_grid,
+                           completion_rng=args.seed, figures_dir=args.figures, progress=True)
+    result["dataset"] = {"path": args.dataset, "building": ds.building, "places": len(ds)}
+    print(format_table(result))
+    print(f"(SVM and one-class SVM parameters chosen on each test split, as in the paper; "
+          f"wall time {result['wall_s']:.1f} s)")
+    for name, path in result.get("figures", {}).items():
+        print(f"wrote {path}")
+    _write_json(args.json, result)
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from dashkb.errors import InvalidInputError
+    from dashkb.perception.io import atomic_write_text
+    from dashkb.tbox.dataset import load_dataset
+
+    ds = load_dataset(args.dataset)
+    floors = [str(f) for f in args.floors] if args.floors else sorted(set(ds.floors.tolist()))
+    missing = sorted(set(floors) - set(ds.floors.tolist()))
+    if missing:
+        raise InvalidInputError(f"floors {missing} have no places in {args.dataset}; its floors: "
+                                f"{sorted(set(ds.floors.tolist()))}")
+    rows = np.flatnonzero(np.isin(ds.floors, floors) & ds.is_known)
+    labels = ds.labels[rows]
+    if len(np.unique(labels)) < 2:
+        raise InvalidInputError(f"floors {floors} hold known places of fewer than 2 classes")
+    t0 = time.perf_counter()
+    model = _dgsm_factory(args)().fit(ds.cells[rows], labels)
+    seconds = time.perf_counter() - t0
+    model.save(args.out)
+    per_class = {ds.class_names[c]: int((labels == c).sum()) for c in np.unique(labels)}
+    meta = {"model": str(args.out), "class_names": list(ds.class_names), "floors": floors,
+            "dataset": str(args.dataset), "building": ds.building, "n_train": int(len(rows)),
+            "per_class": per_class, "fit_s": round(seconds, 3),
+            "hyper_parameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in model.get_params().items()}}
+    atomic_write_text(str(args.out) + ".meta.json", json.dumps(meta, indent=2) + "\n")
+    print(f"trained a DGSM on {len(rows)} known places of floors {', '.join(floors)} "
+          f"({', '.join(f'{k} {v}' for k, v in per_class.items())}) in {seconds:.1f} s -> {args.out}")
+    _write_json(args.json, meta)
+    return 0
+
+
+def _cmd_test(args: argparse.Namespace) -> int:
+    from dashkb.tbox.dataset import load_dataset
+    from dashkb.tbox.dgsm import DGSM
+    from dashkb.tbox.evaluation import evaluate_model
+
+    model = DGSM.load(args.model)
+    ds = load_dataset(args.dataset)
+    if args.floors:
+        import numpy as np
+
+        ds = ds.subset(np.isin(ds.floors, [str(f) for f in args.floors]))
+    meta_path = Path(str(args.model) + ".meta.json")
+    names = None
+    if meta_path.is_file():
+        names = json.loads(meta_path.read_text()).get("class_names")
+    result = evaluate_model(model, ds, model_classes=names, novel_codes=args.novel)
+    result["model"] = str(args.model)
+    result["dataset"] = {"path": str(args.dataset), "building": ds.building, "places": len(ds)}
+    c = result["counts"]
+    print(f"{args.model} on {args.dataset}: {c['known']} known, {c['novel']} novel, {c['excluded']} excluded places")
+    acc = result["accuracy"]
+    print(f"  class accuracy: {'-' if acc is None else f'{100 * acc:.1f} %'}")
+    auc = result["novelty_auc"]
+    print(f"  novelty AUC:    {'-' if auc is None else f'{auc:.3f}'}")
+    conf = result["confusion"]
+    if conf["matrix"] is not None:
+        names = conf["classes"]
+        print("  confusion [%] (row = true class): " + " | ".join(n.replace("_", " ") for n in names))
+        for n, row in zip(names, conf["matrix"]):
+            print(f"    {n.replace('_', ' '):<14}" + "".join("      -" if v is None else f"{100 * v:7.1f}" for v in row))
+    _write_json(args.json, result)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# dashkb map
+# ---------------------------------------------------------------------------------------------
+
+def _cmd_map(args: argparse.Namespace) -> int:
+    from dashkb.perception.slam import SlamConfig, run_slam, slam_summary, thinned_log_config, write_slam_outputs
+    from dashkb.perception.sources import open_source
+
+    overrides = {"particles": args.particles, "resolution": args.resolution,
+                 "linear_update": args.linear_update, "angular_update": args.angular_update,
+                 "kernel_size": args.kernel}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    config = thinned_log_config(**overrides) if args.preset == "thinned" else SlamConfig(**overrides)
+    stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=args.odom_topic)
+    result = run_slam(stream, config, rng=args.seed, progress=True, max_scans=args.max_scans)
+    paths = write_slam_outputs(result, args.out)
+    summary = slam_summary(result)
+    print(f"{args.path}: {summary['scans']} scans, {summary['processed']} processed, "
+          f"{summary['ms_per_scan']:.1f} ms per processed scan (filter CPU), {summary['wall_s']:.1f} s wall")
+    for key in ("slam", "odometry"):
+        if key in summary:
+            e = summary[key]
+            print(f"  {key:<9} relative error: {e['trans_err_m']['mean']:.3f} +- {e['trans_err_m']['std']:.3f} m, "
+                  f"{e['rot_err_deg']['mean']:.2f} +- {e['rot_err_deg']['std']:.2f} deg ({e['pairs']} pairs 1-10 m apart)")
+    for p in paths.values():
+        print(f"  wrote {p}")
+    _write_json(args.json, summary)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# dashkb query
+# ---------------------------------------------------------------------------------------------
+
+def _query_epilog() -> str:
+    from dashkb.abox.queries import NAMED_QUERIES
+
+    lines = ["named queries (arguments in order, or as name=value):"]
+    for q in NAMED_QUERIES.values():
+        lines.append(f"  {q.usage()}")
+        lines.append(f"      {q.summary}")
+        for prm in q.params:
+            lines.append(f"      {prm.name}: {prm.help}")
+    lines.append("--sparql FILE runs a read-only SPARQL query over the ABox and the ontology "
+                 "(prefixes dash, rdf, rdfs, owl, xsd, skos predeclared).")
+    return "\n".join(lines)
+
+
+def _cmd_query(args: argparse.Namespace) -> int:
+    from dashkb.abox.kb import KnowledgeBase
+    from dashkb.abox.queries import named_query
+
+    if (args.name is None) == (args.sparql is None):
+        print("dashkb query: error: give a query NAME or --sparql FILE (not both); "
+              "`dashkb query --help` lists the named queries", file=sys.stderr)
+        return 2
+    if args.sparql is None:
+        q = named_query(args.name)  # before loading: a wrong name fails fast
+        names = {prm.name for prm in q.params}
+        positional, keywords = [], {}
+        for a in args.args:
+            key, eq, value = a.partition("=")
+            if eq and key in names:
+                keywords[key] = value
+            else:
+                positional.append(a)
+    elif args.args:
+        print("dashkb query: error: --sparql takes no query arguments", file=sys.stderr)
+        return 2
+    kb = KnowledgeBase.load(args.kb, verify_rdf=False)
+    if args.sparql is not None:
+        result = kb.sparql_file(args.sparql)
+        what = {"sparql": str(args.sparql)}
+    else:
+        result = kb.query(args.name, *positional, **keywords)
+        what = {"query": args.name, "args": list(args.args)}
+    print(result.table(max_rows=args.limit))
+    _write_json(args.json, {"kb": str(args.kb), **what, **result.to_json()})
+    return 0
+
+
 # [cli:commands] (helpers add command handlers above this line)
 
 
@@ -285,6 +495,80 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE", help="dataset file to write (.npz)")
     _add_json(p)
     p.set_defaults(func=_cmd_dataset_cold)
+
+    def add_dgsm(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--hyper", action="append", metavar="KEY=VALUE",
+                       help="a DGSM hyper-parameter (repeatable), e.g. max_epochs=20 (default: the authors')")
+        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+    evaluate = sub.add_parser("evaluate", help="run the paper's experiments")
+    evaluate_sub = evaluate.add_subparsers(dest="what", metavar="WHAT")
+    p = evaluate_sub.add_parser("cold", help="COLD leave-one-floor-out: DGSM vs SVM accuracy, novelty AUC, "
+                                "completion (DASH section 6)")
+    _add_data(p)
+    p.add_argument("--dataset", metavar="FILE", help="a place dataset (default: built from --data)")
+    p.add_argument("--building", default="Stockholm", help="COLD building when building the dataset")
+    p.add_argument("--figures", metavar="DIR", help="write the figures (confusion, ROC, prototypes, completions) there")
+    p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"], help="floors of the splits (default 4 5 6 7)")
+    p.add_argument("--novel", nargs="+", metavar="CODE",
+                   help="novel category codes (default the authors': MR LMR EV KT LR; 'all' = every "
+                        "labelled category that is not a known class)")
+    p.add_argument("--svm-C", dest="svm_C", type=float, nargs="+", help="grid of the SVM's C (chosen on the test split)")
+    p.add_argument("--svm-gamma", type=float, nargs="+", help="grid of the SVM's gamma x n_features")
+    p.add_argument("--oc-nu", type=float, nargs="+", help="grid of the one-class SVM's nu (chosen on the test split)")
+    p.add_argument("--oc-gamma", type=float, nargs="+", help="grid of the one-class SVM's gamma x n_features")
+    add_dgsm(p)
+    _add_json(p)
+    p.set_defaults(func=_cmd_evaluate_cold)
+
+    p = sub.add_parser("train", help="train a DGSM on the known places of chosen floors of a dataset")
+    p.add_argument("--dataset", required=True, metavar="FILE", help="a place dataset (.npz)")
+    p.add_argument("--floors", nargs="+", help="train on these floors (default all)")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (and MODEL.meta.json)")
+    add_dgsm(p)
+    _add_json(p)
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("test", help="accuracy, confusion and novelty AUC of a trained DGSM on a dataset")
+    p.add_argument("--model", required=True, metavar="MODEL", help="a model from `dashkb train`")
+    p.add_argument("--dataset", required=True, metavar="FILE", help="a place dataset (any building)")
+    p.add_argument("--floors", nargs="+", help="test on these floors only (default all)")
+    p.add_argument("--novel", nargs="+", metavar="CODE",
+                   help="count only these codes as novel (default: every category the model does not know)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_test)
+
+    p = sub.add_parser("map", help="build an occupancy-grid map from a laser log or bag (RBPF SLAM, GMapping)")
+    p.add_argument("path", help="a CARMEN log (.log, .log.gz, .clf) or a ROS 1/2 bag")
+    p.add_argument("--out", required=True, help="output folder: map.yaml + map.pgm, map.png, trajectory.csv")
+    p.add_argument("--particles", type=int, default=None, help="number of particles (default 30)")
+    p.add_argument("--resolution", type=float, default=None, help="cell size in m (default 0.05)")
+    p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
+    p.add_argument("--seed", type=int, default=0, help="seed of the filter's randomness (default 0)")
+    p.add_argument("--linear-update", type=float, default=None,
+                   help="process a scan after this much travel in m (default 1.0; 0 = every scan)")
+    p.add_argument("--angular-update", type=float, default=None,
+                   help="... or this much turning in rad (default 0.5; 0 = every scan)")
+    p.add_argument("--preset", choices=("gmapping", "thinned"), default="gmapping",
+                   help="parameters: GMapping's defaults, or those for thinned logs such as the Radish "
+                        "corrected CARMEN logs (0.5 m / 0.25 rad updates, 2-cell kernel); default gmapping")
+    p.add_argument("--kernel", type=int, default=None, help="scan-matching search kernel in cells (default 1; thinned 2)")
+    p.add_argument("--scan-topic", default=None, help="bag topic of sensor_msgs/LaserScan (default: the only one)")
+    p.add_argument("--odom-topic", default=None, help="bag topic of nav_msgs/Odometry (default: the only one)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_map)
+
+    p = sub.add_parser("query", help="run a named affordance query or a SPARQL file on a saved knowledge base",
+                       description="Run a named affordance query, or a SPARQL query from a file, on a knowledge "
+                                   "base saved by dashkb (a folder with manifest.json); print a table.",
+                       epilog=_query_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("kb", help="the saved knowledge base folder")
+    p.add_argument("name", nargs="?", default=None, help="a named query (listed below)")
+    p.add_argument("args", nargs="*", help="its arguments, in order or as name=value")
+    p.add_argument("--sparql", metavar="FILE", default=None, help="run the SPARQL query in FILE instead")
+    p.add_argument("--limit", type=int, default=None, metavar="N", help="print at most N rows (JSON has all)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_query)
 
     # [cli:parsers] (helpers add subparsers above this line)
     return parser

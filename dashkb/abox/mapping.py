@@ -1,0 +1,482 @@
+"""The mapping loop: a sensor stream in, the DASH knowledge base out.
+
+One step per processed scan (section 4 of the paper):
+
+1. the scan and the odometry since the last one go into the RBPF
+   (:class:`~dashkb.perception.slam.RbpfSlam`);
+2. the perceptual layer is the best particle's grid in a 10 x 10 m window around the robot
+   (:func:`~dashkb.abox.perceptual.perceptual_layer_from_slam`);
+3. the topological layer is updated from the window (placeholders by MPE of P(E | G), paths by
+   navigability, placeholders reached become places) through the knowledge base, so the RDF
+   view follows (:meth:`~dashkb.abox.kb.KnowledgeBase.update_topology`);
+4. every new place gets its peripersonal polar grid from the window at the place
+   (:func:`~dashkb.perception.polar.polar_grid_from_occupancy_map`, visibility on, heading 0 =
+   the map's x axis, as in the COLD place dataset the DGSM learns from);
+5. the DGSM gives each new place its category distribution and log-likelihood; the novelty
+   flag follows from the model's threshold (:meth:`~dashkb.abox.kb.KnowledgeBase.update_semantics`).
+
+:func:`build_knowledge_base` runs the loop over a stream; :func:`evaluate_against_world` scores
+the result against a world's room polygons (the figures ``dashkb build --json`` reports);
+:func:`draw_knowledge` draws places coloured by category, novel places blank, placeholders
+grey and paths on the map (the paper's Fig. 9/10); :func:`draw_perceptual_window` draws the
+window with the potential phi_I, the lattice points and the places (the paper's Fig. 3).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from dashkb.abox.kb import KnowledgeBase
+from dashkb.abox.topological import TopologicalLayer, TopologyParams
+from dashkb.errors import InvalidInputError
+from dashkb.perception.maps import FREE, OccupancyMap
+from dashkb.perception.sensors import LaserScan, Pose2D, SensorStream
+from dashkb.perception.slam import RbpfSlam, SlamConfig
+
+__all__ = [
+    "MappingConfig",
+    "MappingResult",
+    "build_knowledge_base",
+    "evaluate_against_world",
+    "draw_knowledge",
+    "draw_perceptual_window",
+    "place_match_rate",
+]
+
+
+def _mapping_slam_config() -> SlamConfig:
+    return SlamConfig(linear_update=0.25, angular_update=0.25)
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Parameters of the mapping loop.
+
+    Attributes:
+        slam: the RBPF's parameters. GMapping's defaults except the update thresholds: a scan
+            is processed after 0.25 m of travel or 0.25 rad of turning (GMapping: 1 m, 0.5 rad),
+            so that the topological layer, whose lattice is 0.8 m, sees the robot reach each
+            placeholder it passes.
+        topology: the topological layer's parameters (potentials, lattice, reach distance).
+        window_size: side of the perceptual window [m] (the paper's 10 m).
+        flush_every: send the RDF view's changes to the store every this many updates (and at
+            the end); queries always see the latest state, since the knowledge base flushes
+            before any read.
+    """
+
+    slam: SlamConfig = field(default_factory=_mapping_slam_config)
+    topology: TopologyParams = TopologyParams()
+    window_size: float = 10.0
+    flush_every: int = 20
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.window_size) and self.window_size > 2 * self.topology.lattice_spacing):
+            raise InvalidInputError(f"MappingConfig.window_size must exceed two lattice spacings, got {self.window_size!r}")
+        if self.flush_every < 1:
+            raise InvalidInputError(f"MappingConfig.flush_every must be >= 1, got {self.flush_every!r}")
+
+
+@dataclass
+class MappingResult:
+    """The outcome of a mapping run.
+
+    Attributes:
+        kb: the knowledge base (all four layers and the RDF view).
+        trajectory: the SLAM poses (K, 3) [m, m, rad] of the processed scans.
+        reference: the reference poses (K, 3) of those scans (None where the source has none).
+        scans: scans read; processed: scans the filter processed (= topological updates).
+        wall_s: wall time of the run [s]; update_ms: mean time per processed scan [ms]
+            (SLAM, topological and semantic update together); slam_ms: the filter's share.
+        perceptual: the last perceptual layer.
+        global_map: the best particle's whole grid as a trinary map (for figures).
+    """
+
+    kb: KnowledgeBase
+    trajectory: np.ndarray
+    reference: np.ndarray | None
+    scans: int
+    processed: int
+    wall_s: float
+    update_ms: float
+    slam_ms: float
+    perceptual: object
+    global_map: OccupancyMap
+
+
+def build_knowledge_base(
+    stream: SensorStream,
+    model,
+    *,
+    config: MappingConfig = MappingConfig(),
+    kb_id: str = "kb",
+    rng: np.random.Generator | int | None = 0,
+    progress: bool = True,
+    max_scans: int | None = None,
+    novelty_threshold: float | None = None,
+) -> MappingResult:
+    """Run the mapping loop over a stream (see the module docstring).
+
+    Args:
+        stream: scans and odometry in time order (a log, a bag, the simulator).
+        model: a fitted DGSM (or any estimator with ``classes_``, ``predict_proba`` and
+            ``score_samples`` over (N, 56, 21) polar grids).
+        config: loop parameters.
+        kb_id: the knowledge base's id (names its IRIs).
+        rng: randomness of the particle filter.
+        progress: show a progress bar (scans read) on stderr.
+        max_scans: stop after this many scans.
+        novelty_threshold: the log-likelihood below which a place is novel (chosen on training
+            data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
+    """
+    from tqdm import tqdm
+
+    from dashkb.abox.perceptual import perceptual_layer_from_slam
+    from dashkb.abox.semantic import SemanticLayer
+    from dashkb.perception.occupancy import occupancy_map_from_log_odds
+    from dashkb.perception.polar import polar_grid_from_occupancy_map
+
+    if max_scans is not None and int(max_scans) < 1:
+        raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
+    from dashkb.abox.semantic import class_keys
+
+    if len(getattr(model, "classes_", [])) == 0:
+        raise InvalidInputError("model must be fitted (it has no classes_)")
+    classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
+    slam = RbpfSlam(config.slam, rng)
+    kb: KnowledgeBase | None = None
+    total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
+    if max_scans is not None and isinstance(total, int):
+        total = min(total, int(max_scans))
+    bar = tqdm(total=total, unit="scan", desc="mapping", disable=not progress, leave=False)
+    traj, ref = [], []
+    any_ref = False
+    t0 = time.perf_counter()
+    updates = 0
+    layer = None
+    try:
+        for msg in stream:
+            processed = slam.add(msg)
+            if not isinstance(msg, LaserScan):
+                continue
+            bar.update(1)
+            if processed:
+                pose = slam.best_pose()
+                layer = perceptual_layer_from_slam(slam, size=config.window_size, timestamp=msg.timestamp)
+                window = layer.window
+                if kb is None:
+                    topo = TopologicalLayer(origin=(pose.x, pose.y), params=config.topology)
+                    semantics = SemanticLayer(classes=classes)
+                    kb = KnowledgeBase(kb_id, topology=topo, semantics=semantics, autoflush=False)
+                    if novelty_threshold is not None:
+                        kb.set_novelty_threshold(float(novelty_threshold))
+                rep = kb.update_topology(window, (pose.x, pose.y))
+                if rep.new_places:
+                    for p in rep.new_places:
+                        x, y = kb.topology.graph.nodes[p]["xy"]
+                        polar = polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0))
+                        kb.set_grid(p, polar)
+                    kb.update_semantics(model, rep.new_places)
+                kb.set_pose(pose)
+                updates += 1
+                if updates % config.flush_every == 0:
+                    kb.flush()
+                traj.append(pose.as_array())
+                if msg.reference_pose is not None:
+                    any_ref = True
+                    ref.append(msg.reference_pose.as_array())
+                else:
+                    ref.append(np.full(3, np.nan))
+                bar.set_postfix(places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()))
+            if max_scans is not None and slam.scans >= int(max_scans):
+                break
+    finally:
+        bar.close()
+    if kb is None:
+        raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed, nothing to map")
+    kb.flush()
+    wall = time.perf_counter() - t0
+    gm = occupancy_map_from_log_odds(slam.best_grid(), name="slam")
+    return MappingResult(
+        kb=kb,
+        trajectory=np.array(traj).reshape(-1, 3),
+        reference=np.array(ref).reshape(-1, 3) if any_ref else None,
+        scans=slam.scans,
+        processed=slam.processed,
+        wall_s=wall,
+        update_ms=1000.0 * wall / max(slam.processed, 1),
+        slam_ms=1000.0 * slam.slam_s / max(slam.processed, 1),
+        perceptual=layer,
+        global_map=gm,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluation against a labelled world
+# ---------------------------------------------------------------------------------------------
+
+def evaluate_against_world(kb: KnowledgeBase, world, *, coverage_radius: float = 1.0,
+                           novel_codes: set[str] | None = None) -> dict:
+    """Score a knowledge base against a world's map and room polygons.
+
+    The knowledge base's frame must be the world's (true for the simulator: the filter starts
+    at the true start pose and its drift is what the figures then include).
+
+    Returns a dict with ``places``, ``placeholders``, ``mean_spacing_m`` (mean length of the
+    straight segments between neighbouring places, i.e. places joined by a path),
+    ``coverage`` (share of the world's free cells inside its room polygons that lie within
+    ``coverage_radius`` of a place), ``semantic_accuracy`` (share of places in rooms of a known
+    class whose top category is that class), ``novelty`` (recall and precision of the novelty
+    flag on the places in rooms of a novel category: the codes of ``novel_codes``, default
+    every code the ontology maps to no DGSM class, except ``UN``), and counts behind them.
+    """
+    from scipy import ndimage
+
+    from dashkb.tbox.ontology import dgsm_class_from_code
+
+    g = kb.topology.graph
+    places = kb.topology.places()
+    xy = np.array([g.nodes[p]["xy"] for p in places]).reshape(-1, 2)
+    spacing = [float(np.linalg.norm(np.subtract(g.nodes[a]["xy"], g.nodes[b]["xy"])))
+               for a, b in g.edges() if g.nodes[a]["kind"] == "place" and g.nodes[b]["kind"] == "place"]
+    # coverage: free cells inside the annotated rooms, within coverage_radius of a place
+    m = world.map
+    inside = np.zeros(m.shape, bool)
+    if world.rooms:
+        from matplotlib.path import Path as MplPath
+
+        rr, cc = np.nonzero(m.cells == FREE)
+        centres = m.world_from_cell(rr, cc).reshape(-1, 2)
+        hit = np.zeros(len(rr), bool)
+        for room in world.rooms:
+            x0, y0 = room.polygon.min(axis=0)
+            x1, y1 = room.polygon.max(axis=0)
+            box = (centres[:, 0] >= x0) & (centres[:, 0] <= x1) & (centres[:, 1] >= y0) & (centres[:, 1] <= y1)
+            idx = np.flatnonzero(box & ~hit)
+            if len(idx):
+                hit[idx] = MplPath(room.polygon).contains_points(centres[idx])
+        inside[rr[hit], cc[hit]] = True
+    else:
+        inside = m.cells == FREE
+    covered = 0.0
+    if inside.any() and len(xy):
+        seeds = np.zeros(m.shape, bool)
+        pr, pc = m.cell_from_world(xy)
+        ok = m.contains(pr, pc)
+        seeds[pr[ok], pc[ok]] = True
+        dist = ndimage.distance_transform_edt(~seeds) * m.resolution
+        covered = float((dist[inside] <= coverage_radius).mean())
+    # semantics against the polygons
+    rooms = world.room_at(xy) if len(xy) else []
+    sem = kb.semantics
+    known_total = known_right = 0
+    novel_truth, novel_flag = [], []
+    for p, room in zip(places, rooms):
+        s = sem.get(p)
+        if room is None or s is None:
+            continue
+        cls = dgsm_class_from_code(room.code) if _code_known_to_ontology(room.code) else None
+        is_novel_room = (room.code in novel_codes) if novel_codes is not None else (cls is None and room.code != "UN")
+        if cls is not None:
+            known_total += 1
+            known_right += int(sem.top_class(p) == cls)
+        if cls is not None or is_novel_room:
+            novel_truth.append(is_novel_room)
+            novel_flag.append(bool(s.novel))
+    truth = np.array(novel_truth, bool)
+    flag = np.array(novel_flag, bool)
+    tp = int((truth & flag).sum())
+    recall = tp / int(truth.sum()) if truth.any() else None
+    precision = tp / int(flag.sum()) if flag.any() else None
+    return {
+        "places": len(places),
+        "placeholders": len(kb.topology.placeholders()),
+        "paths": g.number_of_edges(),
+        "mean_spacing_m": float(np.mean(spacing)) if spacing else None,
+        "coverage": covered,
+        "semantic_accuracy": known_right / known_total if known_total else None,
+        "places_in_known_rooms": known_total,
+        "novelty": {"recall": recall, "precision": precision,
+                    "novel_places": int(truth.sum()), "flagged": int(flag.sum())},
+    }
+
+
+def _code_known_to_ontology(code: str) -> bool:
+    from dashkb.tbox.ontology import categories
+
+    return code in categories()
+
+
+def place_match_rate(a_xy: np.ndarray, b_xy: np.ndarray, *, radius: float = 0.8) -> float:
+    """Share of the places of ``a`` that have a place of ``b`` within ``radius`` [m] (one-to-one:
+    a greedy nearest matching, so two places of ``a`` never share one of ``b``)."""
+    a = np.asarray(a_xy, float).reshape(-1, 2)
+    b = np.asarray(b_xy, float).reshape(-1, 2)
+    if len(a) == 0:
+        return 0.0
+    if len(b) == 0:
+        return 0.0
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    pairs = sorted(zip(*np.nonzero(d <= radius)), key=lambda ij: d[ij])
+    used_a, used_b = set(), set()
+    for i, j in pairs:
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+    return len(used_a) / len(a)
+
+
+# ---------------------------------------------------------------------------------------------
+# figures
+# ---------------------------------------------------------------------------------------------
+
+#: The paper's colours (Fig. 9/10): corridor blue, doorway green, small office yellow, large
+#: office magenta; novel places blank (white), placeholders grey.
+CLASS_COLOURS = {"corridor": "#1f5fd6", "doorway": "#2ca02c", "small_office": "#f2c80f",
+                 "large_office": "#d62fd6"}
+
+
+def draw_knowledge(kb: KnowledgeBase, out_path: str | os.PathLike, *, world=None,
+                   background: OccupancyMap | None = None, trajectory: np.ndarray | None = None,
+                   title: str | None = None, dpi: int = 150) -> Path:
+    """Draw the topological and semantic layers on a map (the paper's Fig. 9/10).
+
+    Places are coloured by their top category (blue corridor, green doorway, yellow small
+    office, magenta large office), novel places are blank circles, placeholders grey, paths
+    grey lines (travelled ones darker). The map is the world's if given (with its room
+    outlines), else ``background``.
+    """
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    from dashkb.perception.figures import draw_world
+    from dashkb.perception.io import atomic_write
+
+    g = kb.topology.graph
+    xy_all = np.array([d["xy"] for _, d in g.nodes(data=True)]).reshape(-1, 2)
+    if world is not None:
+        x0, x1, y0, y1 = _bounds(world.map, xy_all)
+    elif background is not None:
+        x0, x1, y0, y1 = _bounds(background, xy_all)
+    else:
+        lo, hi = xy_all.min(axis=0) - 1, xy_all.max(axis=0) + 1
+        x0, x1, y0, y1 = lo[0], hi[0], lo[1], hi[1]
+    w, h = x1 - x0, y1 - y0
+    scale = 10.0 / max(w, h)
+    fig = Figure(figsize=(max(4.0, w * scale) + 2.5, max(4.0, h * scale)))
+    ax = fig.add_subplot(111)
+    if world is not None:
+        draw_world(world, None, labels=False, ax=ax)
+    elif background is not None:
+        _draw_map(ax, background)
+    for a, b, d in g.edges(data=True):
+        pa, pb = g.nodes[a]["xy"], g.nodes[b]["xy"]
+        ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color="#444444" if d["travelled"] else "#9a9a9a",
+                lw=1.4 if d["travelled"] else 0.8, alpha=0.4 + 0.6 * d["probability"], zorder=3)
+    sem = kb.semantics
+    for n, d in g.nodes(data=True):
+        x, y = d["xy"]
+        if d["kind"] == "placeholder":
+            ax.scatter([x], [y], s=22, c="#9a9a9a", edgecolors="#555555", linewidths=0.5, zorder=4)
+            continue
+        s = sem.get(n)
+        if s is None:
+            ax.scatter([x], [y], s=40, c="black", marker="x", zorder=5)
+        elif s.novel:
+            ax.scatter([x], [y], s=46, c="white", edgecolors="black", linewidths=1.0, zorder=5)
+        else:
+            ax.scatter([x], [y], s=46, c=CLASS_COLOURS.get(sem.top_class(n), "black"),
+                       edgecolors="black", linewidths=0.6, zorder=5)
+    if trajectory is not None and len(trajectory):
+        ax.plot(trajectory[:, 0], trajectory[:, 1], color="#e45756", lw=0.8, alpha=0.6, zorder=2)
+    handles = [Line2D([], [], marker="o", ls="", color=c, markeredgecolor="black", label=k.replace("_", " "))
+               for k, c in CLASS_COLOURS.items()]
+    handles += [Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black", label="novel"),
+                Line2D([], [], marker="o", ls="", color="#9a9a9a", markeredgecolor="#555555", label="placeholder")]
+    if trajectory is not None:
+        handles.append(Line2D([], [], color="#e45756", label="trajectory (SLAM)"))
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title or f"knowledge base {kb.kb_id}: {len(kb.topology.places())} places, "
+                 f"{len(kb.topology.placeholders())} placeholders")
+    fig.tight_layout()
+    out = Path(out_path)
+    atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    return out
+
+
+def _bounds(m: OccupancyMap, xy: np.ndarray, margin: float = 1.5):
+    known = np.argwhere(m.cells != 2)
+    if len(known):
+        lo = m.world_from_cell(known[:, 0].min(), known[:, 1].min())
+        hi = m.world_from_cell(known[:, 0].max(), known[:, 1].max())
+    else:
+        lo, hi = np.array(m.extent[::2]), np.array(m.extent[1::2])
+    if len(xy):
+        lo = np.minimum(lo, xy.min(axis=0))
+        hi = np.maximum(hi, xy.max(axis=0))
+    # with rooms, the interesting part is where the places are: clip to them plus a margin
+    if len(xy):
+        lo = np.maximum(lo, xy.min(axis=0) - 4 * margin)
+        hi = np.minimum(hi, xy.max(axis=0) + 4 * margin)
+    return lo[0] - margin, hi[0] + margin, lo[1] - margin, hi[1] + margin
+
+
+def _draw_map(ax, m: OccupancyMap) -> None:
+    img = np.full(m.shape + (3,), 0.75)
+    img[m.cells == FREE] = 1.0
+    img[m.cells == 1] = 0.0
+    ax.imshow(img, origin="lower", extent=m.extent, interpolation="nearest", zorder=0)
+
+
+def draw_perceptual_window(kb: KnowledgeBase, layer, out_path: str | os.PathLike, *, dpi: int = 150) -> Path:
+    """The paper's Fig. 3: the perceptual window with the potential phi_I, the lattice points
+    (yellow), the places and placeholders (red) and the paths (green) inside it."""
+    from matplotlib.figure import Figure
+
+    from dashkb.abox.potentials import phi_suitability
+    from dashkb.perception.io import atomic_write
+
+    window = layer.window
+    phi = phi_suitability(window, kb.topology.params.placement.potentials)
+    fig = Figure(figsize=(7.5, 6.5))
+    ax = fig.add_subplot(111)
+    _draw_map(ax, window)
+    shown = np.ma.masked_where(phi <= 0, phi)
+    im = ax.imshow(shown, origin="lower", extent=window.extent, cmap="viridis", alpha=0.75, vmin=0, vmax=1, zorder=1)
+    fig.colorbar(im, ax=ax, label="phi_I")
+    x0, x1, y0, y1 = window.extent
+    lat = kb.topology.lattice
+    ij0 = lat.index_of([[x0, y0]])[0]
+    ij1 = lat.index_of([[x1, y1]])[0]
+    ii, jj = np.meshgrid(np.arange(ij0[0], ij1[0] + 1), np.arange(ij0[1], ij1[1] + 1))
+    pts = lat.point_of(np.stack([ii.ravel(), jj.ravel()], axis=1))
+    ax.scatter(pts[:, 0], pts[:, 1], s=6, c="#ffd700", zorder=2)
+    g = kb.topology.graph
+    for a, b, d in g.edges(data=True):
+        pa, pb = g.nodes[a]["xy"], g.nodes[b]["xy"]
+        ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color="#2ca02c", lw=1.0 + d["probability"], zorder=3)
+    for n, d in g.nodes(data=True):
+        x, y = d["xy"]
+        ax.scatter([x], [y], s=30, c="red" if d["kind"] == "place" else "white", edgecolors="red", zorder=4)
+    rp = layer.robot_pose
+    ax.scatter([rp.x], [rp.y], marker="*", s=120, c="black", zorder=5)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_title("perceptual window: phi_I, lattice (yellow), places (red), placeholders (white)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    out = Path(out_path)
+    atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    return out

@@ -1,0 +1,91 @@
+"""The mapping loop end to end: the simulator through a tiny world, SLAM, topology, polar grids,
+a small DGSM, the knowledge base with its RDF view in step."""
+
+import numpy as np
+import pytest
+
+from dashkb.abox.mapping import MappingConfig, build_knowledge_base, draw_knowledge, evaluate_against_world, place_match_rate
+from dashkb.perception.generated import tiny_world
+from dashkb.perception.maps import FREE
+from dashkb.perception.polar import polar_grid_from_occupancy_map
+from dashkb.perception.sensors import Pose2D
+from dashkb.perception.simulator import LaserConfig, OdometryNoise, route_through_rooms, simulate_drive
+from dashkb.perception.slam import SlamConfig
+from dashkb.tbox.ontology import dgsm_class_from_code, known_classes
+
+
+@pytest.fixture(scope="module")
+def small_model():
+    """A small DGSM trained on polar grids of the tiny office world (a real model, reduced size)."""
+    from dashkb.tbox.dgsm import DGSM
+
+    world = tiny_world("office_corridor")
+    m = world.map
+    rng = np.random.default_rng(0)
+    rr, cc = np.nonzero(m.cells == FREE)
+    grids, labels = [], []
+    for k in rng.choice(len(rr), 160, replace=False):
+        xy = m.world_from_cell(rr[k], cc[k])
+        room = world.room_at(xy[None])[0]
+        if room is None or dgsm_class_from_code(room.code) is None:
+            continue
+        grids.append(polar_grid_from_occupancy_map(m, Pose2D(xy[0], xy[1], 0.0)).cells)
+        labels.append(known_classes().index(dgsm_class_from_code(room.code)))
+    model = DGSM(n_view_components=3, place_decomps=1, place_subsets=2, place_mixtures=2,
+                 max_epochs=4, random_state=0)
+    return model.fit(np.array(grids), np.array(labels))
+
+
+def _stream(world, seed=0):
+    route = route_through_rooms(world, rng=0)  # one route; the laser and odometry noise vary
+    return simulate_drive(world, route, laser=LaserConfig(n_beams=181, max_range=8.0),
+                          odometry_noise=OdometryNoise(), rng=seed)
+
+
+@pytest.fixture(scope="module")
+def runs(small_model):
+    world = tiny_world("office_corridor")
+    return [build_knowledge_base(_stream(world, seed), small_model, config=_config(), progress=False, rng=seed)
+            for seed in (0, 1)]
+
+
+def _config():
+    return MappingConfig(slam=SlamConfig(particles=5, linear_update=0.25, angular_update=0.25))
+
+
+def test_mapping_loop_builds_all_layers_in_step(small_model, runs, tmp_path):
+    world = tiny_world("office_corridor")
+    res = runs[0]
+    kb = res.kb
+    places = kb.topology.places()
+    assert res.processed > 5 and len(places) >= 4
+    # every place has its peripersonal grid and its semantics; the RDF view equals the layers
+    assert set(kb.grids) == set(places)
+    assert set(kb.semantics.places()) == set(places)
+    for p in places:
+        probs = kb.semantics.get(p).probabilities
+        assert probs.shape == (len(small_model.classes_),) and abs(probs.sum() - 1) < 1e-6
+    assert kb.in_step()
+    # places lie in the world's free space (the filter's frame is the world's)
+    for p in places:
+        assert world.map.state_at(np.array([kb.topology.graph.nodes[p]["xy"]]))[0] == FREE
+    ev = evaluate_against_world(kb, world)
+    assert ev["places"] == len(places) and ev["coverage"] > 0.3
+    assert 0.4 < ev["mean_spacing_m"] < 1.6
+    out = draw_knowledge(kb, tmp_path / "kb.png", world=world, trajectory=res.trajectory)
+    assert out.stat().st_size > 10_000
+
+
+def test_two_runs_give_matching_places(runs):
+    a, b = runs[0].kb, runs[1].kb
+    xa = np.array([a.topology.graph.nodes[p]["xy"] for p in a.topology.places()])
+    xb = np.array([b.topology.graph.nodes[p]["xy"] for p in b.topology.places()])
+    assert place_match_rate(xa, xb) >= 0.8
+
+
+def test_place_match_rate_is_one_to_one():
+    a = np.array([[0.0, 0.0], [0.1, 0.0]])
+    b = np.array([[0.0, 0.0]])
+    assert place_match_rate(a, b) == 0.5
+    assert place_match_rate(b, a) == 1.0
+    assert place_match_rate(a, np.array([[5.0, 5.0]])) == 0.0
