@@ -1,72 +1,91 @@
-; dashkb place-level domain: global navigation, epistemic exploration, semantic goals,
-; assumptive exploration and human interaction over the topological and semantic layers.
+; dashkb place-level domain: the global planner over the topological and semantic layers.
 ;
-; Objects: every place and placeholder of the topological layer is a `node`; placeholders
-; are also `(placeholder ?n)`. Categories are `category` objects, rooms `room` objects.
-; Costs: (path-cost ?a ?b) = round(SCALE * -ln p) for a path of navigability p (SCALE = 100
-; by default, see dashkb.planning.costs), at least 1 per move; (assume-cost ?n ?c) =
-; round(SCALE * -ln P(category c | placeholder n)) from the DGSM's expectation for the
-; partial peripersonal grid at the placeholder; (ask-cost) the cost of asking a person.
+; One domain holds the four groups of actions (navigation, epistemic exploration, semantic goals,
+; assumptive exploration and human interaction) so that one problem can combine them: finding a
+; kitchen may need moves, the exploration of a placeholder and a bet on what lies there. PDDL
+; has no include, so splitting the groups into files would either duplicate schemas or give
+; files that are not domains on their own.
+;
+; Objects: every place and placeholder of the topological layer is a `node` (named n<id>);
+; categories are `category` objects (the DGSM's class keys, and the categories a person may
+; name); the semantic layer's rooms are `room` objects (r<id>).
+;
+; Costs (dashkb.planning.costs; SCALE = 100 cost units per nat, METRE_COST = 25 per metre):
+;   (path-cost ?a ?b)     = max(1, round(SCALE * -ln p + METRE_COST * length)) for a path of
+;                           navigability p and length [m];
+;   (category-cost ?n ?c) = max(1, round(SCALE * -ln P(c | place n)))  (semantic layer);
+;   (room-cost ?r ?c)     = max(1, round(SCALE * -ln P(c | room r)));
+;   (assume-cost ?n ?c)   = max(1, round(SCALE * -ln P(c | placeholder n))), P inferred by the
+;                           DGSM from the partial peripersonal grid at the placeholder;
+;   (answer-cost ?c)      = ASK_COST + max(1, round(SCALE * -ln P(a person answers c))).
+; Every action that increases the cost does so once (unified-planning's reader keeps a single
+; cost per action), and the domain is STRIPS with action costs only (no negative
+; preconditions), so every planner unified-planning offers can read it.
 (define (domain dash-places)
-  (:requirements :strips :typing :negative-preconditions :action-costs)
+  (:requirements :strips :typing :action-costs)
   (:types node category room)
   (:predicates
-    (at ?n - node)
-    (path ?a - node ?b - node)
-    (placeholder ?n - node)
-    (explored ?n - node)
-    (has-category ?n - node ?c - category)
+    (at ?n - node)                              ; the robot is at node n
+    (path ?a - node ?b - node)                  ; a path (navigation affordance), both directions
+    (explored ?n - node)                        ; a place, or a placeholder explored in the plan
+    (placeholder ?n - node)                     ; unexplored space
+    (of-category ?n - node ?c - category)       ; place n may be of category c
     (in-room ?n - node ?r - room)
-    (room-category ?r - room ?c - category)
-    (expected-category ?n - node ?c - category)
-    (novel ?n - node)
+    (room-category ?r - room ?c - category)     ; room r may be of category c
+    (expected-category ?n - node ?c - category) ; placeholder n is expected to be of category c
+    (novel ?n - node)                           ; place n is of a category the DGSM does not know
+    (novel-answer ?c - category)                ; a person may name c at a novel place
     (asked ?n - node)
-    (found-place ?c - category)
-    (found-room ?c - category))
+    (found-place ?c - category)                 ; the robot is at a place of category c
+    (found-room ?c - category))                 ; the robot is in a room of category c
   (:functions
     (total-cost) - number
     (path-cost ?a - node ?b - node) - number
+    (category-cost ?n - node ?c - category) - number
+    (room-cost ?r - room ?c - category) - number
     (assume-cost ?n - node ?c - category) - number
-    (ask-cost) - number)
+    (answer-cost ?c - category) - number)
 
-  ; navigation along a path between places
+  ; -- global navigation: along a path to a known place --------------------------------------
   (:action move
     :parameters (?from - node ?to - node)
     :precondition (and (at ?from) (path ?from ?to) (explored ?to))
     :effect (and (not (at ?from)) (at ?to)
                  (increase (total-cost) (path-cost ?from ?to))))
 
-  ; epistemic exploration: travelling to a placeholder explores it
+  ; -- epistemic exploration: travelling to a placeholder explores it ------------------------
   (:action explore
     :parameters (?from - node ?to - node)
-    :precondition (and (at ?from) (path ?from ?to) (placeholder ?to) (not (explored ?to)))
+    :precondition (and (at ?from) (path ?from ?to) (placeholder ?to))
     :effect (and (not (at ?from)) (at ?to) (explored ?to)
                  (increase (total-cost) (path-cost ?from ?to))))
 
-  ; assumptive exploration: explore a placeholder assuming the category the DGSM expects
-  ; there; the plan is a bet, paid for by -log P(category)
-  (:action explore-expecting
-    :parameters (?from - node ?to - node ?c - category)
-    :precondition (and (at ?from) (path ?from ?to) (placeholder ?to) (not (explored ?to))
-                       (expected-category ?to ?c))
-    :effect (and (not (at ?from)) (at ?to) (explored ?to) (has-category ?to ?c)
-                 (increase (total-cost) (path-cost ?from ?to))
-                 (increase (total-cost) (assume-cost ?to ?c))))
-
-  ; semantic goals: being at a place of a category, in a room of a category
+  ; -- semantic goals: at a place of a category, in a room of a category ---------------------
+  ; the plan bets on the semantic layer's belief and pays -ln P for it
   (:action recognise-place
     :parameters (?n - node ?c - category)
-    :precondition (and (at ?n) (has-category ?n ?c))
-    :effect (found-place ?c))
+    :precondition (and (at ?n) (of-category ?n ?c))
+    :effect (and (found-place ?c)
+                 (increase (total-cost) (category-cost ?n ?c))))
 
   (:action recognise-room
     :parameters (?n - node ?r - room ?c - category)
     :precondition (and (at ?n) (in-room ?n ?r) (room-category ?r ?c))
-    :effect (found-room ?c))
+    :effect (and (found-room ?c)
+                 (increase (total-cost) (room-cost ?r ?c))))
 
-  ; human interaction: at a place of a novel category, ask a person what it is
+  ; -- assumptive exploration: at a placeholder, assume the category the DGSM expects there --
+  ; (a place's category is its room's in DASH, so the bet stands for a place and a room)
+  (:action assume-category
+    :parameters (?n - node ?c - category)
+    :precondition (and (at ?n) (placeholder ?n) (expected-category ?n ?c))
+    :effect (and (found-place ?c) (found-room ?c)
+                 (increase (total-cost) (assume-cost ?n ?c))))
+
+  ; -- human interaction: at a novel place, ask a person what it is --------------------------
   (:action ask-person
-    :parameters (?n - node)
-    :precondition (and (at ?n) (novel ?n))
-    :effect (and (asked ?n) (increase (total-cost) (ask-cost))))
+    :parameters (?n - node ?c - category)
+    :precondition (and (at ?n) (novel ?n) (novel-answer ?c))
+    :effect (and (asked ?n) (found-place ?c) (found-room ?c)
+                 (increase (total-cost) (answer-cost ?c))))
 )

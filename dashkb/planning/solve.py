@@ -1,0 +1,581 @@
+"""Planning through real planners, with every expected outcome returned as a value.
+
+:func:`solve_flat` plans one place-level problem (``domains/places.pddl``) and returns a
+:class:`PlanResult` whose ``status`` is one of :class:`PlanStatus`: ``solved``, ``unsolvable``
+(with the reason, e.g. "no known place of category kitchen; 4 placeholders could lead to one,
+none expected to be kitchen"), ``timeout``, ``planner_not_installed`` (listing the installed
+engines) or ``error`` (a planner that crashed). None of these raise.
+
+Planners are unified-planning engines, chosen by their unified-planning names:
+
+* ``fast-downward`` (the default) and ``fast-downward-opt`` (A* with LM-cut, optimal): the
+  problem text comes from the fast writer and goes straight to the Fast Downward driver that
+  the ``up-fast-downward`` package ships (``up_fast_downward/downward/fast-downward.py``), whose
+  plan file is parsed here. unified-planning's own route would first write the problem with its
+  ``PDDLWriter``, which grounds every fluent over all object tuples (minutes for a thousand
+  places). ``route="up"`` takes that route anyway (through ``OneshotPlanner``), for checks.
+* every other installed one-shot planner (``pyperplan``, ``pyperplan-opt``, ``enhsp``, ...)
+  through ``OneshotPlanner`` on the unified-planning ``Problem``. Planners without action
+  costs (pyperplan) get the problem without costs: their plans are then shortest in steps,
+  and the result's ``cost`` is still the plan's cost in the domain's units.
+
+The default Fast Downward search, ``FD_SEARCH["fast-downward"]``, is weighted A* (w = 2) on the
+FF heuristic with preferred operators: satisficing, and aware of action costs. LAMA-first
+(unified-planning's default alias for Fast Downward) ignores action costs, and with them the
+probabilities the costs carry. On the 280-node office floor ``office_view(300, rng=0)``
+its plans cost the optimum (``fast-downward-opt``: A* with LM-cut) for ``at``,
+``find-place`` and ``find-room`` goals, and 1.5 % more for ``explore`` (1,447 vs 1,425); on the
+1,000-node floor the optimal search times out on ``explore`` (25 placeholders) while this one
+plans in seconds, 22 % cheaper than greedy best-first search.
+
+Plans are validated with unified-planning's ``SequentialPlanValidator`` on problems small
+enough (``validate="auto"``: up to ``VALIDATE_MAX_NODES`` nodes; the validator, like the
+writer, grounds every fluent).
+"""
+
+from __future__ import annotations
+
+import enum
+import importlib.util
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dashkb.errors import InvalidInputError
+from dashkb.planning.costs import CostModel
+from dashkb.planning.goals import Goal, parse_goal
+from dashkb.planning.problems import ProblemFacts, domain_path, pddl_from_facts, place_facts, problem_from_facts
+from dashkb.planning.view import PlanningView, node_from_name, node_name
+
+__all__ = [
+    "PlanStatus",
+    "PlanStep",
+    "PlanResult",
+    "FD_SEARCH",
+    "VALIDATE_MAX_NODES",
+    "DEFAULT_PLANNER",
+    "installed_planners",
+    "fast_downward_driver",
+    "PlannerRun",
+    "run_planner",
+    "solve_flat",
+    "diagnose",
+    "validate_plan",
+]
+
+DEFAULT_PLANNER = "fast-downward"
+
+#: Fast Downward search configurations by planner name (no spaces: unified-planning's engine
+#: splits its search option on whitespace).
+FD_SEARCH = {
+    "fast-downward": "let(h,ff(),eager_wastar([h],preferred=[h],w=2))",
+    "fast-downward-opt": "astar(lmcut())",
+}
+
+#: validate="auto" validates plans of problems with at most this many nodes.
+VALIDATE_MAX_NODES = 200
+
+
+class PlanStatus(str, enum.Enum):
+    """The outcome of planning."""
+
+    SOLVED = "solved"
+    UNSOLVABLE = "unsolvable"
+    TIMEOUT = "timeout"
+    PLANNER_NOT_INSTALLED = "planner_not_installed"
+    ERROR = "error"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True)
+class PlanStep:
+    """One action of a plan.
+
+    Attributes:
+        action: the action's name (``move``, ``explore``, ``recognise-place``, ...; room level:
+            ``go``, ``explore-from``, ...).
+        args: its arguments (object names).
+        cost: its cost in the domain's units (:mod:`dashkb.planning.costs`).
+        source, target: for ``move`` / ``explore``: the node ids it goes from and to.
+        node: the node the action happens at (the target of a move), if any.
+        category: the category the action recognises, assumes or is told, if any.
+    """
+
+    action: str
+    args: tuple[str, ...]
+    cost: int
+    source: int | None = None
+    target: int | None = None
+    node: int | None = None
+    category: str | None = None
+
+    def __str__(self) -> str:
+        return f"({self.action} {' '.join(self.args)})"
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The outcome of planning (see the module docstring).
+
+    Attributes:
+        status: the :class:`PlanStatus`.
+        goal: the goal planned for.
+        planner: the planner's name.
+        reason: why there is no plan (unsolvable, timeout, not installed, error), or a
+            summary of the bets a plan makes; "" when there is nothing to say.
+        steps: the plan's actions (place level), in order.
+        cost: the plan's cost (sum of step costs), None without a plan.
+        places: the nodes the robot is at, from its place to the plan's end.
+        paths: the paths the plan travels, ``(from, to)`` per move or exploration.
+        explored: the placeholders the plan explores.
+        assumptions: ``(placeholder, category)`` bets of assumptive exploration.
+        asked: ``(place, category)`` of the questions to a person the plan asks.
+        validated: True when unified-planning's validator accepted the plan, False when it
+            rejected it, None when not checked.
+        installed: the installed one-shot planners (for ``planner_not_installed``).
+        timings: seconds spent: ``problem_s`` (facts and text), ``planner_s``, ``total_s``;
+            the hierarchy adds ``rooms_s`` and ``refine_s``.
+        room_steps: the room-level plan of a hierarchical result.
+        segments: per refined segment (the room-level actions of one room), the number of
+            place-level steps.
+        unrefined: room-level steps not refined yet (a hierarchical plan cut short by
+            ``max_segments``): the plan goes on with them.
+        complete: False when the steps are only the start of the plan (``max_segments``).
+        grid_paths: per move or exploration step, the grid-level path (K, 2) [m], when a
+            grid was given to the hierarchy.
+        pddl: the problem text, when asked for.
+    """
+
+    status: PlanStatus
+    goal: Goal
+    planner: str
+    reason: str = ""
+    steps: tuple[PlanStep, ...] = ()
+    cost: int | None = None
+    places: tuple[int, ...] = ()
+    paths: tuple[tuple[int, int], ...] = ()
+    explored: tuple[int, ...] = ()
+    assumptions: tuple[tuple[int, str], ...] = ()
+    asked: tuple[tuple[int, str], ...] = ()
+    validated: bool | None = None
+    installed: tuple[str, ...] = ()
+    timings: dict = field(default_factory=dict)
+    room_steps: tuple[PlanStep, ...] = ()
+    segments: tuple[int, ...] = ()
+    unrefined: tuple[PlanStep, ...] = ()
+    complete: bool = True
+    grid_paths: tuple | None = None
+    pddl: str | None = None
+
+    @property
+    def solved(self) -> bool:
+        return self.status is PlanStatus.SOLVED
+
+    @property
+    def actions(self) -> tuple[str, ...]:
+        """The steps as PDDL action strings, ``(move n0 n1)``."""
+        return tuple(str(s) for s in self.steps)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary."""
+        return {
+            "status": self.status.value, "goal": str(self.goal), "planner": self.planner,
+            "reason": self.reason, "cost": self.cost, "actions": list(self.actions),
+            "places": list(self.places), "paths": [list(p) for p in self.paths],
+            "explored": list(self.explored), "assumptions": [list(a) for a in self.assumptions],
+            "asked": [list(a) for a in self.asked], "validated": self.validated,
+            "installed": list(self.installed), "timings": dict(self.timings),
+            "room_actions": [str(s) for s in self.room_steps], "segments": list(self.segments),
+            "unrefined": [str(s) for s in self.unrefined], "complete": self.complete,
+        }
+
+
+# -- planners -------------------------------------------------------------------------------
+
+def installed_planners() -> tuple[str, ...]:
+    """The one-shot planners unified-planning finds installed (by name)."""
+    if importlib.util.find_spec("unified_planning") is None:
+        return ()
+    from unified_planning.environment import get_environment
+
+    factory = get_environment().factory
+    out = []
+    for name in factory.engines:
+        if "[" in name:
+            continue
+        try:
+            if factory.engine(name).is_oneshot_planner():
+                out.append(name)
+        except Exception:  # an engine that fails to load is not installed in any useful sense
+            continue
+    return tuple(out)
+
+
+def fast_downward_driver() -> Path | None:
+    """The Fast Downward driver script shipped by ``up-fast-downward``, or None."""
+    # located without importing the package (which imports unified-planning: seconds)
+    spec = importlib.util.find_spec("up_fast_downward")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    p = Path(list(spec.submodule_search_locations)[0]) / "downward" / "fast-downward.py"
+    return p if p.is_file() else None
+
+
+@dataclass(frozen=True)
+class PlannerRun:
+    """One planner run: its status, the plan's actions as PDDL strings (``(move n0 n1)``),
+    the reason when there is no plan, and its wall-clock time [s]."""
+
+    status: PlanStatus
+    lines: tuple[str, ...] = ()
+    reason: str = ""
+    seconds: float = 0.0
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait()
+
+
+def _run_fast_downward(facts: ProblemFacts, planner: str, timeout: float | None,
+                       search: str | None, text: str | None = None) -> PlannerRun:
+    driver = fast_downward_driver()
+    if driver is None:
+        return PlannerRun(PlanStatus.PLANNER_NOT_INSTALLED, reason="up-fast-downward is not installed")
+    text = pddl_from_facts(facts) if text is None else text
+    config = ["--search", search if search is not None else FD_SEARCH[planner]]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="dashkb-fd-") as tmp:
+        prob = Path(tmp) / "problem.pddl"
+        prob.write_text(text)
+        plan_file = Path(tmp) / "plan"
+        cmd = [sys.executable, str(driver), "--plan-file", str(plan_file), "--log-level", "warning"]
+        if timeout is not None:
+            cmd += ["--overall-time-limit", f"{max(1, math.ceil(timeout))}s"]
+        cmd += [str(domain_path(facts.level)), str(prob)] + config
+        proc = subprocess.Popen(cmd, cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        try:
+            out, _ = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            _kill(proc)
+            return PlannerRun(PlanStatus.TIMEOUT, reason=f"{planner} found no plan within {timeout:g} s",
+                              seconds=time.perf_counter() - t0)
+        seconds = time.perf_counter() - t0
+        rc = proc.returncode
+        if rc in (0, 1, 2, 3) and plan_file.is_file():
+            lines = tuple(ln.strip() for ln in plan_file.read_text().splitlines()
+                          if ln.strip() and not ln.strip().startswith(";"))
+            return PlannerRun(PlanStatus.SOLVED, lines, seconds=seconds)
+        if rc in (10, 11, 12):
+            return PlannerRun(PlanStatus.UNSOLVABLE, reason="", seconds=seconds)
+        if rc in (21, 23):
+            return PlannerRun(PlanStatus.TIMEOUT, reason=f"{planner} found no plan within {timeout:g} s",
+                              seconds=seconds)
+        tail = " | ".join((out or "").strip().splitlines()[-5:])
+        what = {20: "ran out of memory while translating", 22: "ran out of memory while searching",
+                24: "ran out of memory while searching"}.get(rc, f"failed with exit code {rc}")
+        return PlannerRun(PlanStatus.ERROR, reason=f"{planner} {what}: {tail}", seconds=seconds)
+
+
+def _run_up(facts: ProblemFacts, planner: str, timeout: float | None, search: str | None) -> PlannerRun:
+    from unified_planning.engines import PlanGenerationResultStatus as S
+    from unified_planning.environment import get_environment
+    from unified_planning.shortcuts import OneshotPlanner
+
+    costs = planner not in ("pyperplan", "pyperplan-opt")
+    if not costs and facts.costs:
+        facts = ProblemFacts(facts.domain, facts.name, facts.objects, facts.atoms, [], facts.goals, costs=False)
+    problem = problem_from_facts(facts)
+    env = get_environment()
+    env.credits_stream = None
+    params = None
+    if planner == "fast-downward":  # the same search as the direct route (not LAMA-first)
+        params = {"fast_downward_search_config": search if search is not None else FD_SEARCH[planner]}
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(), open(os.devnull, "w") as sink:
+        warnings.simplefilter("ignore")
+        with OneshotPlanner(name=planner, params=params) as engine:
+            engine.skip_checks = True
+            res = engine.solve(problem, timeout=timeout, output_stream=sink)
+    seconds = time.perf_counter() - t0
+    if res.status in (S.SOLVED_SATISFICING, S.SOLVED_OPTIMALLY) and res.plan is not None:
+        lines = tuple("(" + " ".join([a.action.name] + [str(p) for p in a.actual_parameters]) + ")"
+                      for a in res.plan.actions)
+        return PlannerRun(PlanStatus.SOLVED, lines, seconds=seconds)
+    if res.status in (S.UNSOLVABLE_PROVEN, S.UNSOLVABLE_INCOMPLETELY):
+        return PlannerRun(PlanStatus.UNSOLVABLE, seconds=seconds)
+    if res.status == S.TIMEOUT:
+        return PlannerRun(PlanStatus.TIMEOUT, reason=f"{planner} found no plan within {timeout:g} s", seconds=seconds)
+    logs = " | ".join(m.message.strip()[-200:] for m in (res.log_messages or [])[-2:])
+    return PlannerRun(PlanStatus.ERROR, reason=f"{planner} ended with {res.status.name}: {logs}", seconds=seconds)
+
+
+def run_planner(facts: ProblemFacts, planner: str = DEFAULT_PLANNER, *, timeout: float | None = 60.0,
+                search: str | None = None, route: str = "auto", text: str | None = None) -> PlannerRun:
+    """Run a planner on problem facts (either level) and return its raw outcome.
+
+    Args:
+        facts: the problem (:func:`~dashkb.planning.problems.place_facts` or the room level's).
+        planner: a unified-planning one-shot planner name.
+        timeout: [s] the time limit (None: none).
+        search: a Fast Downward search configuration (default :data:`FD_SEARCH`).
+        route: ``"auto"`` (the direct driver for Fast Downward, unified-planning's engines
+            otherwise), ``"direct"`` or ``"up"``.
+        text: the facts' PDDL text if already written.
+
+    Returns:
+        A :class:`PlannerRun`; expected outcomes are its status, not exceptions.
+    """
+    if route not in ("auto", "direct", "up"):
+        raise InvalidInputError(f"route must be 'auto', 'direct' or 'up', got {route!r}")
+    if timeout is not None and not timeout > 0:
+        raise InvalidInputError(f"timeout must be > 0 [s] or None, got {timeout!r}")
+    if route == "direct" and planner not in FD_SEARCH:
+        raise InvalidInputError(f"route='direct' is for {sorted(FD_SEARCH)}, not {planner!r}")
+    direct = planner in FD_SEARCH and route in ("auto", "direct")
+    # the direct route needs only the driver (importing unified-planning's engines takes seconds)
+    if not (direct and fast_downward_driver() is not None):
+        installed = installed_planners()
+        if planner not in installed:
+            return PlannerRun(PlanStatus.PLANNER_NOT_INSTALLED,
+                        reason=f"planner {planner!r} is not installed; installed: {', '.join(installed) or 'none'}")
+    if direct:
+        return _run_fast_downward(facts, planner, timeout, search, text)
+    return _run_up(facts, planner, timeout, search)
+
+
+# -- plans ----------------------------------------------------------------------------------
+
+def _steps(lines, facts: ProblemFacts) -> list[PlanStep]:
+    value = facts.value_of
+    fn = {"move": "path-cost", "explore": "path-cost", "recognise-place": "category-cost",
+          "recognise-room": "room-cost", "assume-category": "assume-cost", "ask-person": None,
+          "go": "door-cost", "explore-from": "explore-cost"}
+    room_fn = {"recognise-room": "room-cost", "recognise-place": "place-cost", "assume-category": "expect-cost",
+               "ask-person": "ask-cost"}
+    rooms = facts.level == "rooms"
+    steps = []
+    for ln in lines:
+        toks = ln.strip().strip("()").split()
+        if not toks:
+            continue
+        name, args = toks[0].lower(), tuple(t.lower() for t in toks[1:])
+        if rooms:
+            f = room_fn.get(name, fn.get(name))
+            key = (f, *args)
+        elif name == "ask-person":
+            key = ("answer-cost", args[1])
+        elif name == "recognise-room":
+            key = ("room-cost", args[1], args[2])
+        else:
+            key = (fn.get(name), *args)
+        cost = int(value.get(key, 0)) if facts.costs else 0
+        src = tgt = node = cat = None
+        if not rooms:
+            if name in ("move", "explore"):
+                src, tgt = node_from_name(args[0]), node_from_name(args[1])
+                node = tgt
+            elif name in ("recognise-place", "assume-category", "ask-person"):
+                node, cat = node_from_name(args[0]), args[1]
+            elif name == "recognise-room":
+                node, cat = node_from_name(args[0]), args[2]
+        elif name in ("recognise-room", "recognise-place", "assume-category", "ask-person"):
+            cat = args[1]
+        steps.append(PlanStep(name, args, cost, src, tgt, node, cat))
+    return steps
+
+
+def _summary(steps) -> tuple[tuple, tuple, tuple, tuple, tuple]:
+    places, paths, explored, assumptions, asked = [], [], [], [], []
+    for s in steps:
+        if s.action in ("move", "explore"):
+            paths.append((s.source, s.target))
+            places.append(s.target)
+            if s.action == "explore":
+                explored.append(s.target)
+        elif s.action == "assume-category":
+            assumptions.append((s.node, s.category))
+        elif s.action == "ask-person":
+            asked.append((s.node, s.category))
+    return tuple(places), tuple(paths), tuple(explored), tuple(assumptions), tuple(asked)
+
+
+def validate_plan(facts: ProblemFacts, steps) -> bool:
+    """Whether unified-planning's sequential plan validator accepts the steps on the facts."""
+    from unified_planning.engines import ValidationResultStatus
+    from unified_planning.environment import get_environment
+    from unified_planning.plans import ActionInstance, SequentialPlan
+    from unified_planning.shortcuts import PlanValidator
+
+    problem = problem_from_facts(facts)
+    env = get_environment()
+    env.credits_stream = None
+    objects = {o.name: o for o in problem.all_objects}
+    acts = []
+    for s in steps:
+        acts.append(ActionInstance(problem.action(s.action), [objects[a] for a in s.args]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with PlanValidator(name="sequential_plan_validator") as v:
+            res = v.validate(problem, SequentialPlan(acts))
+    return res.status == ValidationResultStatus.VALID
+
+
+def _bets(assumptions, asked, view: PlanningView) -> str:
+    parts = []
+    for node, c in assumptions:
+        parts.append(f"assumes placeholder {node_name(node)} is {c} (P={view.expectations[node].get(c, 0):.2f})")
+    for node, c in asked:
+        parts.append(f"asks a person at novel place {node_name(node)}, hoping for {c} "
+                     f"(P={view.novel_answers.get(c, 0):.2f})")
+    return "; ".join(parts)
+
+
+def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(), *,
+             assume: bool = True) -> str:
+    """Why a goal has no plan in a view, in words (for ``unsolvable`` results).
+
+    Examples:
+        >>> from dashkb.planning.view import planning_view
+        >>> v = planning_view(places={0: (0, 0)}, placeholders={1: (0.8, 0), 2: (0, 0.8)},
+        ...                   paths=[(0, 1, 0.9), (0, 2, 0.9)], robot=0)
+        >>> diagnose(v, "find-place:kitchen")
+        'no known place of category kitchen; 2 placeholders could lead to one, none expected to be kitchen'
+    """
+    goal = parse_goal(goal)
+    reach = view.reachable()
+    minp = costs.min_probability
+    holders = [int(h) for h in view.placeholders()]
+    h_reach = [h for h in holders if h in reach]
+    if goal.kind == "at":
+        if goal.node not in view:
+            return f"node {goal.node} is not in the knowledge base"
+        return f"{node_name(goal.node)} is not reachable from {node_name(view.robot)} over known paths"
+    if goal.kind == "explore":
+        lost = len(holders) - len(h_reach)
+        return f"{lost} of {len(holders)} placeholders are not reachable from {node_name(view.robot)}"
+    if goal.kind == "ask":
+        novel = [goal.node] if goal.node is not None else sorted(view.novel)
+        if goal.node is not None and goal.node not in view.novel:
+            return f"{node_name(goal.node)} is not a novel place"
+        if not novel:
+            return "no novel place is known"
+        if not any(p >= minp for p in view.novel_answers.values()):
+            return "there is no answer a person could give (novel_answers is empty)"
+        return f"none of the {len(novel)} novel places is reachable from {node_name(view.robot)}"
+    c = goal.category
+    what = "place" if goal.kind == "find-place" else "room"
+    mink = costs.min_known_probability
+    if what == "place":
+        known = [n for n, d in view.categories.items() if d.get(c, 0.0) >= mink and n not in view.novel]
+        known_reach = [n for n in known if n in reach]
+    else:
+        known = [r.id for r in view.rooms if r.categories.get(c, 0.0) >= mink]
+        known_reach = [r.id for r in view.rooms if r.categories.get(c, 0.0) >= mink
+                       and any(p in reach for p in r.places)]
+    parts = []
+    if not known:
+        parts.append(f"no known {what} of category {c}")
+    else:
+        parts.append(f"no known {what} of category {c} is reachable from {node_name(view.robot)} "
+                     f"({len(known)} known)")
+    exp = [h for h in h_reach if view.expectations.get(h, {}).get(c, 0.0) >= minp]
+    if h_reach:
+        s = "placeholder could" if len(h_reach) == 1 else "placeholders could"
+        if not assume:
+            parts.append(f"{len(h_reach)} {s} lead to one (assumptive exploration off)")
+        elif not exp:
+            parts.append(f"{len(h_reach)} {s} lead to one, none expected to be {c}")
+    elif holders:
+        parts.append(f"{len(holders)} placeholders are not reachable")
+    else:
+        parts.append("no placeholder is left to explore")
+    novel_reach = [n for n in view.novel if n in reach]
+    if novel_reach and view.novel_answers.get(c, 0.0) < minp:
+        parts.append(f"{len(novel_reach)} novel places, but a person is not expected to name {c} there")
+    return "; ".join(parts)
+
+
+def solve_flat(
+    view: PlanningView,
+    goal: str | Goal,
+    *,
+    planner: str = DEFAULT_PLANNER,
+    timeout: float | None = 60.0,
+    costs: CostModel = CostModel(),
+    assume: bool = True,
+    validate: bool | str = "auto",
+    search: str | None = None,
+    route: str = "auto",
+    keep_pddl: bool = False,
+    prune: bool = True,
+) -> PlanResult:
+    """Plan a goal on the whole view with one place-level problem.
+
+    Args:
+        view: the planning view.
+        goal: the goal (text or :class:`~dashkb.planning.goals.Goal`).
+        planner: a unified-planning one-shot planner name (:func:`installed_planners`).
+        timeout: [s] the planner's time limit (None: none).
+        costs: the cost model.
+        assume: plan with the placeholders' expected categories (assumptive exploration).
+        validate: ``True``, ``False`` or ``"auto"`` (problems of at most
+            :data:`VALIDATE_MAX_NODES` nodes).
+        search: a Fast Downward search configuration replacing :data:`FD_SEARCH`.
+        route: ``"auto"``, ``"direct"`` or ``"up"`` (see :func:`run_planner`).
+        keep_pddl: keep the problem text in the result.
+        prune: see :func:`~dashkb.planning.problems.place_facts`.
+
+    Returns:
+        The :class:`PlanResult`; expected outcomes (unsolvable, timeout, planner not installed)
+        are statuses, not exceptions.
+
+    Raises:
+        InvalidInputError: the goal is malformed or names a node not in the view, or an
+            argument is out of range.
+    """
+    goal = parse_goal(goal)
+    t0 = time.perf_counter()
+    facts = place_facts(view, goal, costs, assume=assume, prune=prune)
+    text = pddl_from_facts(facts) if (keep_pddl or (planner in FD_SEARCH and route != "up")) else None
+    t1 = time.perf_counter()
+    if not facts.goals:
+        run = PlannerRun(PlanStatus.SOLVED, ())
+    else:
+        run = run_planner(facts, planner, timeout=timeout, search=search, route=route, text=text)
+    t2 = time.perf_counter()
+    timings = {"problem_s": t1 - t0, "planner_s": t2 - t1}
+    installed = installed_planners() if run.status is PlanStatus.PLANNER_NOT_INSTALLED else ()
+    if run.status is not PlanStatus.SOLVED:
+        reason = run.reason
+        if run.status is PlanStatus.UNSOLVABLE:
+            reason = diagnose(view, goal, costs, assume=assume)
+        timings["total_s"] = time.perf_counter() - t0
+        return PlanResult(run.status, goal, planner, reason, installed=installed, timings=timings,
+                          pddl=text if keep_pddl else None)
+    steps = _steps(run.lines, facts)
+    places, paths, explored, assumptions, asked = _summary(steps)
+    do_validate = validate is True or (validate == "auto" and view.n_nodes <= VALIDATE_MAX_NODES)
+    validated = None
+    if do_validate:
+        t3 = time.perf_counter()
+        validated = validate_plan(facts, steps)
+        timings["validate_s"] = time.perf_counter() - t3
+    timings["total_s"] = time.perf_counter() - t0
+    return PlanResult(PlanStatus.SOLVED, goal, planner, _bets(assumptions, asked, view), steps=tuple(steps),
+                      cost=sum(s.cost for s in steps), places=(view.robot, *places), paths=paths,
+                      explored=explored, assumptions=assumptions, asked=asked, validated=validated,
+                      timings=timings, pddl=text if keep_pddl else None)
