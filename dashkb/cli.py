@@ -428,6 +428,34 @@ def _cmd_query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_build(args: argparse.Namespace) -> int:
+    from dashkb.abox.mapping import run_build
+
+    summary = run_build(world=args.world, log=args.log, model_path=args.model, out_dir=args.out,
+                        data_dir=args.data, seed=args.seed, max_scans=args.max_scans,
+                        particles=args.particles, scan_topic=args.scan_topic, odom_topic=args.odom_topic,
+                        novelty_threshold=args.novelty_threshold)
+    print(f"{summary['source']}: {summary['scans']} scans ({summary['processed']} processed), "
+          f"{summary['places']} places, {summary['placeholders']} placeholders, "
+          f"{summary['update_ms']:.0f} ms per update, {summary['wall_s']:.1f} s")
+    for key in ("mean_spacing_m", "coverage", "semantic_accuracy"):
+        if summary.get(key) is not None:
+            print(f"  {key}: {summary[key]:.3f}")
+    if "novelty" in summary:
+        nv = summary["novelty"]
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        print(f"  novelty: recall {fmt(nv['recall'])}, precision {fmt(nv['precision'])} "
+              f"({nv['novel_places']} places in novel rooms, {nv['flagged']} flagged)")
+    if "authors_places" in summary:
+        print(f"  the authors' topological maps of this floor hold {summary['authors_places']['mean']:.0f} places "
+              f"on average ({len(summary['authors_places']['sequences'])} sequences)")
+    print(f"  knowledge base: {summary['kb']}")
+    for f in summary["figures"]:
+        print(f"  figure: {f}")
+    _write_json(args.json, summary)
+    return 0
+
+
 # [cli:commands] (helpers add command handlers above this line)
 
 
@@ -551,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="... or this much turning in rad (default 0.5; 0 = every scan)")
     p.add_argument("--preset", choices=("gmapping", "thinned"), default="gmapping",
                    help="parameters: GMapping's defaults, or those for thinned logs such as the Radish "
-                        "corrected CARMEN logs (0.5 m / 0.25 rad updates, 2-cell kernel); default gmapping")
+                        "corrected CARMEN logs (every scan processed, 2-cell kernel); default gmapping")
     p.add_argument("--kernel", type=int, default=None, help="scan-matching search kernel in cells (default 1; thinned 2)")
     p.add_argument("--scan-topic", default=None, help="bag topic of sensor_msgs/LaserScan (default: the only one)")
     p.add_argument("--odom-topic", default=None, help="bag topic of nav_msgs/Odometry (default: the only one)")
@@ -569,6 +597,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, default=None, metavar="N", help="print at most N rows (JSON has all)")
     _add_json(p)
     p.set_defaults(func=_cmd_query)
+
+    p = sub.add_parser("build", help="build the knowledge base (all four layers) from a world or a log")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--world", help="simulate a drive through every room of a world: generated[:SEED] | "
+                     "tiny:NAME | cold:stockholm-N | map.yaml")
+    src.add_argument("--log", metavar="LOG_OR_BAG", help="a CARMEN log or a ROS 1/2 bag")
+    p.add_argument("--model", default=None, help="a trained DGSM (default: the cached default model for the "
+                   "world, trained on first use)")
+    p.add_argument("--out", required=True, help="output folder (knowledge base in OUT/kb, figures)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter")
+    p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
+    p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
+    p.add_argument("--novelty-threshold", type=float, default=None,
+                   help="log-likelihood below which a place is novel (default: the model's, chosen on its training data)")
+    p.add_argument("--scan-topic", default=None, help="bag topic of the laser scans")
+    p.add_argument("--odom-topic", default=None, help="bag topic of the odometry")
+    _add_data(p)
+    _add_json(p)
+    p.set_defaults(func=_cmd_build)
 
     # [cli:parsers] (helpers add subparsers above this line)
     return parser

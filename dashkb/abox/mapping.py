@@ -41,6 +41,7 @@ from dashkb.perception.slam import RbpfSlam, SlamConfig
 
 __all__ = [
     "MappingConfig",
+    "Mapper",
     "MappingResult",
     "build_knowledge_base",
     "evaluate_against_world",
@@ -109,6 +110,87 @@ class MappingResult:
     global_map: OccupancyMap
 
 
+class Mapper:
+    """The mapping loop, fed one message at a time (what a robot, or the explore loop, runs).
+
+    Args:
+        model: a fitted DGSM (or any estimator with ``classes_``, ``predict_proba`` and
+            ``score_samples`` over (N, 56, 21) polar grids).
+        config: loop parameters.
+        kb_id: the knowledge base's id (names its IRIs).
+        rng: randomness of the particle filter.
+        novelty_threshold: the log-likelihood below which a place is novel (chosen on training
+            data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
+
+    After the first processed scan, :attr:`kb` is the knowledge base and :attr:`layer` the
+    perceptual layer; :meth:`feed` returns the topological layer's
+    :class:`~dashkb.abox.topological.UpdateReport` for a processed scan, else None.
+    """
+
+    def __init__(self, model, *, config: MappingConfig = MappingConfig(), kb_id: str = "kb",
+                 rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None):
+        from dashkb.abox.semantic import class_keys
+
+        if len(getattr(model, "classes_", [])) == 0:
+            raise InvalidInputError("model must be fitted (it has no classes_)")
+        self.model = model
+        self.config = config
+        self.kb_id = kb_id
+        self.novelty_threshold = novelty_threshold
+        self.classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
+        self.slam = RbpfSlam(config.slam, rng)
+        self.kb: KnowledgeBase | None = None
+        self.layer = None
+        self.updates = 0
+        self.trajectory: list[np.ndarray] = []
+        self.reference: list[np.ndarray] = []
+        self.any_reference = False
+
+    def feed(self, msg):
+        """Feed one message (LaserScan or Odometry); a processed scan updates every layer."""
+        from dashkb.abox.perceptual import perceptual_layer_from_slam
+        from dashkb.abox.semantic import SemanticLayer
+        from dashkb.perception.polar import polar_grid_from_occupancy_map
+
+        if not self.slam.add(msg):
+            return None
+        cfg = self.config
+        pose = self.slam.best_pose()
+        self.layer = perceptual_layer_from_slam(self.slam, size=cfg.window_size, timestamp=msg.timestamp)
+        window = self.layer.window
+        if self.kb is None:
+            topo = TopologicalLayer(origin=(pose.x, pose.y), params=cfg.topology)
+            self.kb = KnowledgeBase(self.kb_id, topology=topo, semantics=SemanticLayer(classes=self.classes),
+                                    autoflush=False)
+            if self.novelty_threshold is not None:
+                self.kb.set_novelty_threshold(float(self.novelty_threshold))
+        kb = self.kb
+        rep = kb.update_topology(window, (pose.x, pose.y))
+        if rep.new_places:
+            for p in rep.new_places:
+                x, y = kb.topology.graph.nodes[p]["xy"]
+                kb.set_grid(p, polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0)))
+            kb.update_semantics(self.model, rep.new_places)
+        kb.set_pose(pose)
+        self.updates += 1
+        if self.updates % cfg.flush_every == 0:
+            kb.flush()
+        self.trajectory.append(pose.as_array())
+        ref = getattr(msg, "reference_pose", None)
+        if ref is not None:
+            self.any_reference = True
+            self.reference.append(ref.as_array())
+        else:
+            self.reference.append(np.full(3, np.nan))
+        return rep
+
+    def global_map(self) -> OccupancyMap:
+        """The best particle's whole grid as a trinary map."""
+        from dashkb.perception.occupancy import occupancy_map_from_log_odds
+
+        return occupancy_map_from_log_odds(self.slam.best_grid(), name="slam")
+
+
 def build_knowledge_base(
     stream: SensorStream,
     model,
@@ -120,99 +202,54 @@ def build_knowledge_base(
     max_scans: int | None = None,
     novelty_threshold: float | None = None,
 ) -> MappingResult:
-    """Run the mapping loop over a stream (see the module docstring).
+    """Run the mapping loop over a stream (see the module docstring and :class:`Mapper`).
 
     Args:
         stream: scans and odometry in time order (a log, a bag, the simulator).
-        model: a fitted DGSM (or any estimator with ``classes_``, ``predict_proba`` and
-            ``score_samples`` over (N, 56, 21) polar grids).
-        config: loop parameters.
-        kb_id: the knowledge base's id (names its IRIs).
-        rng: randomness of the particle filter.
+        model, config, kb_id, rng, novelty_threshold: see :class:`Mapper`.
         progress: show a progress bar (scans read) on stderr.
         max_scans: stop after this many scans.
-        novelty_threshold: the log-likelihood below which a place is novel (chosen on training
-            data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
     """
     from tqdm import tqdm
 
-    from dashkb.abox.perceptual import perceptual_layer_from_slam
-    from dashkb.abox.semantic import SemanticLayer
-    from dashkb.perception.occupancy import occupancy_map_from_log_odds
-    from dashkb.perception.polar import polar_grid_from_occupancy_map
-
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
-    from dashkb.abox.semantic import class_keys
-
-    if len(getattr(model, "classes_", [])) == 0:
-        raise InvalidInputError("model must be fitted (it has no classes_)")
-    classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
-    slam = RbpfSlam(config.slam, rng)
-    kb: KnowledgeBase | None = None
+    mapper = Mapper(model, config=config, kb_id=kb_id, rng=rng, novelty_threshold=novelty_threshold)
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
     bar = tqdm(total=total, unit="scan", desc="mapping", disable=not progress, leave=False)
-    traj, ref = [], []
-    any_ref = False
     t0 = time.perf_counter()
-    updates = 0
-    layer = None
     try:
         for msg in stream:
-            processed = slam.add(msg)
+            rep = mapper.feed(msg)
             if not isinstance(msg, LaserScan):
                 continue
             bar.update(1)
-            if processed:
-                pose = slam.best_pose()
-                layer = perceptual_layer_from_slam(slam, size=config.window_size, timestamp=msg.timestamp)
-                window = layer.window
-                if kb is None:
-                    topo = TopologicalLayer(origin=(pose.x, pose.y), params=config.topology)
-                    semantics = SemanticLayer(classes=classes)
-                    kb = KnowledgeBase(kb_id, topology=topo, semantics=semantics, autoflush=False)
-                    if novelty_threshold is not None:
-                        kb.set_novelty_threshold(float(novelty_threshold))
-                rep = kb.update_topology(window, (pose.x, pose.y))
-                if rep.new_places:
-                    for p in rep.new_places:
-                        x, y = kb.topology.graph.nodes[p]["xy"]
-                        polar = polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0))
-                        kb.set_grid(p, polar)
-                    kb.update_semantics(model, rep.new_places)
-                kb.set_pose(pose)
-                updates += 1
-                if updates % config.flush_every == 0:
-                    kb.flush()
-                traj.append(pose.as_array())
-                if msg.reference_pose is not None:
-                    any_ref = True
-                    ref.append(msg.reference_pose.as_array())
-                else:
-                    ref.append(np.full(3, np.nan))
-                bar.set_postfix(places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()))
-            if max_scans is not None and slam.scans >= int(max_scans):
+            if rep is not None:
+                bar.set_postfix(places=len(mapper.kb.topology.places()),
+                                placeholders=len(mapper.kb.topology.placeholders()))
+            if max_scans is not None and mapper.slam.scans >= int(max_scans):
                 break
     finally:
         bar.close()
+    kb = mapper.kb
     if kb is None:
         raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed, nothing to map")
     kb.flush()
     wall = time.perf_counter() - t0
-    gm = occupancy_map_from_log_odds(slam.best_grid(), name="slam")
+    slam = mapper.slam
     return MappingResult(
         kb=kb,
-        trajectory=np.array(traj).reshape(-1, 3),
-        reference=np.array(ref).reshape(-1, 3) if any_ref else None,
+        trajectory=np.array(mapper.trajectory).reshape(-1, 3),
+        reference=np.array(mapper.reference).reshape(-1, 3) if mapper.any_reference else None,
         scans=slam.scans,
         processed=slam.processed,
         wall_s=wall,
         update_ms=1000.0 * wall / max(slam.processed, 1),
         slam_ms=1000.0 * slam.slam_s / max(slam.processed, 1),
-        perceptual=layer,
-        global_map=gm,
+        perceptual=mapper.layer,
+        global_map=mapper.global_map(),
     )
 
 
@@ -480,3 +517,110 @@ def draw_perceptual_window(kb: KnowledgeBase, layer, out_path: str | os.PathLike
     out = Path(out_path)
     atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=dpi))
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the `dashkb build` job
+# ---------------------------------------------------------------------------------------------
+
+def _authors_place_counts(world_name: str, data_dir) -> dict | None:
+    """Places (non-placeholder nodes) of the authors' topological maps of a COLD floor."""
+    if not world_name.startswith("cold:"):
+        return None
+    from dashkb.perception.cold import list_topomaps, load_topomap
+    from dashkb.perception.io import default_data_dir
+
+    building, _, floor = world_name.partition(":")[2].rpartition("-")
+    root = (Path(data_dir) if data_dir is not None else default_data_dir()) / "cold-graphspn"
+    try:
+        seqs = list_topomaps(root, building.capitalize())
+    except Exception:  # noqa: BLE001 - the comparison is optional
+        return None
+    counts = {}
+    for name, folder in seqs.items():
+        if name.startswith(f"floor{floor}_") and "_base_" not in name:
+            topo = load_topomap(folder)
+            counts[name] = int((~topo.placeholder).sum())
+    if not counts:
+        return None
+    return {"sequences": counts, "mean": float(np.mean(list(counts.values())))}
+
+
+def run_build(*, world: str | None = None, log: str | None = None, model_path: str | None = None,
+              out_dir: str | os.PathLike, data_dir=None, seed: int = 0, max_scans: int | None = None,
+              particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
+              odom_topic: str | None = None, novelty_threshold: float | None = None) -> dict:
+    """Build a knowledge base from a world (the simulator drives a route through every room) or
+    a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
+    prints and writes with ``--json`` (see the README for the keys)."""
+    from dashkb.perception.sources import open_source
+    from dashkb.tbox.dgsm import DGSM
+
+    if (world is None) == (log is None):
+        raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    w = None
+    if world is not None:
+        from dashkb.perception.simulator import LaserConfig, route_through_rooms, simulate_drive
+        from dashkb.perception.world import world_from_name
+
+        w = world_from_name(world, data_dir=data_dir)
+        route = w.meta.get("route") if w.meta.get("route") is not None else route_through_rooms(w, rng=seed)
+        stream = simulate_drive(w, np.asarray(route), laser=LaserConfig(), rng=seed)
+    else:
+        stream = open_source(log, scan_topic=scan_topic, odom_topic=odom_topic)
+    threshold = None
+    if model_path is not None:
+        model = DGSM.load(model_path)
+        model_info = {"path": str(model_path)}
+    else:
+        from dashkb.tbox.models import default_model
+
+        model, model_info = default_model(world, data_dir=data_dir, progress=progress)
+    threshold = novelty_threshold if novelty_threshold is not None else model_info.get("novelty_threshold")
+    if threshold is None:
+        threshold = getattr(model, "novelty_threshold_", None)
+    config = MappingConfig()
+    if particles is not None:
+        config = replace(config, slam=replace(config.slam, particles=int(particles)))
+    name = (world or Path(log).name).replace(":", "-").replace("/", "-")
+    res = build_knowledge_base(stream, model, config=config, kb_id=_kb_id(name), rng=seed,
+                               progress=progress, max_scans=max_scans, novelty_threshold=threshold)
+    kb = res.kb
+    kb.set_metadata("source", world or str(log))
+    kb.set_metadata("model", {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))})
+    kb_dir = kb.save(out / "kb")
+    figures = [str(draw_knowledge(kb, out / "knowledge.png", world=w,
+                                  background=None if w is not None else res.global_map,
+                                  trajectory=res.trajectory, title=f"{name}: topological and semantic layers"))]
+    if res.perceptual is not None:
+        figures.append(str(draw_perceptual_window(kb, res.perceptual, out / "perceptual-window.png")))
+    summary: dict = {
+        "source": world or str(log),
+        "scans": res.scans,
+        "processed": res.processed,
+        "places": len(kb.topology.places()),
+        "placeholders": len(kb.topology.placeholders()),
+        "update_ms": res.update_ms,
+        "slam_ms": res.slam_ms,
+        "wall_s": time.perf_counter() - t0,
+        "kb": str(kb_dir),
+        "figures": figures,
+        "model": {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))},
+    }
+    if w is not None and w.rooms:
+        ev = evaluate_against_world(kb, w)
+        summary.update({k: ev[k] for k in ("mean_spacing_m", "coverage", "semantic_accuracy", "novelty")})
+        summary["paths"] = ev["paths"]
+    authors = _authors_place_counts(world, data_dir) if world else None
+    if authors:
+        summary["authors_places"] = authors
+    return summary
+
+
+def _kb_id(name: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._-]", "-", name) or "kb"
