@@ -396,7 +396,11 @@ def draw_knowledge(kb: KnowledgeBase, out_path: str | os.PathLike, *, world=None
 
     g = kb.topology.graph
     xy_all = np.array([d["xy"] for _, d in g.nodes(data=True)]).reshape(-1, 2)
-    if world is not None:
+    if world is not None and world.rooms:
+        pts = np.concatenate([np.concatenate([r.polygon for r in world.rooms]), xy_all])
+        lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
+        x0, x1, y0, y1 = lo[0], hi[0], lo[1], hi[1]
+    elif world is not None:
         x0, x1, y0, y1 = _bounds(world.map, xy_all)
     elif background is not None:
         x0, x1, y0, y1 = _bounds(background, xy_all)

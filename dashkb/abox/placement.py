@@ -32,7 +32,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from dashkb.abox.potentials import PotentialParams, phi_neighbourhood, phi_suitability
+from dashkb.abox.potentials import PotentialParams, phi_suitability
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import OccupancyMap
 
@@ -41,6 +41,8 @@ __all__ = [
     "PlacementParams",
     "Candidate",
     "NavigationResult",
+    "NavigationGraph",
+    "navigation_graph",
     "mpe_placeholders",
     "navigability",
 ]
@@ -171,41 +173,42 @@ def mpe_placeholders(
     xy = grid.world_from_cell(rows, cols).reshape(-1, 2)
     ij = lattice.index_of(xy)
     base = phi_i[rows, cols]
-    # group cells by lattice cell; drop the lattice cells that already hold a place
+    # drop the cells whose lattice cell already holds a place or placeholder
     keys = [tuple(k) for k in ij.tolist()]
-    groups: dict[tuple[int, int], list[int]] = {}
-    for n, k in enumerate(keys):
-        if k not in occupied_cells:
-            groups.setdefault(k, []).append(n)
-    if not groups:
+    free = np.array([k not in occupied_cells for k in keys], bool)
+    if not free.any():
         return []
+    xy, ij, base = xy[free], ij[free], base[free]
+    group = np.unique(ij, axis=0, return_inverse=True)[1].reshape(-1)
+    pp = params.potentials
+    # running phi_N (sum over placed nodes) and distance to the nearest placed node, per cell;
+    # each new placeholder updates them in O(cells), so the greedy MPE is exact and linear per step
     existing = np.asarray(existing_xy, dtype=float).reshape(-1, 2)
+    phi_n = np.zeros(len(xy))
+    nearest = np.full(len(xy), np.inf)
+
+    def add_place(p_xy: np.ndarray) -> None:
+        d = np.sqrt(((xy - p_xy) ** 2).sum(axis=1))
+        phi_n[:] += np.exp(-((d - pp.neighbour_distance) ** 2) / (2 * pp.neighbour_sigma**2))
+        np.minimum(nearest, d, out=nearest)
+
+    for e in existing:
+        add_place(e)
+    n_placed = len(existing)
+    alive = np.ones(len(xy), bool)
     chosen: list[Candidate] = []
-    members = {k: np.array(v) for k, v in groups.items()}
-    while members:
-        best_key, best_n, best_score = None, -1, -1.0
-        placed = np.concatenate([existing, np.array([c.xy for c in chosen]).reshape(-1, 2)])
-        for k, idx in members.items():
-            score = base[idx] * _normalised_neighbourhood(xy[idx], placed, params.potentials)
-            if len(placed):
-                near = np.linalg.norm(xy[idx, None, :] - placed[None], axis=2).min(axis=1)
-                score = np.where(near < params.min_separation, 0.0, score)
-            j = int(np.argmax(score))
-            if score[j] > best_score:
-                best_key, best_n, best_score = k, int(idx[j]), float(score[j])
-        if best_key is None or best_score < params.min_score:
+    while alive.any():
+        neigh = np.minimum(phi_n, 1.0) if n_placed else np.ones(len(xy))
+        score = np.where(alive & (nearest >= params.min_separation), base * neigh, -1.0)
+        best = int(np.argmax(score))
+        if score[best] < params.min_score:
             break
-        chosen.append(Candidate((float(xy[best_n, 0]), float(xy[best_n, 1])), best_key, best_score))
-        del members[best_key]
+        key = (int(ij[best, 0]), int(ij[best, 1]))
+        chosen.append(Candidate((float(xy[best, 0]), float(xy[best, 1])), key, float(score[best])))
+        alive &= group != group[best]
+        add_place(xy[best])
+        n_placed += 1
     return chosen
-
-
-def _normalised_neighbourhood(pts: np.ndarray, places: np.ndarray, p: PotentialParams) -> np.ndarray:
-    """phi_N capped at 1: one neighbour at exactly d_n already makes a location ideal, and more
-    neighbours do not make it better than ideal (the sum is a preference, not a count)."""
-    if len(places) == 0:
-        return np.ones(len(pts))
-    return np.minimum(phi_neighbourhood(pts, places, p), 1.0)
 
 
 @dataclass(frozen=True)
@@ -246,6 +249,28 @@ def _grid_graph(cost: np.ndarray, res: float) -> csr_matrix:
     return csr_matrix((np.concatenate([ww, ww]), (np.concatenate([s, d]), np.concatenate([d, s]))), shape=(h * w, h * w))
 
 
+@dataclass(frozen=True, eq=False)
+class NavigationGraph:
+    """The grid graph of one window for :func:`navigability`: built once, searched many times.
+
+    Attributes:
+        graph: 8-connected sparse graph over the traversable cells (weights: step length [m]
+            times the mean ``-log phi`` of its two cells).
+        cost: per-cell cost ``-log phi`` (inf where not traversable).
+    """
+
+    graph: csr_matrix
+    cost: np.ndarray
+
+
+def navigation_graph(grid: OccupancyMap, params: PlacementParams = PlacementParams(), *,
+                     phi: np.ndarray | None = None) -> NavigationGraph:
+    """Build the grid graph of a window (see :class:`NavigationGraph`)."""
+    phi_i = phi_suitability(grid, params.potentials) if phi is None else phi
+    cost = np.where(phi_i >= params.phi_floor, -np.log(np.maximum(phi_i, 1e-12)), np.inf)
+    return NavigationGraph(_grid_graph(cost, grid.resolution), cost)
+
+
 def navigability(
     grid: OccupancyMap,
     start_xy,
@@ -253,6 +278,7 @@ def navigability(
     params: PlacementParams = PlacementParams(),
     *,
     phi: np.ndarray | None = None,
+    graph: NavigationGraph | None = None,
 ) -> list[NavigationResult]:
     """Navigability from a start to each goal through the grid, by a shortest-path search over
     the potential (Dijkstra from the start: A* with a zero heuristic, done once for all goals).
@@ -263,17 +289,19 @@ def navigability(
         goals_xy: (N, 2) [m] the goals (placeholders or places).
         params: placement parameters (``phi_floor``, ``length_scale``, ``max_path_factor``).
         phi: the suitability potential of ``grid`` if already computed.
+        graph: the window's :func:`navigation_graph` if already built (it must be of this grid
+            and these parameters).
     """
-    phi_i = phi_suitability(grid, params.potentials) if phi is None else phi
+    if graph is None:
+        graph = navigation_graph(grid, params, phi=phi)
+    cost = graph.cost
     goals = np.asarray(goals_xy, dtype=float).reshape(-1, 2)
     start = np.asarray(start_xy, dtype=float).reshape(2)
-    cost = np.where(phi_i >= params.phi_floor, -np.log(np.maximum(phi_i, 1e-12)), np.inf)
     h, w = grid.shape
     sr, sc = (int(v[0]) for v in grid.cell_from_world(start[None]))
     if not grid.contains(sr, sc) or not np.isfinite(cost[sr, sc]):
         return [NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))) for _ in goals]
-    graph = _grid_graph(cost, grid.resolution)
-    dist, pred = dijkstra(graph, indices=sr * w + sc, return_predecessors=True)
+    dist, pred = dijkstra(graph.graph, indices=sr * w + sc, return_predecessors=True)
     gr, gc = grid.cell_from_world(goals)
     out = []
     for r, c, g in zip(gr, gc, goals):

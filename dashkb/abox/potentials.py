@@ -151,6 +151,20 @@ def _disk(radius_cells: float) -> np.ndarray:
     return (xx**2 + yy**2 <= radius_cells**2).astype(float)
 
 
+def _convolve_same(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Zero-padded 2-D convolution, output of the image's size, by FFT (scipy.fft); the kernel
+    (a disk of a door's width: 37 x 37 cells at 0.05 m) is too large for a direct convolution.
+    The result is rounded: both inputs are 0/1, so the exact result is an integer count."""
+    from scipy import fft
+
+    kh, kw = kernel.shape
+    h, w = image.shape
+    shape = (fft.next_fast_len(h + kh - 1), fft.next_fast_len(w + kw - 1))
+    full = fft.irfft2(fft.rfft2(image, shape) * fft.rfft2(kernel, shape), shape)
+    r0, c0 = (kh - 1) // 2, (kw - 1) // 2
+    return np.rint(full[r0 : r0 + h, c0 : c0 + w])
+
+
 def phi_passage(grid: OccupancyMap, params: PotentialParams = PotentialParams()) -> np.ndarray:
     """phi_P: the obstacles convolved with a disk of radius ``door_width``, normalised.
 
@@ -160,13 +174,9 @@ def phi_passage(grid: OccupancyMap, params: PotentialParams = PotentialParams())
     cells), and clipped to 1. So phi_P is 0 in open space, 1 in a doorway or any narrower
     passage, and independent of the map's resolution.
     """
-    from scipy.signal import fftconvolve
-
     disk = _disk(params.door_width / grid.resolution)
     occ = (grid.cells == OCCUPIED).astype(float)
-    # FFT convolution (the disk is large: 37 x 37 cells at 0.05 m); rounding removes its
-    # floating-point residue, since the exact result is an integer count
-    count = np.rint(fftconvolve(occ, disk, mode="same"))
+    count = _convolve_same(occ, disk)
     reference = max(params.door_width / grid.resolution, 1.0)
     return np.clip(count / reference, 0.0, 1.0)
 

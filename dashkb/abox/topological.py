@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from dashkb.abox.placement import Lattice, PlacementParams, mpe_placeholders, navigability
+from dashkb.abox.placement import Lattice, PlacementParams, mpe_placeholders, navigability, navigation_graph
 from dashkb.abox.potentials import phi_suitability
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import OccupancyMap
@@ -150,6 +150,7 @@ class TopologicalLayer:
         robot = np.asarray(robot_xy, dtype=float).reshape(2)
         p = self.params.placement
         phi = phi_suitability(window, p.potentials)
+        nav_graph = navigation_graph(window, p, phi=phi)  # one graph, searched once per source place
         prev = self.current_place
 
         # 1. the robot's place: reaching a placeholder promotes it; an empty cell gets a place
@@ -182,20 +183,24 @@ class TopologicalLayer:
         existing = np.array([self.graph.nodes[n]["xy"] for n in inside]).reshape(-1, 2)
         cands = mpe_placeholders(window, self.lattice, occupied, existing, p, phi=phi)
         places_inside = [n for n in inside if self.graph.nodes[n]["kind"] == "place"]
-        for c in cands:
-            sources = [q for q in places_inside if self._neighbours_ij(self.graph.nodes[q]["lattice"], c.lattice_index)]
-            if not sources:
+        # navigability from each place to the candidates in neighbouring lattice cells, one
+        # shortest-path search per place
+        links: dict[int, list] = {i: [] for i in range(len(cands))}
+        for q in places_inside:
+            qij = self.graph.nodes[q]["lattice"]
+            near = [i for i, c in enumerate(cands) if self._neighbours_ij(qij, c.lattice_index)]
+            if not near:
                 continue
-            links = []
-            for q in sources:
-                nav = navigability(window, self.xy(q), [c.xy], p, phi=phi)[0]
+            navs = navigability(window, self.xy(q), [cands[i].xy for i in near], p, graph=nav_graph)
+            for i, nav in zip(near, navs):
                 if nav.reachable:
-                    links.append((q, nav))
-            if not links:
+                    links[i].append((q, nav))
+        for i, c in enumerate(cands):
+            if not links[i]:
                 continue
             nid = self._add_node("placeholder", c.xy, c.lattice_index)
             rep.new_placeholders.append(nid)
-            for q, nav in links:
+            for q, nav in links[i]:
                 self._add_path(q, nid, nav.probability, nav.length_m)
                 rep.new_paths.append((q, nid))
 
@@ -210,7 +215,7 @@ class TopologicalLayer:
                        and (t > q or self.graph.nodes[t]["kind"] == "placeholder")]
             if not targets:
                 continue
-            navs = navigability(window, self.xy(q), [self.xy(t) for t in targets], p, phi=phi)
+            navs = navigability(window, self.xy(q), [self.xy(t) for t in targets], p, graph=nav_graph)
             for t, nav in zip(targets, navs):
                 has = self.graph.has_edge(q, t)
                 if nav.reachable:

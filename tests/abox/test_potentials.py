@@ -107,3 +107,15 @@ def test_params_validation():
         PotentialParams(robot_radius=-1)
     with pytest.raises(InvalidInputError, match="neighbour_sigma must be > 0"):
         PotentialParams(neighbour_sigma=0)
+
+
+def test_fft_convolution_equals_direct_convolution():
+    from scipy import ndimage
+
+    from dashkb.abox.potentials import _convolve_same, _disk
+
+    rng = np.random.default_rng(0)
+    for shape, radius in (((57, 91), 7.3), ((40, 40), 18.0), ((5, 120), 3.0)):
+        img = (rng.random(shape) < 0.2).astype(float)
+        k = _disk(radius)
+        assert (_convolve_same(img, k) == ndimage.convolve(img, k, mode="constant", cval=0.0)).all()
