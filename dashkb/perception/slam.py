@@ -8,7 +8,8 @@ own occupancy grid. One step, at each laser scan:
    previous scan, with noise drawn by :func:`sample_motion_model_odometry` (the odometry
    motion model of Thrun, Burgard, Fox, *Probabilistic Robotics* 5.4, with GMapping's four
    noise parameters ``srr, srt, str, stt``). The odometry pose at a scan is the last
-   :class:`~dashkb.perception.sensors.Odometry` message before it.
+   :class:`~dashkb.perception.sensors.Odometry` message before it. (With
+   ``motion_per_odometry`` the particles move at every odometry reading instead.)
 2. A scan is **processed** only after the odometry has travelled ``linear_update`` [m] or
    turned ``angular_update`` [rad] since the last processed scan (the first scan always);
    other scans only move the particles.
@@ -47,18 +48,25 @@ FR079 is the exception (0.09 m median). What that means:
   cluttered spot where the robot turns in place (scan 794) the matcher then locks on a
   heading 25 deg off and the relative error over the first 1000 scans is 0.43 m; processing
   every scan keeps every match within one small step and gives 0.05 m.
-* The motion model is applied once per scan gap: its noise is proportional to the motion,
-  so one draw for a 1 m gap spreads the particles more than the same motion split into the
-  ~15 odometry steps of a dense log would (variance ~ d^2 against ~ d^2 / 15). With the
-  default noise the spread is about twice the actual per-gap odometry error of these logs
-  (about 3 deg and 4-6 cm per gap on Intel, measured against the corrected poses): the
-  particles cover the truth, and the matcher must pull them back from farther than on a
-  dense log. The hill climber's steps can travel any distance, but a match only scores
-  within ``kernel_size`` cells of a wall; with GMapping's 1-cell kernel the matcher loses
-  the walls and the error is about five times larger on Intel (0.28-0.35 m against
-  0.05-0.11 m over its first 300 scans, three seeds), so the thinned-log configuration
-  widens the kernel to 2 cells. GMapping's free-cell check does not help there (and costs
-  time), so it is off.
+* GMapping moves the particles once per scan, by a draw whose noise is proportional to the
+  motion. On a thinned log that is one draw per 0.5-1.8 m gap, which spreads the particles
+  much more than the same motion split into the ~15 scan steps of the dense log would
+  (variance ~ d^2 against ~ 15 (d / 15)^2 = d^2 / 15): with the default noise, a 1 m gap
+  gives 8 deg of heading spread, about three times the actual per-gap odometry error of
+  Intel and ACES (3 and 2.6 deg, measured against the corrected poses). Particles that start
+  10-20 deg off are then pulled by the matcher into wrong optima, survive GMapping's tempered
+  weights and occasionally win (ACES: a 25 deg heading error at scan 236 in the final
+  trajectory). The thinned-log configuration applies the motion model at every odometry
+  reading instead (``motion_per_odometry``): the logs keep their odometry stream between
+  the scans (Intel 16, ACES 18, CSAIL 6, FR079 2 readings per scan), so the noise
+  accumulates as on the dense log, per log, with GMapping's own coefficients. On ACES the
+  relative error drops from 0.09-0.14 m (three seeds) to 0.077 m (two seeds).
+* Even so the matcher must pull the particles back from farther than on a dense log. The
+  hill climber's steps can travel any distance, but a match only scores within
+  ``kernel_size`` cells of a wall; with GMapping's 1-cell kernel the matcher loses the walls
+  and the error is about five times larger on Intel (0.28-0.35 m against 0.05-0.11 m over
+  its first 300 scans, three seeds), so the thinned-log configuration widens the kernel to
+  2 cells. GMapping's free-cell check does not help there (and costs time), so it is off.
 """
 
 from __future__ import annotations
@@ -112,6 +120,10 @@ class SlamConfig:
             alpha3 = srr^2, alpha4 = srt^2).
         linear_update: process a scan after this much travel [m] (1.0).
         angular_update: ... or this much turning [rad] (0.5).
+        motion_per_odometry: apply the motion model at every odometry reading instead of
+            once per scan (False: GMapping, which moves the particles at each scan). On a
+            thinned log this restores the noise a dense log would accumulate (see the module
+            docstring).
         match_linear_step: first hill-climbing step in x and y [m] (0.05).
         match_angular_step: first hill-climbing step in heading [rad] (0.05).
         match_refinements: how many times the steps are halved (5).
@@ -152,6 +164,7 @@ class SlamConfig:
     stt: float = 0.2
     linear_update: float = 1.0
     angular_update: float = 0.5
+    motion_per_odometry: bool = False
     match_linear_step: float = 0.05
     match_angular_step: float = 0.05
     match_refinements: int = 5
@@ -218,16 +231,17 @@ class SlamConfig:
 def thinned_log_config(**overrides) -> SlamConfig:
     """The configuration for thinned logs (the Radish corrected CARMEN logs; see the module
     docstring): GMapping's defaults except that every scan is processed (update thresholds
-    0), the match kernel is 2 cells without the free-cell check, and at most 180 beams are
-    matched (a 0.5 deg laser is matched like a 1 deg one).
+    0), the motion model is applied at every odometry reading, the match kernel is 2 cells
+    without the free-cell check, and at most 180 beams are matched (a 0.5 deg laser is
+    matched like a 1 deg one).
 
     Examples:
         >>> c = thinned_log_config(particles=5)
-        >>> (c.particles, c.linear_update, c.angular_update, c.kernel_size, c.free_cell_check)
-        (5, 0.0, 0.0, 2, False)
+        >>> (c.particles, c.linear_update, c.angular_update, c.motion_per_odometry, c.kernel_size)
+        (5, 0.0, 0.0, True, 2)
     """
-    base = dict(linear_update=0.0, angular_update=0.0, kernel_size=2, free_cell_check=False,
-                max_match_beams=180)
+    base = dict(linear_update=0.0, angular_update=0.0, motion_per_odometry=True, kernel_size=2,
+                free_cell_check=False, max_match_beams=180)
     base.update(overrides)
     return SlamConfig(**base)
 
@@ -645,8 +659,24 @@ class RbpfSlam:
         raise InvalidInputError(f"a message must be a LaserScan or an Odometry, got {type(msg).__name__}")
 
     def add_odometry(self, odom: Odometry) -> None:
-        """Record an odometry reading (the pose used for the next scan)."""
+        """Record an odometry reading (the pose used for the next scan); with
+        ``motion_per_odometry`` (after the first scan) move the particles by it."""
         self._odom = odom.pose
+        if self.config.motion_per_odometry and self.processed > 0:
+            t0 = time.process_time()
+            self._move_to(odom.pose)
+            self.slam_s += time.process_time() - t0
+
+    def _move_to(self, odom: Pose2D) -> None:
+        """Move the particles by the odometry motion from the last pose they were moved to."""
+        c = self.config
+        prev = self._odom_prev
+        if prev is not None and (odom.x != prev.x or odom.y != prev.y or odom.theta != prev.theta):
+            self.poses = sample_motion_model_odometry(self.poses, prev, odom, srr=c.srr, srt=c.srt,
+                                                      str_=c.str, stt=c.stt, rng=self.rng)
+            self._travel += math.hypot(odom.x - prev.x, odom.y - prev.y)
+            self._turn += abs(float(wrap_angle(odom.theta - prev.theta)))
+        self._odom_prev = odom
 
     def add_scan(self, scan: LaserScan) -> bool:
         """Move the particles by the odometry since the previous scan; process the scan when
@@ -665,13 +695,7 @@ class RbpfSlam:
             self.processed += 1
             self.slam_s += time.process_time() - t0
             return True
-        prev = self._odom_prev
-        if prev is not None and (odom.x != prev.x or odom.y != prev.y or odom.theta != prev.theta):
-            self.poses = sample_motion_model_odometry(self.poses, prev, odom, srr=c.srr, srt=c.srt,
-                                                      str_=c.str, stt=c.stt, rng=self.rng)
-            self._travel += math.hypot(odom.x - prev.x, odom.y - prev.y)
-            self._turn += abs(float(wrap_angle(odom.theta - prev.theta)))
-        self._odom_prev = odom
+        self._move_to(odom)
         if self._travel < c.linear_update and self._turn < c.angular_update:
             self.slam_s += time.process_time() - t0
             return False

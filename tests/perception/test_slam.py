@@ -192,6 +192,32 @@ def test_filter_processes_after_enough_motion_and_shares_maps():
     assert slam.maps.tiles_in_use() == slam.maps.tiles_referenced(0)
 
 
+def test_motion_per_odometry_moves_at_each_reading_and_accumulates_less_noise():
+    scan = LaserScan(0.0, np.full(5, np.inf), np.linspace(-1, 1, 5), 0.0, 10.0)
+    steps = [Odometry(0.1 * k, Pose2D(0.1 * k, 0.0, 0.0)) for k in range(1, 11)]
+    # noise-free: the particles follow every reading
+    quiet = RbpfSlam(SlamConfig(particles=3, motion_per_odometry=True, srr=0, srt=0, str=0, stt=0,
+                                linear_update=100.0), rng=0)
+    quiet.add(Odometry(0.0, Pose2D(0, 0, 0)))
+    quiet.add(scan)
+    quiet.add(steps[0])
+    np.testing.assert_allclose(quiet.poses[:, 0], 0.1)
+    # with noise: ten 0.1 m draws spread the heading by sqrt(10) * 0.1 * str less than one 1 m draw
+    spread = {}
+    for per_odometry in (False, True):
+        slam = RbpfSlam(SlamConfig(particles=4000, motion_per_odometry=per_odometry, linear_update=100.0), rng=1)
+        slam.add(Odometry(0.0, Pose2D(0, 0, 0)))
+        slam.add(scan)
+        for o in steps:
+            slam.add(o)
+        slam.add(LaserScan(1.1, np.full(5, np.inf), np.linspace(-1, 1, 5), 0.0, 10.0))
+        spread[per_odometry] = float(np.std(slam.poses[:, 2]))
+    # rot1 and rot2 each have sd str * d: one draw over 1 m gives sqrt(2) * 0.1, ten draws
+    # over 0.1 m give sqrt(20) * 0.01
+    assert spread[False] == pytest.approx(math.sqrt(2) * 0.1, rel=0.06)
+    assert spread[True] == pytest.approx(math.sqrt(20) * 0.01, rel=0.06)
+
+
 def test_run_slam_on_synthetic_stream_follows_the_truth():
     result = run_slam(_synthetic_stream(12), SlamConfig(particles=5, linear_update=0.0, angular_update=0.0,
                                                         kernel_size=2), progress=False)
