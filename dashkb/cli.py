@@ -173,9 +173,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from dashkb.perception.demo import run_demo
+    from dashkb.planning.explore import run_demo
 
-    summary = run_demo(args.out, data_dir=args.data, world=args.world)
+    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed)
+    _print_explore(summary)
+    print(f"  summary: {Path(args.out) / 'summary.json'}")
     _write_json(args.json, summary)
     return 0
 
@@ -456,6 +458,64 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------
+# dashkb explore / plan (the plan-and-explore loop; keys in the README)
+# ---------------------------------------------------------------------------------------------
+
+def _print_explore(summary: dict) -> None:
+    ps = summary["planning_s"]
+    mean = "-" if ps["mean"] is None else f"{ps['mean']:.2f}"
+    mx = "-" if ps["max"] is None else f"{ps['max']:.2f}"
+    print(f"{summary['world']} {summary['goal']}: {summary['status']} ({summary['reason']})")
+    print(f"  distance {summary['distance_m']:.1f} m, {summary['steps']} actions, {summary['replans']} replans, "
+          f"planning {mean} s mean / {mx} s max per plan ({summary['planner_calls']} planner calls), "
+          f"{summary['places']} places, {summary['wall_s']:.0f} s")
+    if summary["novel_places"]:
+        n_aff = sum(1 for a in summary["ask_affordances"] if a["affordance"])
+        print(f"  novel places {summary['novel_places']} ({n_aff} with a human-interaction affordance)")
+    for a in summary.get("asked", []):
+        print(f"  asked a person at n{a['place']}: {a['answer']}")
+    if "compare" in summary:
+        c = summary["compare"]
+        e, n = c["expectations"], c["nearest_placeholder"]
+        print(f"  with semantic expectations: {e['status']}, {e['distance_m']:.1f} m; nearest placeholder: "
+              f"{n['status']}, {n['distance_m']:.1f} m")
+    print(f"  knowledge base: {summary['kb']}")
+    for f in summary["figures"]:
+        print(f"  figure: {f}")
+    print(f"  plans: {summary['plans_log']}, problems: {summary['pddl']}")
+
+
+def _cmd_explore(args: argparse.Namespace) -> int:
+    from dashkb.planning.explore import run_explore
+
+    summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
+                          expectations=not args.no_expectations, start=args.start, model_path=args.model,
+                          data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
+                          particles=args.particles, novelty_threshold=args.novelty_threshold)
+    _print_explore(summary)
+    _write_json(args.json, summary)
+    return 0
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from dashkb.planning.explore import run_plan
+
+    res, summary = run_plan(args.kb, args.goal, planner=args.planner, pddl_out=args.pddl_out, robot=args.robot,
+                            method=args.method, expectations=not args.no_expectations, timeout=args.timeout)
+    print(f"{args.kb}: {summary['goal']} from n{summary['robot']} ({summary['places']} places, "
+          f"{summary['placeholders']} placeholders): {summary['status']}"
+          + (f", cost {summary['cost']}" if summary["cost"] is not None else ""))
+    if summary["reason"]:
+        print(f"  {summary['reason']}")
+    for a in summary["actions"]:
+        print(f"  {a}")
+    if "pddl" in summary:
+        print(f"  wrote {summary['pddl']['domain']} and {summary['pddl']['problem']}")
+    _write_json(args.json, summary)
+    return 0
+
+
 # [cli:commands] (helpers add command handlers above this line)
 
 
@@ -507,10 +567,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(p)
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("demo", help="the main job on the embedded default (what `make demo` runs)")
+    p = sub.add_parser("demo", help="the main job (what `make demo` runs): plan and explore a generated office "
+                       "floor from scratch to find a meeting room")
     p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
-    p.add_argument("--world", default=None, help="run on this world only (default: a generated floor, "
-                   "and COLD-Stockholm floor 5 when the data is present)")
+    p.add_argument("--world", default="generated:0", help="the world (default generated:0; e.g. cold:stockholm-7 "
+                   "with the COLD data)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter (default 0)")
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_demo)
@@ -616,6 +678,43 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("explore", help="plan and explore a world with a simulated robot until a goal holds")
+    p.add_argument("--world", required=True, help="generated[:SEED] | tiny:NAME | cold:stockholm-N | map.yaml")
+    p.add_argument("--goal", required=True, help="at:PLACE | find-place:CATEGORY | find-room:CATEGORY | explore | "
+                   "ask[:PLACE]")
+    p.add_argument("--planner", default="fast-downward", help="unified-planning planner (default fast-downward; "
+                   "pyperplan, enhsp, ... when installed)")
+    p.add_argument("--no-expectations", action="store_true", help="plan without the DGSM's expected categories at "
+                   "placeholders (plain nearest-placeholder exploration when the goal is not known)")
+    p.add_argument("--compare", action="store_true", help="also run with the other setting of --no-expectations "
+                   "(same world, start, goal and seed) and report both distances")
+    p.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"), default=None,
+                   help="start position in m (default: the world's start; COLD: the far end of the corridor)")
+    p.add_argument("--model", default=None, help="a trained DGSM (default: the cached default model for the world)")
+    p.add_argument("--out", required=True, help="output folder: knowledge.png, kb/, pddl/, plans.jsonl")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter (default 0)")
+    p.add_argument("--max-steps", type=int, default=None, help="fail after this many actions (default 2000)")
+    p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
+    p.add_argument("--novelty-threshold", type=float, default=None,
+                   help="log-likelihood below which a place is novel (default: the model's)")
+    _add_data(p)
+    _add_json(p)
+    p.set_defaults(func=_cmd_explore)
+
+    p = sub.add_parser("plan", help="plan one goal on a saved knowledge base; write the PDDL and the plan")
+    p.add_argument("kb", help="the saved knowledge base folder")
+    p.add_argument("--goal", required=True, help="at:PLACE | find-place:CATEGORY | find-room:CATEGORY | explore | "
+                   "ask[:PLACE]")
+    p.add_argument("--planner", default="fast-downward", help="unified-planning planner (default fast-downward)")
+    p.add_argument("--method", choices=("auto", "flat", "hierarchical"), default="auto",
+                   help="flat, hierarchical, or auto (hierarchical from 400 nodes on)")
+    p.add_argument("--robot", type=int, default=None, help="plan from this place (default: the robot's)")
+    p.add_argument("--no-expectations", action="store_true", help="ignore the expected categories at placeholders")
+    p.add_argument("--timeout", type=float, default=60.0, help="planner time limit in s (default 60)")
+    p.add_argument("--pddl-out", default=None, metavar="DIR", help="write domain.pddl and problem.pddl there")
+    _add_json(p)
+    p.set_defaults(func=_cmd_plan)
 
     # [cli:parsers] (helpers add subparsers above this line)
     return parser

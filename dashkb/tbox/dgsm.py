@@ -135,8 +135,12 @@ class DGSM:
     def __init__(self, *, n_view_components: int = 14, view_decomps: int = 1, view_subsets: int = 2,
                  view_mixtures: int = 4, place_decomps: int = 4, place_subsets: int = 4,
                  place_mixtures: int = 5, unknown: str = "state", learning: str = "hard_em",
-                 pseudo_count: float = 20.0, tol: float = 0.05, max_epochs: int = 100,
+                 pseudo_count: float = 20.0, pseudo_per: str = "weight", em_accumulate: bool = True,
+                 tol: float = 0.05,
+                 max_epochs: int = 100,
                  batch_size: int = 256, learning_rate: float = 0.05,
+                 finetune: str = "gd_cll", finetune_epochs: int = 0, finetune_learning_rate: float = 0.01,
+                 rotations: int = 1, class_prior: str = "frequency",
                  grid_shape: tuple[int, int] = (N_ANGLES, N_RINGS), n_views: int = N_VIEWS,
                  random_state: int | None = None, progress: bool = False):
         self.n_view_components = n_view_components
@@ -149,19 +153,28 @@ class DGSM:
         self.unknown = unknown
         self.learning = learning
         self.pseudo_count = pseudo_count
+        self.pseudo_per = pseudo_per
+        self.em_accumulate = em_accumulate
         self.tol = tol
         self.max_epochs = max_epochs
         self.batch_size = batch_size
         self.learning_rate = learning_rate
+        self.finetune = finetune
+        self.finetune_epochs = finetune_epochs
+        self.finetune_learning_rate = finetune_learning_rate
+        self.rotations = rotations
+        self.class_prior = class_prior
         self.grid_shape = grid_shape
         self.n_views = n_views
         self.random_state = random_state
         self.progress = progress
 
     _PARAMS = ("n_view_components", "view_decomps", "view_subsets", "view_mixtures", "place_decomps",
-               "place_subsets", "place_mixtures", "unknown", "learning", "pseudo_count", "tol",
-               "max_epochs", "batch_size", "learning_rate", "grid_shape", "n_views", "random_state",
-               "progress")
+               "place_subsets", "place_mixtures", "unknown", "learning", "pseudo_count", "pseudo_per",
+               "em_accumulate", "tol",
+               "max_epochs", "batch_size", "learning_rate", "finetune", "finetune_epochs",
+               "finetune_learning_rate",
+               "rotations", "class_prior", "grid_shape", "n_views", "random_state", "progress")
 
     def get_params(self) -> dict:
         """The hyper-parameters, as given to the constructor."""
@@ -190,6 +203,21 @@ class DGSM:
             raise InvalidInputError(f"pseudo_count must be > 0, got {self.pseudo_count}")
         if not self.tol >= 0:
             raise InvalidInputError(f"tol must be >= 0, got {self.tol}")
+        if not isinstance(self.finetune_epochs, (int, np.integer)) or self.finetune_epochs < 0:
+            raise InvalidInputError(f"finetune_epochs must be an integer >= 0, got {self.finetune_epochs!r}")
+        if not self.finetune_learning_rate > 0 or not self.learning_rate > 0:
+            raise InvalidInputError(f"learning rates must be > 0, got {self.learning_rate!r} and "
+                                    f"{self.finetune_learning_rate!r}")
+        if self.finetune not in _LEARNING:
+            raise InvalidInputError(f"finetune must be one of {_LEARNING}, got {self.finetune!r}")
+        if self.pseudo_per not in ("weight", "sum"):
+            raise InvalidInputError(f"pseudo_per must be 'weight' or 'sum', got {self.pseudo_per!r}")
+        if self.class_prior not in ("frequency", "uniform"):
+            raise InvalidInputError(f"class_prior must be 'frequency' or 'uniform', got {self.class_prior!r}")
+        r = self.rotations
+        if not isinstance(r, (int, np.integer)) or r < 1 or int(self.grid_shape[0]) % r:
+            raise InvalidInputError(f"rotations must be a positive divisor of the {self.grid_shape[0]} angular "
+                                    f"columns, got {r!r}")
         shape = tuple(self.grid_shape)
         if len(shape) != 2 or min(shape) < 1:
             raise InvalidInputError(f"grid_shape must be (angles, rings), got {self.grid_shape!r}")
@@ -287,8 +315,16 @@ class DGSM:
         if n == 0:
             raise InvalidInputError("fit needs at least one grid")
         miss = self._mask(mask, shape, n)
-        x, m = self._evidence(cells, miss)
         classes, counts = np.unique(y, return_counts=True)
+        if int(self.rotations) > 1:      # every grid also turned by whole steps of columns
+            a, r = int(self.grid_shape[0]), int(self.grid_shape[1])
+            step = a // int(self.rotations)
+            turn = (lambda g: np.concatenate([np.roll(g.reshape(n, a, r), k * step, axis=1).reshape(n, a * r)
+                                              for k in range(int(self.rotations))]))
+            cells = turn(cells)
+            miss = None if miss is None else turn(miss)
+            y = np.tile(y, int(self.rotations))
+        x, m = self._evidence(cells, miss)
         rng = np.random.default_rng(self.random_state)
         seeds = rng.integers(0, 2**62, size=(classes.size, 3))
         t0 = time.perf_counter()
@@ -297,7 +333,7 @@ class DGSM:
             structure = self._structure(int(s_struct))
             spns.append(CompiledSPN(structure, rng=np.random.default_rng(s_init), check=False))
         self.classes_ = classes
-        self.class_prior_ = counts / n
+        self.class_prior_ = counts / n if self.class_prior == "frequency" else np.full(classes.size, 1.0 / classes.size)
         self.structure_seeds_ = [int(s) for s in seeds[:, 0]]
         self.spns_ = spns
         self.n_weights_ = [s.n_weights for s in spns]
@@ -312,19 +348,45 @@ class DGSM:
                 common = dict(tol=self.tol, max_epochs=self.max_epochs, batch_size=self.batch_size,
                               rng=gen, progress=self.progress)
                 if self.learning == "hard_em":
-                    r = fit_hard_em(spns[k], xs, ms, pseudo_count=self.pseudo_count, **common)
+                    r = fit_hard_em(spns[k], xs, ms, pseudo_count=self.pseudo_count,
+                                    accumulate=bool(self.em_accumulate), pseudo_per=self.pseudo_per,
+                                    **common)
                 elif self.learning == "soft_em":
                     r = fit_soft_em(spns[k], xs, ms, pseudo_count=self.pseudo_count, **common)
                 else:
                     r = fit_gradient(spns[k], xs, ms, objective="ll",
                                      learning_rate=self.learning_rate, **common)
                 results.append(r)
+        self.finetune_results_ = None
+        if int(self.finetune_epochs) > 0:
+            gen = np.random.default_rng(seeds[0, 2] + 1)
+            if self.finetune == "gd_cll":
+                self.finetune_results_ = self._fit_gd_cll(
+                    x, m, y, gen, epochs=int(self.finetune_epochs),
+                    learning_rate=float(self.finetune_learning_rate))
+            else:
+                self.finetune_results_ = []
+                for k, c in enumerate(classes):
+                    idx = torch.as_tensor(np.flatnonzero(y == c))
+                    common = dict(tol=self.tol, max_epochs=int(self.finetune_epochs), batch_size=self.batch_size,
+                                  rng=gen, progress=self.progress)
+                    if self.finetune == "hard_em":
+                        r = fit_hard_em(spns[k], x[idx], m[idx], pseudo_count=self.pseudo_count,
+                                        accumulate=bool(self.em_accumulate), pseudo_per=self.pseudo_per, **common)
+                    elif self.finetune == "soft_em":
+                        r = fit_soft_em(spns[k], x[idx], m[idx], pseudo_count=self.pseudo_count, **common)
+                    else:
+                        r = fit_gradient(spns[k], x[idx], m[idx], objective="ll",
+                                         learning_rate=float(self.finetune_learning_rate), **common)
+                    self.finetune_results_.append(r)
         self.fit_results_ = results
         self.fit_seconds_ = time.perf_counter() - t0
         return self
 
-    def _fit_gd_cll(self, x, m, y, gen: np.random.Generator) -> list:
-        """Adam on the mean conditional log-likelihood log p(c | x) of all classes jointly."""
+    def _fit_gd_cll(self, x, m, y, gen: np.random.Generator, epochs: int | None = None,
+                    learning_rate: float | None = None) -> list:
+        """Adam on the mean conditional log-likelihood log p(c | x) of all classes jointly
+        (one pass of :meth:`joint_spn` per batch), from the current weights."""
         import torch
 
         from dashkb.tbox.engine import Adam, FitResult
@@ -332,22 +394,25 @@ class DGSM:
         lab = torch.as_tensor(np.searchsorted(self.classes_, y))
         log_prior = torch.as_tensor(np.log(self.class_prior_), dtype=torch.float32)
         thetas = [torch.nn.Parameter(s.log_weights.detach().clone()) for s in self.spns_]
-        opt = Adam(thetas, lr=self.learning_rate)
+        opt = Adam(thetas, lr=self.learning_rate if learning_rate is None else learning_rate)
+        joint_net = self.joint_spn()
+        rows = self._joint_cache["rows"]
+        xj, mj = self._joint_evidence(x, m)
         hist: list[float] = []
         converged = False
         t0 = time.perf_counter()
         n = x.shape[0]
         bs = min(int(self.batch_size), n)
-        for _ in range(int(self.max_epochs)):
+        for _ in range(int(self.max_epochs if epochs is None else epochs)):
             order = torch.as_tensor(gen.permutation(n))
             total = 0.0
             for i in range(0, n, bs):
                 idx = order[i:i + bs]
                 with torch.enable_grad():
-                    joint = torch.stack([
-                        s.upward(x[idx], m[idx], mode="sum", log_weights=s.normalize(t),
-                                 validate=False).root
-                        for s, t in zip(self.spns_, thetas)], dim=1) + log_prior
+                    lw = torch.cat([s.normalize(t) for s, t in zip(self.spns_, thetas)] + [log_prior])
+                    up = joint_net.upward(xj[idx], mj[idx], mode="sum", log_weights=lw, validate=False,
+                                          full=False)
+                    joint = up.values[rows].T + log_prior
                     cll = joint.gather(1, lab[idx].unsqueeze(1)).squeeze(1) - torch.logsumexp(joint, 1)
                     loss = -cll.mean()
                     opt.zero_grad()
@@ -369,6 +434,56 @@ class DGSM:
         bs = max(1, int(self.batch_size))
         return [slice(i, min(i + bs, n)) for i in range(0, n, bs)]
 
+    def joint_spn(self):
+        """The whole model compiled as one network (:meth:`to_spn`), for inference.
+
+        One upward pass of it computes every class's sub-SPN at once (their layers share the
+        kernels), which is what :meth:`class_log_likelihood`, :meth:`complete` and
+        :meth:`descriptors` use. It is compiled on first use and kept; its weights follow
+        the class sub-SPNs' (``spns_``) and ``class_prior_`` whenever those change.
+
+        Returns:
+            A :class:`~dashkb.tbox.engine.CompiledSPN` over (cells, C), C the last variable.
+        """
+        import torch
+
+        from dashkb.tbox.engine import CompiledSPN
+
+        self._check_fitted()
+        cache = getattr(self, "_joint_cache", None)
+        spns = list(self.spns_)
+        if cache is None or len(cache["spns"]) != len(spns) or any(a is not b for a, b in zip(cache["spns"], spns)):
+            structure = class_mixture_structure([s.structure for s in spns], check=False)
+            cache = {"spns": spns, "net": CompiledSPN(structure, log_weights=self._joint_log_weights(),
+                                                      check=False)}
+            cache["rows"] = cache["net"].positions(
+                [int(structure.groups[f"place_sums/{k}"][-1]) for k in range(len(spns))])
+            self._joint_cache = cache
+        versions = ([(s.log_weights, s.log_weights._version) for s in spns],
+                    np.asarray(self.class_prior_, dtype=np.float64).tobytes())
+        old = cache.get("versions")
+        if old is None or old[1] != versions[1] or any(
+                a[0] is not b[0] or a[1] != b[1] for a, b in zip(old[0], versions[0])):
+            with torch.no_grad():
+                cache["net"].set_log_weights(self._joint_log_weights())
+            cache["versions"] = versions
+        return cache["net"]
+
+    def _joint_log_weights(self):
+        import torch
+
+        lw = [s.log_weights.detach() for s in self.spns_]
+        prior = torch.as_tensor(np.log(np.asarray(self.class_prior_, dtype=np.float64)), dtype=lw[0].dtype)
+        return torch.cat(lw + [prior])
+
+    def _joint_evidence(self, x, m):
+        """Evidence for :meth:`joint_spn`: the cells, and C appended as missing."""
+        import torch
+
+        n = x.shape[0]
+        return (torch.cat([x, torch.zeros((n, 1), dtype=x.dtype)], dim=1),
+                torch.cat([m, torch.ones((n, 1), dtype=torch.bool)], dim=1))
+
     def class_log_likelihood(self, grids, mask=None) -> np.ndarray:
         """(N, n_classes) ``log p(x | c)``: each class's sub-SPN, missing cells marginalised."""
         import torch
@@ -376,11 +491,14 @@ class DGSM:
         self._check_fitted()
         cells, shape = self._cells(grids)
         x, m = self._evidence(cells, self._mask(mask, shape, cells.shape[0]))
+        joint = self.joint_spn()
+        rows = self._joint_cache["rows"]
+        xj, mj = self._joint_evidence(x, m)
         out = np.empty((cells.shape[0], len(self.spns_)), dtype=np.float64)
         with torch.no_grad():
             for sl in self._batches(cells.shape[0]):
-                for k, s in enumerate(self.spns_):
-                    out[sl, k] = s.upward(x[sl], m[sl], mode="sum", validate=False).root.double().numpy()
+                up = joint.upward(xj[sl], mj[sl], mode="sum", validate=False, full=False)
+                out[sl] = up.values[rows].T.double().numpy()
         return out
 
     def _joint(self, grids, mask) -> np.ndarray:
@@ -410,32 +528,39 @@ class DGSM:
         return (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))[:, 0]
 
     def _mpe(self, x, m, want_descriptors: bool = False):
-        """MPE over class, latents and missing cells: (states, class index, view, place)."""
+        """MPE over class, latents and missing cells: (states, class index, view, place).
+
+        One max-product pass of :meth:`joint_spn` with C missing gives every class's
+        ``max log S_c``; the class is the best child of the root (``log prior_c + max log
+        S_c``, the first on ties), and the downward pass runs on the samples of each class in
+        turn (it then visits only that class's sub-network).
+        """
         import torch
 
-        log_prior = np.log(self.class_prior_)
-        ups = [s.upward(x, m, mode="max", validate=False) for s in self.spns_]
-        value = torch.stack([u.root.double() for u in ups], dim=1) + torch.as_tensor(log_prior)
-        best = value.argmax(dim=1)
+        joint = self.joint_spn()
+        groups = joint.structure.groups
+        n_cls = len(self.spns_)
+        xj, mj = self._joint_evidence(x, m)
+        up = joint.upward(xj, mj, mode="max", validate=False)
+        root_lw = joint.log_weights.detach()[-n_cls:]
+        best = (up.values[self._joint_cache["rows"]].T + root_lw).max(dim=1).indices
         states = x.clone()
         view = place = None
         if want_descriptors:
-            n_place = max(s.structure.groups["place_sums"].size for s in self.spns_)
+            sizes = [groups[f"place_sums/{k}"].size for k in range(n_cls)]
             view = torch.zeros((x.shape[0], int(self.n_views)), dtype=torch.int64)
-            place = torch.full((x.shape[0], n_place), -1, dtype=torch.int64)
-        for k, (s, u) in enumerate(zip(self.spns_, ups)):
+            place = torch.full((x.shape[0], max(sizes)), -1, dtype=torch.int64)
+        for k in range(n_cls):
             rows = torch.nonzero(best == k).squeeze(1)
             if rows.numel() == 0:
                 continue
-            g = s.structure.groups
-            st, on, _ = s.mpe_path(x, m, g["view_components"] if want_descriptors else None,
-                                   rows=rows, upward=u)
-            states[rows] = st
+            nodes = groups[f"view_components/{k}"] if want_descriptors else None
+            st, on, _ = joint.mpe_path(xj, mj, nodes, rows=rows, upward=up)
+            states[rows] = st[:, :-1]
             if want_descriptors:
                 view[rows] = on.to(torch.int64).argmax(dim=-1)
-                ps = g["place_sums"]
-                place[rows, :ps.size] = s.latent_argmax(x[rows], m[rows], ps, mode="max",
-                                                        upward=u.rows(rows))
+                place[rows, :sizes[k]] = joint.latent_argmax(
+                    xj[rows], mj[rows], groups[f"place_sums/{k}"], mode="max", upward=up.rows(rows))
         return states, best, view, place
 
     def complete(self, grids, mask) -> np.ndarray:

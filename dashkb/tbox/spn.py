@@ -596,12 +596,18 @@ def dgsm_class_structure(view_variables: Sequence[Sequence[int]], n_states: int 
     return b.build(root, groups)
 
 
-def class_mixture_structure(class_structures: Sequence[SPNStructure]) -> SPNStructure:
+def class_mixture_structure(class_structures: Sequence[SPNStructure], *, check: bool = True) -> SPNStructure:
     """The single SPN over (cells, C): a root sum over ``[C = c] * S_c`` for each class sub-SPN.
 
     All class sub-SPNs must be over the same variables; the class variable C is appended as
     the last variable (with ``len(class_structures)`` states). The root's weights are the class
     priors. Groups of each class are kept as ``"<name>/<c>"``, plus ``"class_roots"``.
+
+    Node order: the indicators (shared by the classes, by variable and state; those of C
+    last), then each class's inner nodes in their own order, then the class products and the
+    root, so the weights are each class's weights in order, then the root's. With ``check``
+    the result goes through :func:`check_structure` (valid class structures always give a
+    valid mixture; skipping the check saves a second on DGSM-sized structures).
     """
     if len(class_structures) < 1:
         raise InvalidInputError("class_mixture_structure needs at least one class structure")
@@ -611,20 +617,55 @@ def class_mixture_structure(class_structures: Sequence[SPNStructure]) -> SPNStru
             raise InvalidInputError(
                 f"class structure {c} has variables {s.n_states.shape} differing from class 0's")
     n_cls = len(class_structures)
-    b = SPNBuilder(list(ns) + [n_cls])
-    class_var = int(ns.shape[0])
-    roots, groups = [], {}
+    n_vars = int(ns.shape[0])
+    smax = int(max(int(ns.max()), n_cls))
+    # shared indicators: every (variable, state) used by some class, then the class indicators
+    keys = np.unique(np.concatenate([s.leaf_var[s.kind == LEAF] * smax + s.leaf_state[s.kind == LEAF]
+                                     for s in class_structures]))
+    n_leaf = keys.size + n_cls
+    leaf_var = np.concatenate([keys // smax, np.full(n_cls, n_vars)])
+    leaf_state = np.concatenate([keys % smax, np.arange(n_cls)])
+    kinds = [np.full(n_leaf, LEAF, dtype=np.int8)]
+    counts = [np.zeros(n_leaf, dtype=np.int64)]
+    children: list[np.ndarray] = []
+    groups: dict[str, np.ndarray] = {}
+    roots = []
+    at = n_leaf
     for c, s in enumerate(class_structures):
+        leaf = s.kind == LEAF
+        inner = ~leaf
         mapping = np.empty(s.n_nodes, dtype=np.int64)
-        for i in range(s.n_nodes):
-            k = s.kind[i]
-            if k == LEAF:
-                mapping[i] = b.indicator(int(s.leaf_var[i]), int(s.leaf_state[i]))
-            else:
-                kids = mapping[s.children(i)]
-                mapping[i] = b.product(kids) if k == PRODUCT else b.sum(kids)
-        roots.append(b.product([b.indicator(class_var, c), int(mapping[s.root])]))
+        mapping[leaf] = np.searchsorted(keys, s.leaf_var[leaf] * smax + s.leaf_state[leaf])
+        mapping[inner] = at + np.arange(int(inner.sum()))
+        at += int(inner.sum())
+        nch = np.diff(s.child_ptr)
+        kinds.append(s.kind[inner])
+        counts.append(nch[inner])
+        children.append(mapping[s.child_idx])   # leaves have no children: edges of inner nodes only
+        roots.append(int(mapping[s.root]))
         for name, ids in s.groups.items():
-            groups[f"{name}/{c}"] = mapping[np.asarray(ids)]
-    groups["class_roots"] = np.asarray(roots, dtype=np.int64)
-    return b.build(b.sum(roots), groups)
+            groups[f"{name}/{c}"] = mapping[np.asarray(ids, dtype=np.int64)]
+    class_roots = at + np.arange(n_cls)
+    kinds += [np.full(n_cls, PRODUCT, dtype=np.int8), np.array([SUM], dtype=np.int8)]
+    counts += [np.full(n_cls, 2, dtype=np.int64), np.array([n_cls], dtype=np.int64)]
+    children += [np.stack([keys.size + np.arange(n_cls), np.asarray(roots)], axis=1).reshape(-1), class_roots]
+    kind = np.concatenate(kinds)
+    n = kind.size
+    leaf_var_all = np.full(n, -1, dtype=np.int64)
+    leaf_state_all = np.full(n, -1, dtype=np.int64)
+    leaf_var_all[:n_leaf] = leaf_var
+    leaf_state_all[:n_leaf] = leaf_state
+    groups["class_roots"] = class_roots.astype(np.int64)
+    out = SPNStructure(
+        n_states=np.concatenate([ns, [n_cls]]).astype(np.int64),
+        kind=kind,
+        leaf_var=leaf_var_all,
+        leaf_state=leaf_state_all,
+        child_ptr=np.concatenate([[0], np.cumsum(np.concatenate(counts))]).astype(np.int64),
+        child_idx=np.concatenate(children).astype(np.int64),
+        root=int(n - 1),
+        groups=groups,
+    )
+    if check:
+        check_structure(out)
+    return out

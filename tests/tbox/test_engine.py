@@ -294,3 +294,157 @@ def test_invalid_evidence_and_structures_are_refused():
     st = b.build(bad, check=False)
     with pytest.raises(InvalidInputError, match=f"sum node {bad} is not complete"):
         compile_spn(st)
+
+
+# -- the fused kernels (Cartesian, table, numba) against the plain layer-wise engine ----------
+
+FUSED = SMALL + [
+    # three-state variables and two mixtures: staged contractions (K < factor size)
+    dict(n_states=[3, 3, 3, 3], num_decomps=2, num_subsets=2, num_mixtures=2, num_roots=1, rng=3),
+    # four blocks per decomposition: four-factor Cartesian blocks, tables of up to 3 variables
+    dict(n_states=[2, 2, 2, 2, 2, 2, 2, 2], num_decomps=3, num_subsets=4, num_mixtures=3, num_roots=2, rng=4),
+]
+
+
+def _kernel_kinds(spn):
+    from dashkb.tbox.engine import _CART, _TABLE
+
+    kinds = {bk.kind for bk in spn._buckets}
+    two = any(bk.kind == _CART and len(bk.blocks) == 1 and len(bk.blocks[0].factors) == 2
+              for bk in spn._buckets)
+    multi = any(bk.kind == _CART and len(bk.blocks) > 1 for bk in spn._buckets)
+    staged = any(bk.kind == _CART and any(b.staged for b in bk.blocks) for bk in spn._buckets)
+    return {"table": _TABLE in kinds, "cart": _CART in kinds, "two_factor": two, "multi_block": multi,
+            "staged": staged}
+
+
+def test_fused_structures_exercise_every_kernel():
+    seen = {}
+    for cfg in FUSED:
+        for k, v in _kernel_kinds(_spn(cfg)).items():
+            seen[k] = seen.get(k, False) or v
+    assert all(seen.values()), seen
+    # unfused: every node in the buffer, generic buckets only
+    plain = compile_spn(_spn(FUSED[0]).structure, fuse=False)
+    assert not any(_kernel_kinds(plain).values())
+
+
+@pytest.mark.parametrize("cfg", FUSED)
+def test_fused_kernels_equal_plain_engine(cfg):
+    rng = np.random.default_rng(7)
+    ref = _spn(cfg, seed=8)
+    with torch.no_grad():   # peaked weights, so that choices are not ties
+        ref.set_log_weights(ref.normalize(torch.as_tensor(rng.normal(0, 2.0, ref.n_weights))))
+    s = ref.structure
+    lw = ref.log_weights.detach()
+    plain = compile_spn(s, log_weights=lw, dtype=F64, fuse=False)
+    torch_only = compile_spn(s, log_weights=lw, dtype=F64, kernels=False)
+    X = _states(s.n_states)
+    X = X[rng.permutation(len(X))[:64]]
+    mask = rng.random(X.shape) < 0.3
+    mask[:3] = True                                     # all missing: log-likelihood 0
+    for m in (None, mask):
+        want = plain.log_likelihood(X, m)
+        for net in (ref, torch_only):
+            np.testing.assert_allclose(net.log_likelihood(X, m).numpy(), want.numpy(), rtol=1e-12, atol=1e-12)
+            up = net.upward(X, m, mode="max")
+            np.testing.assert_allclose(up.root.numpy(), plain.upward(X, m, mode="max").root.numpy(),
+                                       rtol=1e-12, atol=1e-12)
+        st, val = ref.mpe(X, m)
+        st0, val0 = plain.mpe(X, m)
+        assert torch.equal(st, st0)
+        np.testing.assert_allclose(val.numpy(), val0.numpy(), rtol=1e-12, atol=1e-12)
+        c, ll = ref.hard_em_counts(X, m)
+        c0, ll0 = plain.hard_em_counts(X, m)
+        assert torch.equal(c, c0)
+        np.testing.assert_allclose(ll.numpy(), ll0.numpy(), rtol=1e-12, atol=1e-12)
+        sc, _ = ref.soft_em_counts(X, m)
+        sc0, _ = plain.soft_em_counts(X, m)
+        np.testing.assert_allclose(sc.numpy(), sc0.numpy(), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ref.log_likelihood(X[:3], mask[:3]).numpy(), 0.0, atol=1e-12)
+    sums = np.flatnonzero(s.kind == 2)
+    for mode in ("max", "sum"):
+        assert torch.equal(ref.latent_argmax(X, mask, sums, mode=mode), plain.latent_argmax(X, mask, sums, mode=mode))
+    # node values: sums from the buffer, indicators not read by the pass from the evidence
+    leaves = np.flatnonzero(s.kind == 0)
+    up, up0 = ref.upward(X, mask), plain.upward(X, mask)
+    for nodes in (sums, leaves):
+        np.testing.assert_allclose(ref.node_values(up, nodes).numpy(), plain.node_values(up0, nodes).numpy(),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_float32_kernels_match_float64():
+    cfg = FUSED[-1]
+    ref = _spn(cfg, seed=2)
+    s = ref.structure
+    f32 = compile_spn(s, log_weights=ref.log_weights.detach(), dtype=torch.float32)
+    f32t = compile_spn(s, log_weights=ref.log_weights.detach(), dtype=torch.float32, kernels=False)
+    rng = np.random.default_rng(1)
+    X = _states(s.n_states)[:200]
+    mask = rng.random(X.shape) < 0.25
+    want = ref.log_likelihood(X, mask).numpy()
+    np.testing.assert_allclose(f32.log_likelihood(X, mask).numpy(), want, atol=2e-5)
+    np.testing.assert_allclose(f32t.log_likelihood(X, mask).numpy(), want, atol=2e-5)
+
+
+def test_gradients_through_fused_kernels_equal_plain_engine():
+    cfg = FUSED[3]
+    ref = _spn(cfg, seed=5)
+    plain = compile_spn(ref.structure, log_weights=ref.log_weights.detach(), dtype=F64, fuse=False)
+    X = _states(ref.structure.n_states)[::3]
+    grads = []
+    for net in (ref, plain):
+        theta = net.log_weights.detach().clone().requires_grad_(True)
+        ll = net.upward(X, None, log_weights=net.normalize(theta), full=False).root
+        (g,) = torch.autograd.grad(ll.sum(), theta)
+        grads.append(g)
+    np.testing.assert_allclose(grads[0].numpy(), grads[1].numpy(), rtol=1e-9, atol=1e-12)
+
+
+def test_fused_products_have_no_row():
+    spn = _spn(SMALL[0])
+    fused = [int(i) for i in np.flatnonzero(spn.structure.kind == PRODUCT) if spn._pos[i] < 0]
+    assert fused
+    with pytest.raises(InvalidInputError, match=f"node {fused[0]} is a product fused"):
+        spn.positions([fused[0]])
+    plain = compile_spn(spn.structure, fuse=False)
+    assert (plain._pos >= 0).all()
+
+
+def test_table_and_cartesian_blocks_detection():
+    from dashkb.tbox.engine import _cartesian_blocks
+
+    kids = [np.array([a, b]) for a in (5, 6, 7) for b in (1, 2)] + [np.array([9, 3]), np.array([9, 4])]
+    blocks = _cartesian_blocks(kids)
+    assert [b[0] for b in blocks] == [(3, 2), (1, 2)]
+    assert [f.tolist() for f in blocks[0][1]] == [[5, 6, 7], [1, 2]]
+    # not a Cartesian product: single products
+    odd = [np.array([1, 2]), np.array([1, 3]), np.array([4, 2]), np.array([4, 5])]
+    assert [b[0] for b in _cartesian_blocks(odd)] == [(1, 1), (1, 1), (1, 2)]
+
+
+def test_dgsm_shaped_mixture_kernels_equal_plain_engine():
+    """Views of 5 and 6 cells (blocks of 2 and 3: table and Cartesian producers side by side),
+    two classes in one mixture: the numba kernels against the plain engine."""
+    from dashkb.tbox.spn import dgsm_class_structure
+
+    views = [np.arange(0, 5), np.arange(5, 11), np.arange(11, 16), np.arange(16, 21)]
+    parts = [dgsm_class_structure(views, 3, n_view_components=3, view_mixtures=2, place_decomps=2,
+                                  place_subsets=2, place_mixtures=2, rng=r) for r in (0, 1)]
+    st = class_mixture_structure(parts)
+    rng = np.random.default_rng(4)
+    ref = compile_spn(st, rng=0, dtype=F64)
+    with torch.no_grad():
+        ref.set_log_weights(ref.normalize(torch.as_tensor(rng.normal(0, 1.5, ref.n_weights))))
+    plain = compile_spn(st, log_weights=ref.log_weights.detach(), dtype=F64, fuse=False)
+    assert _kernel_kinds(ref)["two_factor"] and any(bk.table_direct for bk in ref._buckets)
+    X = np.column_stack([rng.integers(0, 3, size=(40, 21)), rng.integers(0, 2, size=40)])
+    mask = rng.random(X.shape) < 0.2
+    mask[:, -1] = True
+    np.testing.assert_allclose(ref.log_likelihood(X, mask).numpy(), plain.log_likelihood(X, mask).numpy(), rtol=1e-11)
+    st_a, v_a = ref.mpe(X, mask)
+    st_b, v_b = plain.mpe(X, mask)
+    assert torch.equal(st_a, st_b)
+    c_a, _ = ref.hard_em_counts(X[:, :], mask)
+    c_b, _ = plain.hard_em_counts(X, mask)
+    assert torch.equal(c_a, c_b)

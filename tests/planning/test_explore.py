@@ -1,0 +1,314 @@
+"""The plan-and-explore loop: a simulated robot on tiny worlds, replanning when the world blocks
+it, assumptive exploration, the goal reached, statuses as values, and the CLI's files.
+
+The loop runs with a small stand-in for the DGSM (:class:`GeometryModel`: the duck type the
+mapping loop and the explore loop read, with categories from the free extent of a polar grid),
+so that these tests run in seconds; the DGSM itself is tested in tests/tbox.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dashkb.abox.kb import KnowledgeBase
+from dashkb.abox.mapping import MappingConfig
+from dashkb.perception.generated import tiny_world
+from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from dashkb.perception.polar import ring_edges
+from dashkb.perception.simulator import LaserConfig
+from dashkb.perception.slam import SlamConfig
+from dashkb.perception.world import Room, World
+from dashkb.planning.explore import (
+    ExploreConfig,
+    ExploreLoop,
+    corridor_end_pose,
+    expectations_from_window,
+    explore,
+    free_prefix,
+    goal_achievable,
+    goal_holds,
+    loop_view,
+    nearest_placeholder_steps,
+    person_answer,
+)
+from dashkb.planning.view import planning_view
+
+
+class GeometryModel:
+    """A stand-in for a fitted DGSM over the ontology's classes (indices 0..3: corridor, doorway,
+    small office, large office). A grid's category follows from how far free space reaches from
+    its centre along the map's axes (column 0 = +x, 14 = +y, 28 = -x, 42 = -y): less than 1.2 m
+    across x is a doorway, 3 m or more a corridor, else 2.5 m or more along y a small office.
+    A partial grid (with a mask) that sees 3 m or more along y looks into a room. With
+    ``novel``, small-office grids have log-likelihood -100 (novel below a threshold of -50)."""
+
+    classes_ = np.array([0, 1, 2, 3])
+
+    def __init__(self, novel: bool = False):
+        self.novel = novel
+        self.calls = []
+
+    @staticmethod
+    def _reach(grids, mask):
+        g = np.asarray(grids).reshape(-1, 56, 21)
+        stop = g != FREE
+        if mask is not None:
+            stop = stop | np.asarray(mask).reshape(g.shape)
+        first = np.where(stop.any(axis=2), stop.argmax(axis=2), 21)
+        return ring_edges()[first]
+
+    def predict_proba(self, grids, mask=None):
+        self.calls.append((np.asarray(grids).copy(), None if mask is None else np.asarray(mask).copy()))
+        r = self._reach(grids, mask)
+        across, along = r[:, 0] + r[:, 28], r[:, 14] + r[:, 42]
+        out = np.tile([0.45, 0.35, 0.1, 0.1], (len(r), 1))
+        out[(across < 3.0) & (along >= 2.5)] = [0.1, 0.1, 0.7, 0.1]
+        out[across >= 3.0] = [0.7, 0.1, 0.15, 0.05]
+        out[across < 1.2] = [0.1, 0.7, 0.15, 0.05]
+        if mask is not None:
+            out[np.maximum(r[:, 14], r[:, 42]) >= 3.0] = [0.2, 0.1, 0.6, 0.1]
+        return out
+
+    def score_samples(self, grids, mask=None):
+        if not self.novel:
+            return np.zeros(len(np.asarray(grids)))
+        return np.where(self.predict_proba(grids)[:, 2] > 0.5, -100.0, 0.0)
+
+
+def _config(**kw) -> ExploreConfig:
+    return ExploreConfig(mapping=MappingConfig(slam=SlamConfig(particles=5, linear_update=0.25, angular_update=0.25)),
+                         laser=LaserConfig(n_beams=181, max_range=8.0), **kw)
+
+
+# -- pieces with known answers -------------------------------------------------------------------
+
+def test_free_prefix_stops_short_of_the_first_blocked_cell():
+    cells = np.zeros((20, 60), np.uint8)
+    cells[:, 40:] = OCCUPIED                       # a wall from x = 2.0 m (0.05 m cells)
+    m = OccupancyMap(cells, 0.05)
+    path = np.array([[0.5, 0.5], [1.5, 0.5], [2.5, 0.5]])
+    pre, blocked = free_prefix(path, m, margin_m=0.2)
+    assert blocked and np.allclose(pre[-1], [1.8, 0.5], atol=0.026) and np.allclose(pre[:2], path[:2])
+    pre, blocked = free_prefix(path[:2], m)
+    assert not blocked and np.array_equal(pre, path[:2])
+    pre, blocked = free_prefix(np.array([[1.9, 0.5], [2.5, 0.5]]), m, margin_m=0.2)
+    assert blocked and np.allclose(pre, [[1.9, 0.5], [1.9, 0.5]])   # it does not move at all
+
+
+def test_corridor_end_pose_is_the_end_farther_from_the_centroid():
+    # a corridor 10 m long that widens at its east end: its centroid lies east of the middle,
+    # so the far end is the west one, and the robot faces east, back into the corridor
+    cells = np.full((60, 210), OCCUPIED, np.uint8)
+    cells[4:40, 4:204] = FREE                      # x 0.2..10.2, y 0.2..2.0
+    cells[40:56, 160:204] = FREE                   # a bay x 8.0..10.2, y 2.0..2.8
+    poly = np.array([[0.2, 0.2], [10.2, 0.2], [10.2, 2.8], [8.0, 2.8], [8.0, 2.0], [0.2, 2.0]])
+    world = World("test:corridor", OccupancyMap(cells, 0.05), (Room("1-CR-1", "CR", poly),), {})
+    p = corridor_end_pose(world)
+    assert 0.5 <= p.x <= 1.6 and abs(p.y - 1.1) < 0.15 and abs(p.theta) < 0.2
+    assert world.map.state_at(np.array([[p.x, p.y]]))[0] == FREE
+    assert corridor_end_pose(world).as_tuple() == p.as_tuple()    # deterministic
+
+
+def test_person_answers_with_the_planners_category_names():
+    w = tiny_world("office_corridor")
+    assert person_answer(w, (3.3, 4.0)) == "small_office"           # 1PO: the DGSM's class key
+    assert person_answer(w, (6.0, 1.0)) == "corridor"
+    assert person_answer(w, (-5.0, -5.0)) is None
+
+
+def test_nearest_placeholder_goes_through_places_only():
+    # placeholder 3 is nearest as the crow flies but only through placeholder 2
+    v = planning_view(places={0: (0, 0), 1: (0.8, 0), 4: (0, 0.8), 5: (0, 1.6)}, placeholders={2: (1.6, 0),
+                      3: (2.0, 0), 6: (0, 2.4)}, paths=[(0, 1, 1.0), (1, 2, 0.9), (0, 4, 1.0), (4, 5, 1.0),
+                      (5, 6, 0.9)], robot=0)
+    assert [str(s) for s in nearest_placeholder_steps(v)] == ["(move n0 n1)", "(explore n1 n2)"]
+    assert goal_achievable(v, "explore") and not goal_achievable(v, "find-room:kitchen")
+    assert goal_achievable(v, "at:5") and not goal_achievable(v, "at:3")
+
+
+def _small_kb():
+    """Place 0 (corridor, robot), place 1 (small office), place 2 (novel), placeholder 3 beyond
+    a path the robot found blocked, placeholder 4 open."""
+    kb = KnowledgeBase("t")
+    kb.set_novelty_threshold(-50.0)
+    a = kb.add_place((0.0, 0.0))
+    b = kb.add_place((0.8, 0.0))
+    c = kb.add_place((0.0, 0.8))
+    h = kb.add_placeholder((-0.8, 0.0))
+    h2 = kb.add_placeholder((0.8, 0.8))
+    for u, v in ((a, b), (a, c), (a, h), (b, h2)):
+        kb.add_path(u, v, 0.9)
+    kb.set_semantics(a, [0.6, 0.1, 0.3, 0.0], 0.0)
+    kb.set_semantics(b, [0.2, 0.1, 0.6, 0.1], 0.0)
+    kb.set_semantics(c, [0.1, 0.1, 0.4, 0.4], -100.0)
+    kb.set_current_place(a)
+    return kb, (a, b, c, h, h2)
+
+
+def test_loop_view_filters_what_the_goal_test_would_not_accept():
+    kb, (a, b, c, h, h2) = _small_kb()
+    v = loop_view(kb, "find-room:small_office", blocked=[(a, h)])
+    assert h not in v and h2 in v                                  # cut off by the blocked path
+    assert "small_office" not in v.categories[a] and v.categories[b]["small_office"] == pytest.approx(0.6)
+    room_cats = {r.places: dict(r.categories) for r in v.rooms}
+    assert "small_office" not in room_cats[(a,)] and "small_office" in room_cats[(b,)]
+    assert v.novel == {c} and v.novel_answers                      # the ask affordance in the view
+    assert not goal_holds(kb, "find-room:small_office", v)
+    assert goal_holds(kb, "find-room:small_office", v, asked={a: "small_office"})  # a person said so
+    asked = loop_view(kb, "find-room:small_office", asked={c: "kitchen"})
+    assert asked.novel == frozenset()
+    kb.set_current_place(b)
+    assert goal_holds(kb, "find-room:small_office", loop_view(kb, "find-room:small_office"))
+    assert not goal_holds(kb, "explore", loop_view(kb, "explore"))
+    assert goal_holds(kb, "explore", loop_view(kb, "explore", blocked=[(a, h), (b, h2)]))
+
+
+def test_expectations_marginalise_the_unknown_cells_of_the_window():
+    cells = np.full((100, 100), UNKNOWN, np.uint8)
+    cells[20:80, 20:50] = FREE                    # seen: x 1.0..2.5 m; beyond it unknown
+    window = OccupancyMap(cells, 0.05)
+    model = GeometryModel()
+    out = expectations_from_window(model, window, {7: (2.0, 2.5), 9: (1.5, 1.5)},
+                                   ("corridor", "doorway", "small_office", "large_office"))
+    assert set(out) == {7, 9} and set(out[7]) == {"corridor", "doorway", "small_office", "large_office"}
+    grids, mask = model.calls[-1]
+    assert mask is not None and np.array_equal(mask, grids == UNKNOWN) and mask.any() and not mask.all()
+    assert sum(out[9].values()) == pytest.approx(1.0)
+
+
+# -- the loop ------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def office_run(tmp_path_factory):
+    """find-room:small_office in the tiny office world, from the corridor in front of the office."""
+    out = tmp_path_factory.mktemp("office")
+    world = tiny_world("office_corridor")
+    loop = ExploreLoop(world, "find-room:small_office", GeometryModel(), start=(2.5, 1.0, 0.0),
+                       config=_config(max_steps=12), rng=0, pddl_dir=out / "pddl", log_path=out / "plans.jsonl")
+    return world, loop, loop.run(), out
+
+
+def test_an_assumptive_plan_is_chosen_when_no_known_place_satisfies_the_goal(office_run):
+    world, loop, res, _ = office_run
+    first = next(e for e in res.events if e["event"] == "plan")
+    assert first["why"] == ["start"] and first["status"] == "solved" and first["source"] == "planner"
+    # at the start the robot knows only corridor places: the plan bets on a placeholder
+    assert first["assumptions"] and first["actions"][-1].startswith("(assume-category")
+    assert first["assumptions"][0][1] == "small_office"
+
+
+def test_the_loop_reaches_a_find_goal(office_run):
+    world, loop, res, _ = office_run
+    assert res.status == "succeeded", res.reason
+    kb = res.kb
+    here = kb.topology.current_place
+    assert goal_holds(kb, "find-room:small_office", loop_view(kb, "find-room:small_office"))
+    # the robot truly stands in the office (its true position, not the map's)
+    assert world.room_at(res.true_trajectory[-1:])[0].code in ("1PO", "DW")
+    assert kb.semantics.top_class(here) == "small_office"
+    assert res.distance_m > 0.5 and res.steps >= 1 and len(res.planning_s) == res.replans + 1
+    assert res.to_dict()["planning_s"]["max"] >= res.to_dict()["planning_s"]["mean"] > 0
+
+
+def test_the_loop_writes_every_problem_and_a_log_line_per_event(office_run):
+    _, loop, res, out = office_run
+    lines = [json.loads(x) for x in (out / "plans.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in lines] == [e["event"] for e in res.events]
+    problems = [e["problem"] for e in lines if e["event"] == "plan" and e.get("problem")]
+    assert len(problems) == loop.planner_calls >= 1
+    for name in problems:
+        text = (out / "pddl" / name).read_text()
+        assert text.startswith("(define (problem") and "(:domain dash-places)" in text
+    assert (out / "pddl" / "domain-places.pddl").is_file()
+
+
+def test_a_replan_happens_when_the_true_world_blocks_the_path():
+    # the robot maps two rooms with the door open; then the door closes (a box on the far side):
+    # its map still shows the way, the true world blocks it
+    world = tiny_world("two_rooms")
+    closed = tiny_world("blocked_door").map
+    swapped = []
+
+    def close_the_door(loop, step):
+        if not swapped and loop.kb.topology.graph.nodes[step.target]["xy"][0] > 4.35:
+            loop.set_true_map(closed)
+            swapped.append(str(step))
+
+    res = explore(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(max_steps=3,
+                  expectations=False), rng=0, before_action=close_the_door)
+    assert swapped, "no plan went through the door"
+    actions = [e for e in res.events if e["event"] == "action"]
+    hit = next(i for i, e in enumerate(actions) if e["action"] == swapped[0])
+    assert actions[hit]["outcome"] == "blocked" and actions[hit]["true_pose"][0] < 4.3
+    plans = [e for e in res.events if e["event"] == "plan"]
+    assert any(f"{swapped[0]} failed: blocked" in w for p in plans for w in p["why"])
+    assert res.replans >= 1 and res.failed_actions >= 1
+    assert (res.true_trajectory[:, 0] < 4.3).all()                 # never through the closed door
+    assert res.status == "failed" and res.reason.startswith("step limit")
+
+
+def test_outcomes_are_statuses_not_exceptions():
+    world = tiny_world("office_corridor")
+    res = explore(world, "explore", GeometryModel(), start=(2.5, 1.0, 0.0),
+                  config=_config(planner="no-such-planner"), rng=0)
+    assert res.status == "failed" and "no-such-planner" in res.reason and res.steps == 0
+    res = explore(world, "at:999", GeometryModel(), start=(2.5, 1.0, 0.0), config=_config(look_around=1.0), rng=0)
+    assert res.status == "failed" and "999" in res.reason
+
+
+def test_without_expectations_it_explores_the_nearest_placeholder():
+    world = tiny_world("office_corridor")
+    res = explore(world, "find-room:small_office", GeometryModel(), start=(2.5, 1.0, 0.0),
+                  config=_config(max_steps=2, expectations=False), rng=0)
+    plans = [e for e in res.events if e["event"] == "plan"]
+    assert plans and all(p["source"] == "frontier" and p["frontier"][-1].startswith("(explore") for p in plans)
+    assert res.planner_calls == 0 and res.status == "failed" and res.steps == 2
+
+
+def test_a_novel_place_carries_the_ask_affordance_and_a_person_is_asked():
+    # standing in the office, which the stand-in model finds novel: the goal `ask` is met by
+    # asking the (simulated) person there, who answers from the world's annotation
+    world = tiny_world("office_corridor")
+    res = explore(world, "ask", GeometryModel(novel=True), start=(3.3, 4.0, 0.0), config=_config(max_steps=4),
+                  rng=0, novelty_threshold=-50.0)
+    assert res.status == "succeeded", res.reason
+    assert res.novel_places and res.asked and res.asked[0][1] == "small_office"
+    aff = {a["place"]: a for a in res.ask_affordances}
+    p = res.asked[0][0]
+    assert aff[p]["affordance"] is not None and aff[p]["in_view"]
+    assert any(e["event"] == "plan" and any(a.startswith("(ask-person") for a in e.get("actions", []))
+               for e in res.events)
+
+
+# -- the CLI -------------------------------------------------------------------------------------
+
+def test_cli_explore_and_plan_write_their_files_and_keys(tmp_path, monkeypatch, capsys):
+    import dashkb.planning.explore as ex
+    from dashkb.cli import main
+
+    monkeypatch.setattr(ex, "_load_model", lambda *a, **k: (GeometryModel(), {"source": "test stand-in"}))
+    out, js = tmp_path / "run", tmp_path / "run.json"
+    assert main(["explore", "--world", "tiny:office_corridor", "--goal", "find-room:small_office", "--start", "2.5",
+                 "1.0", "--out", str(out), "--json", str(js), "--max-steps", "2", "--particles", "5",
+                 "--compare"]) == 0
+    d = json.loads(js.read_text())
+    for key in ("status", "distance_m", "replans", "planning_s", "places", "novel_places", "ask_affordances",
+                "steps", "wall_s", "kb", "figures", "pddl", "plans_log", "compare"):
+        assert key in d, key
+    assert d["status"] in ("succeeded", "explored_all", "failed") and ("reason" in d)
+    assert set(d["planning_s"]) >= {"mean", "max"}
+    assert d["compare"]["expectations"]["distance_m"] == d["distance_m"]
+    assert d["compare"]["nearest_placeholder"]["distance_m"] > 0
+    assert (out / "knowledge.png").stat().st_size > 10_000 and (out / "kb" / "manifest.json").is_file()
+    assert (out / "plans.jsonl").is_file() and list((out / "pddl").glob("*-problem.pddl"))
+    assert (out / "nearest" / "knowledge.png").is_file()
+    assert "knowledge base:" in capsys.readouterr().out
+
+    pd, pj = tmp_path / "pddl", tmp_path / "plan.json"
+    assert main(["plan", str(out / "kb"), "--goal", "explore", "--pddl-out", str(pd), "--json", str(pj)]) == 0
+    p = json.loads(pj.read_text())
+    assert p["status"] == "solved" and p["actions"] and p["goal"] == "explore"
+    assert (pd / "domain.pddl").read_text().startswith(";") and "(:goal" in (pd / "problem.pddl").read_text()
+    assert math.isfinite(p["cost"])
