@@ -1,7 +1,8 @@
 """Benchmark: training the default DGSMs, and how good they are.
 
 For each training set it trains a DGSM with :func:`dashkb.tbox.models.train_model` (the code
-``dashkb build`` / ``dashkb demo`` use; the DGSM's default hyper-parameters are the authors')
+``dashkb build`` / ``dashkb demo`` use) with the DGSM's default hyper-parameters, or with
+``--paper`` the authors' learning recipe (``DGSM.PAPER_RECIPE``),
 and reports the places, the training wall and CPU time, the epochs and whether hard EM
 converged, and on held-out places: the class accuracy (mean per-class recall, the paper's),
 the plain accuracy, the novelty ROC AUC (``score_samples``, known vs novel), and the share of
@@ -18,7 +19,7 @@ Training sets (``--train``, repeatable):
 Usage::
 
     .venv/bin/python benchmarks/train_default_model.py --train cold-loo:7 --train generated \\
-        [--max-epochs N] [--hyper KEY=VALUE ...] [--eval-seeds 0 1 2] [--eval-cold] \\
+        [--paper] [--max-epochs N] [--hyper KEY=VALUE ...] [--eval-seeds 0 1 2] [--eval-cold] \\
         [--cold-dataset FILE.npz] [--save-shipped] [--json FILE]
 
 ``--save-shipped`` writes the ``generated`` model (default hyper-parameters only) as the
@@ -45,10 +46,8 @@ def _evaluate(model, info, ds, rows_known, rows_novel) -> dict:
     out: dict = {"n_known": int(rows_known.size), "n_novel": int(rows_novel.size)}
     t0 = time.perf_counter()
     rows = np.concatenate([rows_known, rows_novel])
-    joint = model.class_log_likelihood(ds.cells[rows]) + np.log(model.class_prior_)
-    mx = joint.max(axis=1, keepdims=True)
-    ll = (mx + np.log(np.exp(joint - mx).sum(axis=1, keepdims=True)))[:, 0]
-    pred = model.classes_[np.argmax(joint, axis=1)]
+    ll = np.asarray(model.score_samples(ds.cells[rows]), dtype=float)
+    pred = np.asarray(model.predict(ds.cells[rows]))
     out["eval_s"] = round(time.perf_counter() - t0, 2)
     k = rows_known.size
     y = ds.labels[rows_known]
@@ -77,6 +76,7 @@ def _train(ds, rows, hyper, progress):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--train", action="append", required=True, help="cold-loo:F or generated (repeatable)")
+    p.add_argument("--paper", action="store_true", help="the authors' recipe (DGSM.PAPER_RECIPE)")
     p.add_argument("--max-epochs", type=int, help="override the DGSM's max_epochs")
     p.add_argument("--hyper", action="append", default=[], metavar="KEY=VALUE", help="a DGSM hyper-parameter")
     p.add_argument("--eval-seeds", type=int, nargs="*", default=[0, 1, 2, 3, 4])
@@ -91,6 +91,10 @@ def main(argv=None) -> int:
     from dashkb.tbox.dataset import build_world_place_dataset, load_dataset
 
     hyper = {}
+    if args.paper:
+        from dashkb.tbox.dgsm import DGSM
+
+        hyper.update(DGSM.PAPER_RECIPE)
     for kv in args.hyper:
         k, _, v = kv.partition("=")
         try:

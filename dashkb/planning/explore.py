@@ -6,7 +6,8 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    (:func:`default_start_pose`: a generated or tiny world's ``meta["start_pose"]``; on a COLD
    floor the far end of the corridor) and turns once in place, so that the mapping loop
    (:class:`~dashkb.abox.mapping.Mapper`) has a first perceptual window, a first place and the
-   placeholders around it.
+   placeholders around it. The first place's grid and semantics are then recomputed from the
+   window (the mapping loop made them from the first scan, half of the view unseen).
 2. **Plan** with the current knowledge base (:func:`loop_view`, then
    :func:`~dashkb.planning.solve.solve_flat`, or :func:`~dashkb.planning.hierarchy.solve_hierarchical`
    refining only the first room-level segment from
@@ -108,6 +109,10 @@ __all__ = [
 STATUSES = ("succeeded", "explored_all", "failed")
 
 _EPS = 1e-4  # [m] the length of the stub segments that set the robot's heading in the simulator
+
+#: [m] how far the robot may step straight to the nearest cell with clearance in its own map
+#: when its estimated position has none (the true world still checks the step).
+ESCAPE_M = 0.6
 
 
 def _mapping_config_default():
@@ -220,8 +225,10 @@ class ExploreResult:
         goal: the goal.
         distance_m: [m] the distance the robot travelled (true poses).
         steps: move / explore actions executed.
-        replans: plans made after the first (one per trigger).
-        planning_s: [s] the time of each planning call (view, problem and planner), in order.
+        replans: plans made after the first, one per trigger (by the planner, or the frontier
+            choice when there is no plan).
+        planning_s: [s] the time of each planning call (the relaxed test, the problem and the
+            planner; not the writing of the problem file), in order.
         planner_calls: planning calls that ran the planner (the others were proved unsolvable
             by :func:`goal_achievable`).
         places, placeholders: counts in the final knowledge base.
@@ -893,6 +900,7 @@ class ExploreLoop:
         self.plan_steps: list[PlanStep] = []
         self.plan_source = ""
         self._t0 = time.perf_counter()
+        self._stuck = 0
         self._log_file = None
         self._domains_written: set[str] = set()
 
@@ -1013,9 +1021,11 @@ class ExploreLoop:
                 res = solve_flat(view, self.goal, planner=c.planner, timeout=c.plan_timeout_s, costs=c.costs,
                                  assume=c.expectations, validate=False, keep_pddl=self.pddl_dir is not None)
             self.planner_calls += 1
+            dt = time.perf_counter() - t0
             ev["method"] = method
             ev["problem"] = self._write_problem(view, res, method == "hierarchical")
-        dt = time.perf_counter() - t0
+        else:
+            dt = time.perf_counter() - t0
         self.planning_s.append(dt)
         ev["planning_s"] = round(dt, 4)
         if res is not None:
@@ -1048,10 +1058,14 @@ class ExploreLoop:
         return None
 
     # -- acting ------------------------------------------------------------------------------
-    def _grid_path(self, aims: list[np.ndarray]) -> np.ndarray | None:
+    def _grid_path(self, aims: list[np.ndarray]) -> tuple[np.ndarray | None, bool]:
         """A path in the robot's own map (the SLAM map around it, UNKNOWN blocked), from its
         estimated pose to the first of the points [m] it reaches, with the robot's radius,
-        else with half of it; None when its map has none."""
+        else with half of it. Returns ``(path, stuck)``: the path or None, and whether the
+        robot's own position lacked the clearance (then, when a traversable cell lies within
+        ``ESCAPE_M``, the path starts with the straight step to it; the true world still checks
+        that step).
+        """
         from dashkb.perception.occupancy import occupancy_map_from_log_odds
         from dashkb.perception.simulator import grid_path, path_grid_from_map
 
@@ -1061,14 +1075,43 @@ class ExploreLoop:
         lo = pts.min(axis=0) - 2.0
         hi = pts.max(axis=0) + 2.0
         own = occupancy_map_from_log_odds(self.mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+        stuck = False
         for radius in (self.config.robot_radius, 0.5 * self.config.robot_radius):
             pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
+            start, prefix = a, None
+            if pg.node_at(a) < 0:
+                stuck = True
+                n = int(pg.cell_of_node.size)
+                if n == 0:
+                    continue
+                centres = pg.centres(np.arange(n))
+                d = np.hypot(*(centres - a).T)
+                k = int(np.argmin(d))
+                if d[k] > ESCAPE_M:
+                    continue
+                start, prefix = centres[k], a
             for goal_xy in aims:
                 try:
-                    return grid_path(pg, a, goal_xy)
+                    path = grid_path(pg, start, goal_xy)
                 except NoPathError:
                     continue
-        return None
+                return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
+        return None, stuck
+
+    def _refresh_place(self, place: int) -> None:
+        """Recompute a place's peripersonal grid and semantics from the current window (as the
+        mapping loop computes them, :class:`~dashkb.abox.mapping.Mapper`). Used for the start
+        place after the look-around: the mapping loop made it from the first scan, when half
+        of the robot's surroundings were still unseen."""
+        from dashkb.perception.polar import polar_grid_from_occupancy_map
+        from dashkb.perception.sensors import Pose2D
+
+        kb = self.kb
+        if self.mapper.layer is None or place not in kb.topology.graph:
+            return
+        x, y = kb.topology.graph.nodes[place]["xy"]
+        kb.set_grid(place, polar_grid_from_occupancy_map(self.mapper.layer.window, Pose2D(x, y, 0.0)))
+        kb.update_semantics(self.model, [place])
 
     def _settle(self) -> None:
         """At the end of a drive, make the mapping loop see where the robot stopped: the filter
@@ -1085,7 +1128,8 @@ class ExploreLoop:
 
     def _move(self, step: PlanStep) -> str:
         """Drive to a step's target. Returns the outcome: ``ok``, ``blocked`` (by the true
-        world), ``no_path`` (in the robot's map), ``not_reached``."""
+        world), ``no_path`` (in the robot's map), ``stuck`` (no clearance around the robot in
+        its map and no cell with it near), ``not_reached``, ``gone``."""
         from dashkb.perception.sensors import Pose2D
 
         kb = self.kb
@@ -1100,9 +1144,9 @@ class ExploreLoop:
         off = lattice_point - target
         dist = float(np.hypot(*off))
         aims = [target + min(0.15, dist) * off / dist, target] if dist > 1e-9 else [target]
-        path = self._grid_path(aims)
+        path, stuck = self._grid_path(aims)
         if path is None:
-            return "no_path"
+            return "stuck" if stuck else "no_path"
         est = self.mapper.slam.best_pose()
         true = self.robot.pose
         # the path relative to where the robot believes it is, driven from where it truly is
@@ -1188,6 +1232,7 @@ class ExploreLoop:
         self._feed(self.robot.turn(c.look_around) if c.look_around > 0 else self.robot.turn(1e-3))
         if self.kb is None or self.kb.topology.current_place is None:
             return self._finish("failed", "the mapping loop made no place at the start (no scan processed)", bar)
+        self._refresh_place(self.kb.topology.current_place)
         why = ["start"]
         need_plan = True
         while True:
@@ -1224,6 +1269,14 @@ class ExploreLoop:
                 bar.update(1)
                 bar.set_postfix(places=len(self.kb.topology.places()), dist=f"{self.robot.distance_m:.0f}m",
                                 plans=self.plans, refresh=False)
+                if outcome == "stuck":
+                    self._stuck += 1
+                    if self._stuck >= 3:
+                        return self._finish("failed", "the robot is stuck: its own map shows no clearance "
+                                            f"around it ({self._stuck} tries, looking about between them)", bar)
+                    self._feed(self.robot.turn(math.pi / 2))  # look about: the map around may clear
+                else:
+                    self._stuck = 0
                 if outcome != "ok":
                     need_plan, why = True, [f"action {step} failed: {outcome}"]
                     continue
@@ -1263,9 +1316,11 @@ class ExploreLoop:
             self.failed_actions += 1
             if edge is not None:
                 self.attempts[edge] = self.attempts.get(edge, 0) + 1
-                # the true world blocked it, or the robot's own map has no way: the robot stops
-                # trying that path (twice for a target it merely did not reach)
-                if outcome in ("blocked", "no_path") or self.attempts[edge] >= 2:
+                # the true world blocked it: the robot stops trying that path; its own map has
+                # no way there, or it did not reach the node: after the second time
+                if outcome == "stuck":
+                    self.attempts[edge] -= 1  # the robot's position, not the path, was the problem
+                elif outcome == "blocked" or self.attempts[edge] >= 2:
                     self.blocked.add(edge)
         self._event({"event": "action", "step": self.steps, "action": str(step), "from": here,
                      "outcome": outcome, "at": kb.topology.current_place,
@@ -1345,8 +1400,20 @@ def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, star
         "pddl": str(out / "pddl"),
         "plans_log": str(out / "plans.jsonl"),
         "problems_written": loop.planner_calls,
+        "final_true_room": _true_room(world, res.true_trajectory[-1] if len(res.true_trajectory) else None),
     })
     return res, summary
+
+
+def _true_room(world, xy) -> dict | None:
+    """The world's annotated room at a true position (for checking a run's end against the
+    ground truth): id, code and the category as the planner names it."""
+    if xy is None:
+        return None
+    room = world.room_at(np.asarray(xy, dtype=float).reshape(1, 2))[0]
+    if room is None:
+        return None
+    return {"id": room.id, "code": room.code, "category": person_answer(world, xy)}
 
 
 def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: str = DEFAULT_PLANNER,

@@ -10,10 +10,11 @@ with the factors' linear values ``e`` read from the hand-off buffer (``kind`` 0:
 relative to their group's max, plus that group's log-scale), from indicator rows of the
 log-value buffer (``kind`` 1: 0 / -inf, so ``e = exp(x)`` is 0 or 1), from log-values
 (``kind`` 2: ``e = exp(x - max x)``, the max added to the shift) or, for the sums of a table
-group, straight from its table of linear values at the evidence code (``kind`` 3, divided
-by their max, whose log is added to the shift; groups whose producer is no table, marked
--1, as ``kind`` 0). It writes the
-max-normalised values ``lin / m`` and the log-scale ``log m + shift`` of each group (the
+group, straight from its table of linear values at the evidence code (``kind`` 3: sums of
+weights, rescaled only when tiny; groups whose producer is no table, marked -1, as
+``kind`` 0). It writes the
+values rescaled by a power of two, ``lin / 2^e`` with ``2^e`` just above ``m``, and the
+log-scale ``e log 2 + shift`` of each group (the
 hand-off to the next layer) and, when asked, the log-values ``log lin + shift``. The torch
 formulation (:meth:`dashkb.tbox.engine.CompiledSPN._cart_lin`) materialises the ``s1 * s2``
 products of every group and column; this one keeps them in registers, which is several times
@@ -40,10 +41,12 @@ def kernels():
 
     @numba.njit(cache=True, nogil=True)
     def _factor(buf, lbuf, scales, rows, srow, kind, tab, tcode, tg, g, e, m, B):
-        """Linear values e (s, B) of one factor of group g; adds its log-shift to m (B,)."""
+        """Linear values e (s, B) of one factor of group g; adds its log-shift to m (B,).
+        Returns True when the values are the rows of lbuf, read in place (not copied)."""
         s = rows.shape[1]
         if kind == 3 and tg[g] < 0:     # a group produced by no table: as kind 0
             kind = 0
+        in_place = kind == 0
         if kind == 3:           # the sums of a table group, read off its linear table
             t = tg[g]
             for b in range(B):
@@ -54,18 +57,15 @@ def kernels():
                     e[i, b] = v
                     if v > mx:
                         mx = v
-                if mx > 0.0:
-                    r = 1.0 / mx
-                    for i in range(s):
-                        e[i, b] *= r
-                    m[b] += math.log(mx)
-                else:
-                    m[b] += -1e30
-        elif kind == 0:
-            for i in range(s):
-                r = rows[g, i]
-                for b in range(B):
-                    e[i, b] = lbuf[r, b]
+                if mx < 1e-20:      # (sums of weights are rarely this small: then rescale)
+                    if mx > 0.0:
+                        r = 1.0 / mx
+                        for i in range(s):
+                            e[i, b] *= r
+                        m[b] += math.log(mx)
+                    else:
+                        m[b] += -1e30
+        elif kind == 0:         # (the caller reads the rows of lbuf in place)
             sr = srow[g]
             for b in range(B):
                 m[b] += scales[sr, b]
@@ -84,6 +84,7 @@ def kernels():
                 for i in range(s):
                     e[i, b] = math.exp(buf[rows[g, i], b] - mx)
                 m[b] += mx
+        return in_place
 
     @numba.njit(cache=True, nogil=True)
     def cart2_sum(buf, lbuf, scales, rows1, srow1, kind1, tab1, tcode1, tg1,
@@ -97,36 +98,37 @@ def kernels():
         e2 = np.empty((s2, B), dtype=dt)
         m = np.empty(B, dtype=dt)
         acc = np.empty((K, B), dtype=dt)
-        p = np.empty(B, dtype=dt)
         for g in range(G):
             m[:] = 0.0
-            _factor(buf, lbuf, scales, rows1, srow1, kind1, tab1, tcode1, tg1, g, e1, m, B)
-            _factor(buf, lbuf, scales, rows2, srow2, kind2, tab2, tcode2, tg2, g, e2, m, B)
+            in1 = _factor(buf, lbuf, scales, rows1, srow1, kind1, tab1, tcode1, tg1, g, e1, m, B)
+            in2 = _factor(buf, lbuf, scales, rows2, srow2, kind2, tab2, tcode2, tg2, g, e2, m, B)
             acc[:, :] = 0.0
-            if K == 4:      # the DGSM's view mixtures: four accumulators in one sweep
-                a0, a1, a2, a3 = acc[0], acc[1], acc[2], acc[3]
+            # four accumulators per sweep over the products (the DGSM's view mixtures are
+            # four), the remaining sums one by one
+            k4 = K - K % 4
+            for k0 in range(0, k4, 4):
+                a0, a1, a2, a3 = acc[k0], acc[k0 + 1], acc[k0 + 2], acc[k0 + 3]
                 for i in range(s1):
-                    x1 = e1[i]
+                    x1 = lbuf[rows1[g, i]] if in1 else e1[i]
                     for j in range(s2):
-                        x2 = e2[j]
+                        x2 = lbuf[rows2[g, j]] if in2 else e2[j]
                         c = i * s2 + j
-                        w0, w1, w2, w3 = w[g, 0, c], w[g, 1, c], w[g, 2, c], w[g, 3, c]
+                        w0, w1, w2, w3 = w[g, k0, c], w[g, k0 + 1, c], w[g, k0 + 2, c], w[g, k0 + 3, c]
                         for b in range(B):
                             pv = x1[b] * x2[b]
                             a0[b] += w0 * pv
                             a1[b] += w1 * pv
                             a2[b] += w2 * pv
                             a3[b] += w3 * pv
-            else:
+            for k in range(k4, K):
+                ak = acc[k]
                 for i in range(s1):
+                    x1 = lbuf[rows1[g, i]] if in1 else e1[i]
                     for j in range(s2):
+                        x2 = lbuf[rows2[g, j]] if in2 else e2[j]
+                        wk = w[g, k, i * s2 + j]
                         for b in range(B):
-                            p[b] = e1[i, b] * e2[j, b]
-                        c = i * s2 + j
-                        for k in range(K):
-                            wk = w[g, k, c]
-                            for b in range(B):
-                                acc[k, b] += wk * p[b]
+                            ak[b] += wk * (x1[b] * x2[b])
             row = start + g * K
             if write_lin:
                 for b in range(B):
@@ -134,12 +136,12 @@ def kernels():
                     for k in range(1, K):
                         if acc[k, b] > mx:
                             mx = acc[k, b]
-                    if mx < tiny:
-                        mx = tiny
-                    r = 1.0 / mx
+                    # rescale by a power of two (exact, no log): the max lands in [0.5, 1)
+                    ex = math.frexp(mx)[1] if mx > 0.0 else 0
+                    r = math.ldexp(1.0, -ex)
                     for k in range(K):
                         lbuf[row + k, b] = acc[k, b] * r
-                    scales[gbase + g, b] = math.log(mx) + m[b]
+                    scales[gbase + g, b] = m[b] + ex * 0.6931471805599453
             if write_log:
                 for k in range(K):
                     for b in range(B):

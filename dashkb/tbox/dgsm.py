@@ -12,10 +12,10 @@ OCCUPIED = 1, UNKNOWN = 2). It is assembled from three levels (``../shared/paper
 3. a root sum over the classes whose weights are the class priors (training frequencies),
    its latent the category C, set to the label during learning.
 
-The class sub-SPNs are compiled separately (:mod:`dashkb.tbox.engine`) and level 3 is
-computed here: ``log p(x, c) = log prior_c + log S_c(x)``. That is the single SPN exactly
-(:meth:`DGSM.to_spn` returns it as one structure with the class variable), but a training
-sample then only runs through its own class.
+The class sub-SPNs are compiled separately (:mod:`dashkb.tbox.engine`) for learning, so that
+a training sample only runs through its own class. Inference uses the single SPN over
+(cells, C) (:meth:`DGSM.to_spn`; :meth:`DGSM.joint_spn` compiles it once): one pass computes
+every class's ``log S_c(x)``, and ``log p(x, c) = log prior_c + log S_c(x)``.
 
 Cells: with ``unknown="state"`` (the default, as in the paper: "three indicators ... for
 empty, occupied and unknown space"; 77,444 weights per class, NOTES.md's "about 77
@@ -108,6 +108,44 @@ class DGSMDescriptors:
 class DGSM:
     """The Deep Generative Spatial Model, shaped like a scikit-learn estimator.
 
+    **Default recipe** (the best we measured on COLD-Stockholm, leave-one-floor-out, see the
+    table below): the authors' structure and their unweighted hard EM with counts
+    accumulated across epochs, but a start count of **1** per weight instead of 20
+    (``pseudo_count=1.0``), stopping at a change of the mean training log-likelihood below
+    0.05 or after **30** epochs; classification by ``p(c | x)`` with all three cell states and
+    the training frequencies as class priors (the authors'); novelty scored by
+    :meth:`score_samples` with UNKNOWN cells **marginalised** (``score_unknown="missing"``:
+    the likelihood of the cells seen FREE or OCCUPIED). The start count of 20 per weight
+    keeps sums with many children near uniform for tens of epochs (the class root has 2,500
+    children, 50,000 pseudo-counts against a few hundred samples per epoch): with 1 the
+    upper levels learn within the epoch limit, and training is 3 times shorter.
+
+    **The paper's recipe** is :data:`DGSM.PAPER_RECIPE` (``DGSM(**DGSM.PAPER_RECIPE)``):
+    ``pseudo_count=20``, ``max_epochs=100`` (the stopping rule rarely fires before, as the
+    counts accumulate), ``score_unknown="state"``.
+
+    Measured (COLD-Stockholm, splits test floor 4 / 5 / 6 / 7, one thread on a shared 2-core
+    machine; accuracy = mean of per-class recall, mean +- std over the splits; novelty ROC
+    AUC pooled over the splits, with the default score (UNKNOWN marginalised) / the paper's
+    (UNKNOWN as a state); completion of masked 90-degree sectors)::
+
+        recipe                      accuracy per split         mean +- std    AUC          completion  fit
+        default (pc 1, <= 30 ep.)   83.7 / 93.9 / 84.1 / 87.7  87.3 +- 4.1 %  0.845 / 0.76  0.78        ~60 s/split
+        paper (pc 20, 100 ep.)      84.5 / 93.0 / 80.9 / 87.4  86.5 +- 4.4 %  0.845 / 0.76  0.78        ~230 s/split
+
+    (Paper: 92.7 +- 6.2 %, AUC 0.81, completion 77.1 %. The shortfall in accuracy is in small
+    offices taken for large ones on floor 4, large for small on floors 6 and 7.)
+
+    What did not help (split 4, 30 epochs unless said): rotation augmentation by 8 x 45
+    degrees (71 %, AUC 0.52: the map frame carries the building's axes), classic hard EM
+    without accumulation (58 %: collapses in 5 epochs), soft EM from the start (76 %: stays
+    near its symmetric start) or as 5 epochs of fine-tuning (76 %), discriminative
+    fine-tuning by Adam on the conditional likelihood (``finetune="gd_cll"``, 6 epochs at
+    0.01: 78 %; 3 epochs at 0.002: 83.6 %, no change), a start count of 0.1 (79 %), start counts per sum instead of per weight
+    (84 %, as 1 per weight), balanced class priors (+- 0.5 %), max-product classification
+    (80 %), UNKNOWN as missing in training (76 % mean of splits 4 and 6; better novelty),
+    an ensemble of 3 structure seeds (83.5 %).
+
     Args (hyper-parameters, stored as given):
         n_view_components: sums at the top of each view (the view descriptor's values).
         view_decomps, view_subsets, view_mixtures: the view-level dense generator.
@@ -118,10 +156,23 @@ class DGSM:
             (Adam on the log-likelihood of each class) or ``"gd_cll"`` (Adam on the
             conditional log-likelihood of the class, all classes jointly).
         pseudo_count: EM start count per weight (hard EM) or Dirichlet prior (soft EM).
+        pseudo_per: ``"weight"`` (the authors': ``pseudo_count`` per weight) or ``"sum"``
+            (``pseudo_count`` per sum, spread over its children).
+        em_accumulate: hard EM keeps the counts of every epoch (the authors'); False: one
+            E-step over the whole set per epoch, then one M-step.
         tol: stop when the mean training objective changes by less than this per epoch.
         max_epochs: epoch limit.
         batch_size: samples per update and per inference batch.
         learning_rate: Adam step size for the gradient options.
+        finetune: a second learning stage after ``learning`` (one of its values), run for
+            ``finetune_epochs`` (0: none) with ``finetune_learning_rate`` for the gradient
+            options; e.g. ``finetune="gd_cll"`` is hard EM, then discriminative fine-tuning.
+        rotations: train on every grid turned by ``k * angles / rotations`` columns too
+            (1: no augmentation; must divide the angular columns).
+        class_prior: ``"frequency"`` (the training frequencies, the authors') or
+            ``"uniform"``.
+        score_unknown: what :meth:`score_samples` scores: ``"missing"`` (UNKNOWN cells
+            marginalised) or ``"state"`` (all cells, the paper's).
         grid_shape: (angles, rings) of the polar grids.
         n_views: views per place.
         random_state: seed of everything random (structures, initial weights, batch order).
@@ -129,18 +180,25 @@ class DGSM:
 
     Learned attributes: ``classes_`` (sorted labels), ``class_prior_``, ``structure_seeds_``,
     ``spns_`` (one :class:`~dashkb.tbox.engine.CompiledSPN` per class), ``n_weights_``
-    (weights per class), ``fit_results_``, ``fit_seconds_``, ``n_features_in_``.
+    (weights per class), ``fit_results_``, ``finetune_results_`` (None without a second
+    stage), ``fit_seconds_``, ``n_features_in_``. Inference runs on :meth:`joint_spn`, the
+    whole model compiled as one network (built on first use and kept).
     """
+
+    #: The authors' learning recipe (NOTES.md), for ``DGSM(**DGSM.PAPER_RECIPE)``.
+    PAPER_RECIPE = {"learning": "hard_em", "pseudo_count": 20.0, "pseudo_per": "weight", "em_accumulate": True,
+                    "tol": 0.05, "max_epochs": 100, "class_prior": "frequency", "score_unknown": "state",
+                    "rotations": 1, "finetune_epochs": 0}
 
     def __init__(self, *, n_view_components: int = 14, view_decomps: int = 1, view_subsets: int = 2,
                  view_mixtures: int = 4, place_decomps: int = 4, place_subsets: int = 4,
                  place_mixtures: int = 5, unknown: str = "state", learning: str = "hard_em",
-                 pseudo_count: float = 20.0, pseudo_per: str = "weight", em_accumulate: bool = True,
+                 pseudo_count: float = 1.0, pseudo_per: str = "weight", em_accumulate: bool = True,
                  tol: float = 0.05,
-                 max_epochs: int = 100,
+                 max_epochs: int = 30,
                  batch_size: int = 256, learning_rate: float = 0.05,
                  finetune: str = "gd_cll", finetune_epochs: int = 0, finetune_learning_rate: float = 0.01,
-                 rotations: int = 1, class_prior: str = "frequency",
+                 rotations: int = 1, class_prior: str = "frequency", score_unknown: str = "missing",
                  grid_shape: tuple[int, int] = (N_ANGLES, N_RINGS), n_views: int = N_VIEWS,
                  random_state: int | None = None, progress: bool = False):
         self.n_view_components = n_view_components
@@ -164,6 +222,7 @@ class DGSM:
         self.finetune_learning_rate = finetune_learning_rate
         self.rotations = rotations
         self.class_prior = class_prior
+        self.score_unknown = score_unknown
         self.grid_shape = grid_shape
         self.n_views = n_views
         self.random_state = random_state
@@ -174,7 +233,7 @@ class DGSM:
                "em_accumulate", "tol",
                "max_epochs", "batch_size", "learning_rate", "finetune", "finetune_epochs",
                "finetune_learning_rate",
-               "rotations", "class_prior", "grid_shape", "n_views", "random_state", "progress")
+               "rotations", "class_prior", "score_unknown", "grid_shape", "n_views", "random_state", "progress")
 
     def get_params(self) -> dict:
         """The hyper-parameters, as given to the constructor."""
@@ -210,6 +269,8 @@ class DGSM:
                                     f"{self.finetune_learning_rate!r}")
         if self.finetune not in _LEARNING:
             raise InvalidInputError(f"finetune must be one of {_LEARNING}, got {self.finetune!r}")
+        if self.score_unknown not in ("state", "missing"):
+            raise InvalidInputError(f"score_unknown must be 'state' or 'missing', got {self.score_unknown!r}")
         if self.pseudo_per not in ("weight", "sum"):
             raise InvalidInputError(f"pseudo_per must be 'weight' or 'sum', got {self.pseudo_per!r}")
         if self.class_prior not in ("frequency", "uniform"):
@@ -521,8 +582,20 @@ class DGSM:
         return self.classes_[np.argmax(j, axis=1)]
 
     def score_samples(self, grids, mask=None) -> np.ndarray:
-        """(N,) ``log p(x) = log sum_c p(x | c) p(c)``, the novelty score (low = novel)."""
-        j = self._joint(grids, mask)
+        """(N,) ``log p(x) = log sum_c p(x | c) p(c)``, the novelty score (low = novel).
+
+        With ``score_unknown="missing"`` (the default) ``x`` is the cells observed FREE or
+        OCCUPIED: UNKNOWN cells are marginalised like masked ones (the class models still
+        know UNKNOWN as a state; :meth:`predict_proba` uses it). With ``"state"`` (the
+        paper's score) every cell counts, UNKNOWN as a state.
+        """
+        if self.score_unknown == "missing" and self.unknown == "state":
+            cells, shape = self._cells(grids)
+            extra = self._mask(mask, shape, cells.shape[0])
+            unk = cells == 2
+            j = self._joint(cells, unk if extra is None else unk | extra)
+        else:
+            j = self._joint(grids, mask)
         mx = j.max(axis=1, keepdims=True)
         mx = np.where(np.isfinite(mx), mx, 0.0)
         return (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))[:, 0]

@@ -27,6 +27,15 @@ list:
   the buffer (``m = max(x)``, replaced by ``-1e30`` where all children are -inf), or in
   max-product mode ``max_c(x_c + log w_ck)``.
 
+In sum mode consecutive layers hand values over in linear form: a sum group's outputs are
+kept relative to a power of two or their max, with one log-scale per group and column, and a
+factor that reads a whole group takes them as they are (no log at the producer, no exp and
+max at the consumer); a pass that only needs the root (``upward(..., full=False)``, as
+:meth:`CompiledSPN.log_likelihood`) writes no log-value no operation reads. Without
+gradients, one-block two-factor Cartesian buckets (most of a DGSM) and the downward steps of
+those and of table buckets run as numba kernels (:mod:`dashkb.tbox._kernels`; ``kernels=False``
+keeps everything in torch), which keep the products in registers.
+
 Products that feed other nodes than one sum group (and named nodes of ``groups``) are kept in
 the buffer: index gathers and sums (or broadcast adds for Cartesian runs of rows). Indicator
 leaves are ``log [X_v = s]``, 0 when the variable is in state ``s`` or *missing* (the mask;

@@ -29,7 +29,7 @@ semantic layer's rule, a 5 % quantile of known-class log-likelihoods) applied to
 log-likelihoods of the *training* places; it is stored as ``info["novelty_threshold"]``. No
 novel place is used to choose it. Training places score higher than unseen known places, so
 on new floors about twice the 5 % of known places fall below it (measured with
-``benchmarks/train_default_model.py``: 9.8 % of the known places of COLD floor 7 for a model of
+``benchmarks/train_default_model.py``: 11.1 % of the known places of COLD floor 7 for a model of
 floors 4-6, 10.6 % of the known places of generated floors 0-4 for the generated-world model).
 
 **Cache.** A trained model is stored under the cache folder (``cache_dir``, else
@@ -53,11 +53,12 @@ of training, so ``dashkb demo`` does not train at all on a fresh machine; when t
 worlds change, the keys differ, and the model is retrained (with a warning to re-ship it).
 ``tests/tbox/test_models.py`` fails while the shipped model is stale.
 
-**Cost** (authors' hyper-parameters, 100 hard-EM epochs, which do not reach ``tol`` = 0.05;
-process CPU time on 2 shared cores): the leave-one-floor-out COLD model (2,069 places of three
-floors) about 10 minutes, the generated-world model (2,120 known places of 8 floors) about
-15 minutes; loading a cached or shipped model takes seconds (its structure is regenerated
-from its seed). Hence the shipped model for ``dashkb demo``.
+**Cost** (the DGSM's default recipe, at most 30 hard-EM epochs; process CPU time on 2 shared
+cores, ``benchmarks/train_default_model.py``): the leave-one-floor-out COLD model (2,069 places
+of three floors) 90 s, the generated-world model (2,120 known places of 8 floors) 60 s plus
+about 40 s to make its places; the authors' recipe (``DGSM.PAPER_RECIPE``, 100 epochs) takes
+about 4 and 5 minutes. Loading a cached or shipped model takes seconds (its structure is
+regenerated from its seed). Hence the shipped model for ``dashkb demo``.
 
 Examples:
     >>> spec = training_spec("generated:3", training="generated", generated_seeds=(100,))
@@ -112,8 +113,9 @@ _log = logging.getLogger(__name__)
 GENERATED_TRAINING_SEEDS: tuple[int, ...] = tuple(range(100, 108))
 #: Seeds the demo and the tests run on; never used for training.
 DEMO_SEEDS: range = range(0, 10)
-#: Hyper-parameters of the default model on top of the DGSM's defaults (the authors'):
-#: only the seed is fixed, so training is reproducible.
+#: Hyper-parameters of the default model on top of the DGSM's defaults (its recommended
+#: recipe; ``DGSM.PAPER_RECIPE`` is the authors'): only the seed is fixed, so training is
+#: reproducible.
 DEFAULT_HYPER: dict = {"random_state": 0}
 #: The novelty threshold's quantile of the training log-likelihoods (the semantic layer's default).
 NOVELTY_QUANTILE: float = 0.05
@@ -366,7 +368,7 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     Args:
         dataset: a :class:`~dashkb.tbox.dataset.PlaceDataset`.
         rows: indices of the training places (all of a known class).
-        hyper: DGSM hyper-parameters over :data:`DEFAULT_HYPER` (default: the authors').
+        hyper: DGSM hyper-parameters over :data:`DEFAULT_HYPER` (default: the DGSM's defaults).
         novelty_quantile: see :func:`~dashkb.abox.semantic.novelty_threshold_from_training`.
         progress: tqdm bars while fitting.
 
@@ -398,10 +400,9 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     fit_s = time.perf_counter() - t0
     model.progress = False
     t0 = time.perf_counter()
-    joint = model.class_log_likelihood(dataset.cells[rows]) + np.log(model.class_prior_)
-    mx = joint.max(axis=1, keepdims=True)
-    loglik = (mx + np.log(np.exp(joint - mx).sum(axis=1, keepdims=True)))[:, 0]
-    pred = model.classes_[np.argmax(joint, axis=1)]
+    # the novelty score is the one the semantic layer uses: score_samples
+    loglik = np.asarray(model.score_samples(dataset.cells[rows]), dtype=float)
+    pred = np.asarray(model.predict(dataset.cells[rows]))
     threshold = novelty_threshold_from_training(loglik, quantile=novelty_quantile)
     names = list(dataset.class_names)
     info = {
@@ -516,7 +517,7 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
         training: ``"auto"`` (the rule of the module docstring), ``"generated"`` or ``"cold"``.
         data_dir: the shared data folder (default :func:`~dashkb.perception.io.default_data_dir`).
         cache_dir: the cache folder (default :func:`default_cache_dir`).
-        hyper: DGSM hyper-parameters over :data:`DEFAULT_HYPER` (default: the authors').
+        hyper: DGSM hyper-parameters over :data:`DEFAULT_HYPER` (default: the DGSM's defaults).
         generated_seeds, spacing, clearance: the generated training floors and their lattice.
         novelty_quantile: the novelty threshold's quantile of the training log-likelihoods.
         use_shipped: load the shipped model when its key matches.

@@ -65,8 +65,11 @@ def synthetic_grids(n_per_class, rng, noise=0.03):
     return np.asarray(grids), np.asarray(labels)
 
 
+# the authors' start count and score (the recipe these tests were written for; the default
+# recipe is tested below)
 SMALL = dict(n_view_components=4, view_mixtures=2, place_decomps=2, place_subsets=4,
-             place_mixtures=2, max_epochs=8, batch_size=64, random_state=0)
+             place_mixtures=2, max_epochs=8, batch_size=64, random_state=0, pseudo_count=20.0,
+             score_unknown="state")
 
 
 @pytest.fixture(scope="module")
@@ -251,3 +254,56 @@ def test_view_cells_cover_the_grid():
     assert sorted(np.concatenate(v).tolist()) == list(range(N_ANGLES * N_RINGS))
     # view 2 is centred on column 14 (90 degrees)
     assert sorted({int(c) // N_RINGS for c in v[2]}) == list(range(11, 18))
+
+
+def test_default_recipe_scores_observed_cells(data):
+    (xtr, ytr), (xte, yte) = data
+    small = {k: v for k, v in SMALL.items() if k not in ("pseudo_count", "score_unknown")}
+    m = DGSM(**small).fit(xtr, ytr)
+    assert m.pseudo_count == 1.0 and m.score_unknown == "missing"
+    acc = np.mean([np.mean(m.predict(xte)[yte == c] == c) for c in range(3)])
+    assert acc > 0.8, acc
+    # the novelty score is the likelihood of the cells seen FREE or OCCUPIED
+    joint = m.class_log_likelihood(xte, xte == UNK) + np.log(m.class_prior_)
+    np.testing.assert_allclose(m.score_samples(xte), np.logaddexp.reduce(joint, axis=1), rtol=1e-9)
+    extra = np.zeros(xte.shape, bool)
+    extra[:, :7] = True
+    joint = m.class_log_likelihood(xte, (xte == UNK) | extra) + np.log(m.class_prior_)
+    np.testing.assert_allclose(m.score_samples(xte, extra), np.logaddexp.reduce(joint, axis=1), rtol=1e-9)
+    paper = DGSM(**DGSM.PAPER_RECIPE)
+    assert paper.pseudo_count == 20.0 and paper.max_epochs == 100 and paper.score_unknown == "state"
+
+
+def test_joint_network_follows_the_class_weights(model, data):
+    _, (xte, _) = data
+    before = model.class_log_likelihood(xte[:5])
+    s = model.spns_[1]
+    old = s.log_weights.detach().clone()
+    rng = np.random.default_rng(0)
+    try:
+        s.set_log_weights(s.normalize(torch.as_tensor(rng.normal(0, 1, s.n_weights), dtype=torch.float32)))
+        after = model.class_log_likelihood(xte[:5])
+        np.testing.assert_allclose(after[:, 1], s.log_likelihood(xte[:5].reshape(5, -1)).double().numpy(),
+                                   rtol=1e-5)
+        np.testing.assert_allclose(after[:, 0], before[:, 0], rtol=1e-6)
+    finally:
+        s.set_log_weights(old)
+    np.testing.assert_allclose(model.class_log_likelihood(xte[:5]), before, rtol=1e-6)
+
+
+def test_augmentation_priors_and_fine_tuning_options(data):
+    (xtr, ytr), (xte, _) = data
+    small = dict(SMALL, max_epochs=1)
+    m = DGSM(rotations=4, class_prior="uniform", **small).fit(xtr[::4], ytr[::4])
+    np.testing.assert_allclose(m.class_prior_, [1 / 3] * 3)
+    assert m.fit_results_[0].counts is not None
+    ft = DGSM(finetune="gd_cll", finetune_epochs=1, **small).fit(xtr[::4], ytr[::4])
+    assert ft.finetune_results_ is not None and np.isfinite(ft.finetune_results_[0].objective).all()
+    assert np.isfinite(ft.score_samples(xte[:3])).all()
+    for bad, msg in ((dict(rotations=5), "rotations must be a positive divisor"),
+                     (dict(class_prior="odd"), "class_prior must be"),
+                     (dict(score_unknown="x"), "score_unknown must be"),
+                     (dict(finetune="sgd", finetune_epochs=1), "finetune must be one of"),
+                     (dict(pseudo_per="node"), "pseudo_per must be")):
+        with pytest.raises(InvalidInputError, match=msg):
+            DGSM(**dict(small, **bad)).fit(xtr[:6], ytr[:6])

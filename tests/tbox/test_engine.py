@@ -448,3 +448,28 @@ def test_dgsm_shaped_mixture_kernels_equal_plain_engine():
     c_a, _ = ref.hard_em_counts(X[:, :], mask)
     c_b, _ = plain.hard_em_counts(X, mask)
     assert torch.equal(c_a, c_b)
+
+
+def test_hard_em_without_accumulation_and_per_sum_start_counts():
+    from dashkb.tbox.engine import initial_counts
+
+    rng = np.random.default_rng(3)
+    teacher = _spn(SMALL[2], seed=11)
+    with torch.no_grad():
+        teacher.set_log_weights(teacher.normalize(torch.as_tensor(rng.normal(0, 2.0, teacher.n_weights))))
+    data = _sample_data(teacher, 300, rng)
+    student = _spn(SMALL[2], seed=12, dtype=torch.float32)
+    off = student.structure.weight_offsets()
+    root = student.structure.root
+    per_sum = initial_counts(student, 2.0, per="sum")
+    assert math.isclose(per_sum[off[root]:off[root + 1]].sum(), 2.0, rel_tol=1e-6)
+    res = fit_hard_em(student, data, pseudo_count=2.0, pseudo_per="sum", accumulate=False, tol=0,
+                      max_epochs=3, batch_size=100, rng=0)
+    # one epoch's counts only: the start counts plus one count per sample at the root
+    assert math.isclose(res.counts[off[root]:off[root + 1]].sum(), 2.0 + 300, rel_tol=1e-6)
+    # the weights are the normalised counts of the last epoch
+    w = np.exp(student.log_weights.detach().numpy()[off[root]:off[root + 1]])
+    c = res.counts[off[root]:off[root + 1]]
+    np.testing.assert_allclose(w, c / c.sum(), rtol=1e-5)
+    with pytest.raises(InvalidInputError, match="per must be"):
+        initial_counts(student, 1.0, per="node")

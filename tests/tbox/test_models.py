@@ -174,7 +174,10 @@ def test_model_key_tracks_data_and_hyper(tmp_path):
     assert k != models.model_key(s100, {**SMALL, "max_epochs": 3})
     assert k != models.model_key(s100, SMALL, novelty_quantile=0.1)
     assert k == models.model_key(s100, {**SMALL, "progress": True})  # display only
-    assert models.model_key(s100, None) == models.model_key(s100, {"random_state": 0, "max_epochs": 100})
+    from dashkb.tbox.dgsm import DGSM
+
+    same = {"random_state": 0, "max_epochs": DGSM().max_epochs}
+    assert models.model_key(s100, None) == models.model_key(s100, same)  # the DGSM's defaults
     with pytest.raises(InvalidInputError, match="hyper"):
         models.model_key(s100, {"n_layers": 3})
 
@@ -308,7 +311,7 @@ def test_shipped_model_matches_the_default_recipe(tmp_path):
     path = models.shipped_model_path()
     if not path.is_file():
         pytest.skip("no shipped model (python -m dashkb.tbox.models --train-shipped)")
-    model, info = models.load_entry(path)
+    info = json.loads(path.with_suffix(".json").read_text())
     spec = models.training_spec(None, training="generated")
     # a stale shipped model (generated worlds, recipe or hyper-parameters changed) fails here
     assert info["key"] == models.model_key(spec, None), "re-run python -m dashkb.tbox.models --train-shipped"
