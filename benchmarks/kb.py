@@ -1,8 +1,10 @@
-"""Benchmark: affordance queries on a knowledge base of 10,000 places; save and load times.
+"""Benchmark: affordance queries on a knowledge base of 10,000 places; save and load times; the
+mapping update time per processed scan on a COLD floor.
 
 Usage::
 
-    .venv/bin/python benchmarks/kb.py [--side 100] [--repeat 20] [--seed 0] [--json FILE]
+    .venv/bin/python benchmarks/kb.py [--side 100] [--repeat 20] [--seed 0] [--remote]
+        [--mapping WORLD | --no-mapping] [--mapping-scans N] [--json FILE]
 
 The knowledge base is synthetic: a ``side x side`` lattice of places (0.8 m apart) cut into
 10 x 10 blocks ("rooms") by walls, with a vertical corridor every tenth column, a horizontal
@@ -24,6 +26,18 @@ it starts from the places whose most likely category it is.
 Build (all mutations in one batch), save and load (with and without the check that the saved
 RDF equals a fresh rendering of the layers) are timed once. Timings are wall-clock, single
 threaded, and contended when other jobs share the machine.
+
+Mapping (``--mapping WORLD``, default ``cold:stockholm-7`` when the COLD data is present;
+``--no-mapping`` skips it): the mapping loop of ``dashkb build`` (the simulator drives the route
+through every room, RBPF SLAM, topological, peripersonal and semantic layers, the knowledge base
+with its RDF view) with the world's default DGSM (for a COLD floor: trained on the other floors,
+from the cache or trained on first use) and its novelty threshold. Every processed scan is timed
+(``Mapper(timings=...)``, see :data:`dashkb.abox.mapping.TIMING_PARTS`): the whole update and its
+parts, the SLAM filter (with the odometry and skipped scans since the last processed scan), the
+perceptual window, the topological update, the polar grids, the DGSM's inference and the
+knowledge base's write-through (RDF bookkeeping, pose, periodic flush with rooms and regions).
+The table gives mean and 95th percentile [ms] per processed scan and each part's share of the
+mean; ``--mapping-scans N`` stops after N scans (a quick run).
 """
 
 from __future__ import annotations
@@ -141,6 +155,70 @@ def _queries(kb, centre: int, border: int) -> list:
     ]
 
 
+#: Rows of the mapping table: (key of :data:`dashkb.abox.mapping.TIMING_PARTS`, label).
+MAPPING_ROWS = (
+    ("total", "whole update"),
+    ("slam", "SLAM filter"),
+    ("window", "perceptual window"),
+    ("topology", "topological update"),
+    ("polar", "polar grids"),
+    ("dgsm", "DGSM semantics"),
+    ("kb", "RDF / KB bookkeeping"),
+)
+
+
+def run_mapping(world_name: str, *, seed: int = 0, max_scans: int | None = None, data_dir=None,
+                progress: bool = True) -> dict:
+    """Run the mapping loop on a world with per-scan timings (see the module docstring)."""
+    from dashkb.abox.mapping import build_knowledge_base
+    from dashkb.perception.simulator import LaserConfig, route_through_rooms, simulate_drive
+    from dashkb.perception.world import world_from_name
+    from dashkb.tbox.models import default_model
+
+    world = world_from_name(world_name, data_dir=data_dir)
+    route = world.meta.get("route") if world.meta.get("route") is not None else route_through_rooms(world, rng=seed)
+    stream = simulate_drive(world, np.asarray(route), laser=LaserConfig(), rng=seed)
+    model, info = default_model(world_name, data_dir=data_dir, progress=progress)
+    threshold = info.get("novelty_threshold")
+    if threshold is None:
+        threshold = getattr(model, "novelty_threshold_", None)
+    timings: dict = {}
+    res = build_knowledge_base(stream, model, kb_id="bench-mapping", rng=seed, progress=progress,
+                               max_scans=max_scans, novelty_threshold=threshold, timings=timings)
+    total = np.asarray(timings["total"])
+    parts = {}
+    for key, label in MAPPING_ROWS:
+        v = np.asarray(timings[key], dtype=float)
+        parts[key] = {"label": label, "mean_ms": float(v.mean()), "p95_ms": float(np.percentile(v, 95)),
+                      "max_ms": float(v.max()), "share": float(v.sum() / total.sum()) if total.sum() > 0 else None}
+    mapping_s = float(total.sum()) / 1e3
+    return {
+        "world": world_name,
+        "seed": seed,
+        "scans": res.scans,
+        "processed": res.processed,
+        "places": len(res.kb.topology.places()),
+        "placeholders": len(res.kb.topology.placeholders()),
+        "wall_s": res.wall_s,
+        "mapping_s": mapping_s,
+        "simulator_s": res.wall_s - mapping_s,  # the simulated laser and odometry, outside the loop
+        "parts": parts,
+        "model": {k: info.get(k) for k in ("source", "key", "trained_on", "fit_s", "load_s", "novelty_threshold")
+                  if isinstance(info.get(k), (str, int, float, bool))},
+    }
+
+
+def _print_mapping(m: dict) -> None:
+    print(f"mapping {m['world']} (seed {m['seed']}): {m['scans']} scans, {m['processed']} processed, "
+          f"{m['places']} places, {m['placeholders']} placeholders; wall {m['wall_s']:.1f} s "
+          f"(mapping loop {m['mapping_s']:.1f} s, simulator {m['simulator_s']:.1f} s)")
+    w = max(len(p["label"]) for p in m["parts"].values())
+    print(f"{'per processed scan':<{w}}  mean ms   p95 ms   max ms  share")
+    for p in m["parts"].values():
+        share = "" if p["share"] is None else f"{100 * p['share']:5.1f} %"
+        print(f"{p['label']:<{w}}  {p['mean_ms']:7.1f}  {p['p95_ms']:7.1f}  {p['max_ms']:7.1f}  {share}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--side", type=int, default=100, help="lattice side: side^2 places (default 100: 10,000)")
@@ -148,10 +226,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--remote", action="store_true",
                     help="also time the queries on an `oxigraph serve` started on a loopback port")
+    ap.add_argument("--mapping", default=None, metavar="WORLD",
+                    help="time the mapping loop on this world (default cold:stockholm-7 when the COLD data "
+                         "is present)")
+    ap.add_argument("--no-mapping", action="store_true", help="skip the mapping figure")
+    ap.add_argument("--mapping-scans", type=int, default=None, metavar="N",
+                    help="stop the mapping run after N scans (default: the whole drive)")
+    ap.add_argument("--data", default=None, metavar="DIR", help="shared data folder (default: dashkb's)")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the figures to FILE as JSON")
     args = ap.parse_args(argv)
+    if args.mapping_scans is not None and args.mapping_scans < 1:
+        ap.error(f"--mapping-scans must be >= 1, got {args.mapping_scans}")
+    if args.no_mapping and args.mapping:
+        ap.error("give --mapping WORLD or --no-mapping, not both")
 
     from dashkb.abox.kb import KnowledgeBase
+    from dashkb.errors import DataNotFoundError, WorldNotFoundError
 
     t0 = time.perf_counter()
     kb, ids = build_synthetic_kb(args.side, seed=args.seed)
@@ -207,6 +297,19 @@ def main(argv: list[str] | None = None) -> int:
           f"load with RDF check: {load_verify_s:.2f} s")
     if remote_load_s is not None:
         print(f"load into the server: {remote_load_s:.2f} s")
+
+    mapping = None
+    if not args.no_mapping:
+        world_name = args.mapping or "cold:stockholm-7"
+        try:
+            mapping = run_mapping(world_name, seed=args.seed, max_scans=args.mapping_scans, data_dir=args.data,
+                                  progress=sys.stderr.isatty())
+        except (DataNotFoundError, WorldNotFoundError) as exc:
+            if args.mapping:
+                raise
+            print(f"mapping: skipped ({exc})")
+        else:
+            _print_mapping(mapping)
     payload = {
         "places": len(kb.topology.places()),
         "placeholders": len(kb.topology.placeholders()),
@@ -220,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_s": load_s,
         "load_verify_s": load_verify_s,
         "remote_load_s": remote_load_s,
+        "mapping": mapping,
     }
     if args.json:
         from dashkb.perception.io import atomic_write_text

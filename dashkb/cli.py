@@ -588,7 +588,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add_dgsm(p: argparse.ArgumentParser) -> None:
         p.add_argument("--hyper", action="append", metavar="KEY=VALUE",
-                       help="a DGSM hyper-parameter (repeatable), e.g. max_epochs=20 (default: the authors')")
+                       help="a DGSM hyper-parameter (repeatable), e.g. max_epochs=20 (default: the DGSM's "
+                            "recommended recipe; the authors' is DGSM.PAPER_RECIPE: pseudo_count=20 "
+                            "max_epochs=100 score_unknown=state)")
         p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
     evaluate = sub.add_parser("evaluate", help="run the paper's experiments")

@@ -42,6 +42,7 @@ from dashkb.perception.slam import RbpfSlam, SlamConfig
 __all__ = [
     "MappingConfig",
     "Mapper",
+    "TIMING_PARTS",
     "MappingResult",
     "build_knowledge_base",
     "evaluate_against_world",
@@ -110,6 +111,42 @@ class MappingResult:
     global_map: OccupancyMap
 
 
+#: The parts of a processed scan that ``Mapper(timings=...)`` times [ms]: ``slam`` the filter
+#: (this scan and the odometry and skipped scans since the last processed one), ``window`` the
+#: perceptual window cropped from the best particle, ``topology`` the topological layer's own
+#: update (potentials, MPE placement, navigability, paths), ``polar`` the new places' polar
+#: grids, ``dgsm`` the model's inference on them, ``kb`` the rest (the knowledge base's
+#: write-through: RDF rendering and staging of the changed nodes, paths, grids and semantics,
+#: the robot pose, the periodic flush with rooms and navigation regions), ``total`` all of it.
+TIMING_PARTS = ("slam", "window", "topology", "polar", "dgsm", "kb", "total")
+
+
+def _timed_call(fn, clock: dict, key: str):
+    """``fn`` that adds its wall-clock time [s] to ``clock[key]``."""
+
+    def wrapper(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            clock[key] = clock.get(key, 0.0) + time.perf_counter() - t
+
+    return wrapper
+
+
+class _TimedModel:
+    """A DGSM-like model whose inference time [s] is added to ``clock["dgsm"]``."""
+
+    def __init__(self, model, clock: dict):
+        self._model = model
+        self.classes_ = model.classes_
+        self.predict_proba = _timed_call(model.predict_proba, clock, "dgsm")
+        self.score_samples = _timed_call(model.score_samples, clock, "dgsm")
+
+    def __getattr__(self, name):
+        return getattr(self._model, name)
+
+
 class Mapper:
     """The mapping loop, fed one message at a time (what a robot, or the explore loop, runs).
 
@@ -121,6 +158,9 @@ class Mapper:
         rng: randomness of the particle filter.
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
+        timings: a dict to fill with the wall-clock time [ms] of every processed scan, split
+            into the parts of :data:`TIMING_PARTS` (one list per part, one entry per processed
+            scan); None (the default) times nothing. Timing changes no result.
 
     After the first processed scan, :attr:`kb` is the knowledge base and :attr:`layer` the
     perceptual layer; :meth:`feed` returns the topological layer's
@@ -128,7 +168,8 @@ class Mapper:
     """
 
     def __init__(self, model, *, config: MappingConfig = MappingConfig(), kb_id: str = "kb",
-                 rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None):
+                 rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None,
+                 timings: dict | None = None):
         from dashkb.abox.semantic import class_keys
 
         if len(getattr(model, "classes_", [])) == 0:
@@ -145,6 +186,14 @@ class Mapper:
         self.trajectory: list[np.ndarray] = []
         self.reference: list[np.ndarray] = []
         self.any_reference = False
+        if timings is not None and not isinstance(timings, dict):
+            raise InvalidInputError(f"timings must be a dict or None, got {type(timings).__name__}")
+        self.timings = timings
+        if timings is not None:
+            for part in TIMING_PARTS:
+                timings.setdefault(part, [])
+        self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
+        self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
 
     def feed(self, msg):
         """Feed one message (LaserScan or Odometry); a processed scan updates every layer."""
@@ -152,14 +201,28 @@ class Mapper:
         from dashkb.abox.semantic import SemanticLayer
         from dashkb.perception.polar import polar_grid_from_occupancy_map
 
+        timed = self.timings is not None
+        t_start = time.perf_counter() if timed else 0.0
         if not self.slam.add(msg):
+            if timed:
+                self._between += time.perf_counter() - t_start
             return None
+        clock = self._clock
+        if timed:
+            clock.clear()
+            t = time.perf_counter()
+            between, self._between = self._between, 0.0
+            clock["slam"] = t - t_start + between
         cfg = self.config
         pose = self.slam.best_pose()
         self.layer = perceptual_layer_from_slam(self.slam, size=cfg.window_size, timestamp=msg.timestamp)
         window = self.layer.window
+        if timed:
+            clock["window"] = time.perf_counter() - t
         if self.kb is None:
             topo = TopologicalLayer(origin=(pose.x, pose.y), params=cfg.topology)
+            if timed:  # time the layer's own update apart from the knowledge base's write-through
+                topo.update = _timed_call(topo.update, clock, "topology")
             self.kb = KnowledgeBase(self.kb_id, topology=topo, semantics=SemanticLayer(classes=self.classes),
                                     autoflush=False)
             if self.novelty_threshold is not None:
@@ -169,8 +232,13 @@ class Mapper:
         if rep.new_places:
             for p in rep.new_places:
                 x, y = kb.topology.graph.nodes[p]["xy"]
-                kb.set_grid(p, polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0)))
-            kb.update_semantics(self.model, rep.new_places)
+                if timed:
+                    t = time.perf_counter()
+                grid = polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0))
+                if timed:
+                    clock["polar"] = clock.get("polar", 0.0) + time.perf_counter() - t
+                kb.set_grid(p, grid)
+            kb.update_semantics(_TimedModel(self.model, clock) if timed else self.model, rep.new_places)
         kb.set_pose(pose)
         self.updates += 1
         if self.updates % cfg.flush_every == 0:
@@ -182,7 +250,17 @@ class Mapper:
             self.reference.append(ref.as_array())
         else:
             self.reference.append(np.full(3, np.nan))
+        if timed:
+            self._record(clock, time.perf_counter() - t_start + between)
         return rep
+
+    def _record(self, clock: dict, total: float) -> None:
+        """Append this scan's parts [ms] to :attr:`timings` (``kb`` is the remainder of ``total``)."""
+        parts = {k: clock.get(k, 0.0) for k in TIMING_PARTS[:5]}
+        parts["kb"] = max(total - sum(parts.values()), 0.0)
+        parts["total"] = total
+        for k, v in parts.items():
+            self.timings[k].append(1000.0 * v)
 
     def global_map(self) -> OccupancyMap:
         """The best particle's whole grid as a trinary map."""
@@ -201,12 +279,13 @@ def build_knowledge_base(
     progress: bool = True,
     max_scans: int | None = None,
     novelty_threshold: float | None = None,
+    timings: dict | None = None,
 ) -> MappingResult:
     """Run the mapping loop over a stream (see the module docstring and :class:`Mapper`).
 
     Args:
         stream: scans and odometry in time order (a log, a bag, the simulator).
-        model, config, kb_id, rng, novelty_threshold: see :class:`Mapper`.
+        model, config, kb_id, rng, novelty_threshold, timings: see :class:`Mapper`.
         progress: show a progress bar (scans read) on stderr.
         max_scans: stop after this many scans.
     """
@@ -214,7 +293,8 @@ def build_knowledge_base(
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
-    mapper = Mapper(model, config=config, kb_id=kb_id, rng=rng, novelty_threshold=novelty_threshold)
+    mapper = Mapper(model, config=config, kb_id=kb_id, rng=rng, novelty_threshold=novelty_threshold,
+                    timings=timings)
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))

@@ -29,8 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from dashkb.abox.potentials import PotentialParams, phi_suitability
 from dashkb.errors import InvalidInputError
@@ -174,8 +172,7 @@ def mpe_placeholders(
     ij = lattice.index_of(xy)
     base = phi_i[rows, cols]
     # drop the cells whose lattice cell already holds a place or placeholder
-    keys = [tuple(k) for k in ij.tolist()]
-    free = np.array([k not in occupied_cells for k in keys], bool)
+    free = ~_in_cells(ij, occupied_cells)
     if not free.any():
         return []
     xy, ij, base = xy[free], ij[free], base[free]
@@ -192,8 +189,11 @@ def mpe_placeholders(
         phi_n[:] += np.exp(-((d - pp.neighbour_distance) ** 2) / (2 * pp.neighbour_sigma**2))
         np.minimum(nearest, d, out=nearest)
 
-    for e in existing:
-        add_place(e)
+    # the existing nodes at once, in blocks (the same sums as add_place, one node at a time)
+    for k in range(0, len(existing), 64):
+        d = np.sqrt(((xy[:, None, :] - existing[None, k:k + 64, :]) ** 2).sum(axis=2))
+        phi_n += np.exp(-((d - pp.neighbour_distance) ** 2) / (2 * pp.neighbour_sigma**2)).sum(axis=1)
+        np.minimum(nearest, d.min(axis=1), out=nearest)
     n_placed = len(existing)
     alive = np.ones(len(xy), bool)
     chosen: list[Candidate] = []
@@ -209,6 +209,17 @@ def mpe_placeholders(
         add_place(xy[best])
         n_placed += 1
     return chosen
+
+
+def _in_cells(ij: np.ndarray, cells: set[tuple[int, int]]) -> np.ndarray:
+    """(N,) bool: whether each lattice index of ``ij`` (N, 2) is in the set ``cells``."""
+    if not cells or len(ij) == 0:
+        return np.zeros(len(ij), bool)
+    occ = np.array(sorted(cells), dtype=np.int64).reshape(-1, 2)
+    lo = np.minimum(occ.min(axis=0), ij.min(axis=0))
+    span = int(max(occ[:, 1].max(), ij[:, 1].max()) - lo[1] + 1)
+    code = lambda a: (a[:, 0].astype(np.int64) - lo[0]) * span + (a[:, 1].astype(np.int64) - lo[1])  # noqa: E731
+    return np.isin(code(ij), code(occ))
 
 
 @dataclass(frozen=True)
@@ -228,39 +239,21 @@ class NavigationResult:
     path_xy: np.ndarray
 
 
-def _grid_graph(cost: np.ndarray, res: float) -> csr_matrix:
-    """8-connected graph over traversable cells; edge weight = step length x mean cell cost."""
-    h, w = cost.shape
-    ok = np.isfinite(cost)
-    idx = np.arange(h * w).reshape(h, w)
-    src, dst, wt = [], [], []
-    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        r0, r1 = max(0, -dr), h - max(0, dr)
-        c0, c1 = max(0, -dc), w - max(0, dc)
-        a = (slice(r0, r1), slice(c0, c1))
-        b = (slice(r0 + dr, r1 + dr), slice(c0 + dc, c1 + dc))
-        both = ok[a] & ok[b]
-        step = res * math.hypot(dr, dc)
-        wts = step * 0.5 * (cost[a] + cost[b])
-        # zero-cost edges would vanish from a sparse matrix: keep a tiny positive weight
-        wts = np.maximum(wts, 1e-9)
-        src.append(idx[a][both]); dst.append(idx[b][both]); wt.append(wts[both])
-    s, d, ww = np.concatenate(src), np.concatenate(dst), np.concatenate(wt)
-    return csr_matrix((np.concatenate([ww, ww]), (np.concatenate([s, d]), np.concatenate([d, s]))), shape=(h * w, h * w))
-
-
 @dataclass(frozen=True, eq=False)
 class NavigationGraph:
     """The grid graph of one window for :func:`navigability`: built once, searched many times.
 
+    The graph is 8-connected over the traversable cells; an edge weighs its step length [m]
+    times the mean ``-log phi`` of its two cells (at least 1e-9). It is held as its cost grid;
+    the search computes the edges on the fly.
+
     Attributes:
-        graph: 8-connected sparse graph over the traversable cells (weights: step length [m]
-            times the mean ``-log phi`` of its two cells).
-        cost: per-cell cost ``-log phi`` (inf where not traversable).
+        cost: per-cell cost ``-log phi`` (inf where not traversable), float64 (h, w).
+        resolution: [m/cell] of the window.
     """
 
-    graph: csr_matrix
     cost: np.ndarray
+    resolution: float
 
 
 def navigation_graph(grid: OccupancyMap, params: PlacementParams = PlacementParams(), *,
@@ -268,7 +261,7 @@ def navigation_graph(grid: OccupancyMap, params: PlacementParams = PlacementPara
     """Build the grid graph of a window (see :class:`NavigationGraph`)."""
     phi_i = phi_suitability(grid, params.potentials) if phi is None else phi
     cost = np.where(phi_i >= params.phi_floor, -np.log(np.maximum(phi_i, 1e-12)), np.inf)
-    return NavigationGraph(_grid_graph(cost, grid.resolution), cost)
+    return NavigationGraph(np.ascontiguousarray(cost, dtype=np.float64), float(grid.resolution))
 
 
 def navigability(
@@ -281,7 +274,8 @@ def navigability(
     graph: NavigationGraph | None = None,
 ) -> list[NavigationResult]:
     """Navigability from a start to each goal through the grid, by a shortest-path search over
-    the potential (Dijkstra from the start: A* with a zero heuristic, done once for all goals).
+    the potential (Dijkstra from the start: A* with a zero heuristic, done once for all goals and
+    stopped when every goal is settled; :mod:`dashkb.abox._navigation_kernels`).
 
     Args:
         grid: the local grid.
@@ -292,23 +286,31 @@ def navigability(
         graph: the window's :func:`navigation_graph` if already built (it must be of this grid
             and these parameters).
     """
+    from dashkb.abox._navigation_kernels import grid_dijkstra
+
     if graph is None:
         graph = navigation_graph(grid, params, phi=phi)
     cost = graph.cost
+    if cost.shape != grid.shape:
+        raise InvalidInputError(f"the navigation graph is of a {cost.shape} grid, the grid is {grid.shape}")
     goals = np.asarray(goals_xy, dtype=float).reshape(-1, 2)
     start = np.asarray(start_xy, dtype=float).reshape(2)
     h, w = grid.shape
     sr, sc = (int(v[0]) for v in grid.cell_from_world(start[None]))
     if not grid.contains(sr, sc) or not np.isfinite(cost[sr, sc]):
         return [NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))) for _ in goals]
-    dist, pred = dijkstra(graph.graph, indices=sr * w + sc, return_predecessors=True)
     gr, gc = grid.cell_from_world(goals)
+    inside = np.array([grid.contains(r, c) for r, c in zip(gr, gc)], bool).reshape(-1)
+    targets = np.where(inside, np.asarray(gr) * w + np.asarray(gc), -1).astype(np.int64).reshape(-1)
+    dist = np.empty(h * w)
+    pred = np.empty(h * w, dtype=np.int64)
+    grid_dijkstra(cost, float(graph.resolution), sr * w + sc, targets, dist, pred)
     out = []
-    for r, c, g in zip(gr, gc, goals):
-        if not grid.contains(r, c) or not np.isfinite(dist[r * w + c]):
+    for ok, node, g in zip(inside, targets, goals):
+        if not ok or not np.isfinite(dist[node]):
             out.append(NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))))
             continue
-        node = int(r * w + c)
+        node = int(node)
         chain = [node]
         while chain[-1] != sr * w + sc:
             chain.append(int(pred[chain[-1]]))

@@ -96,6 +96,8 @@ __all__ = [
     "goal_holds",
     "goal_achievable",
     "nearest_placeholder_steps",
+    "closed_room_places",
+    "CONNECTOR_CATEGORIES",
     "kb_changes",
     "person_answer",
     "free_prefix",
@@ -168,6 +170,12 @@ class ExploreConfig:
             taken out of the planning view).
         answer_hops: a person's answer also covers the novel places this many paths from the
             asked place (and those of its semantic room): they are not asked again.
+        ask_unknown_goal: for a ``find-place`` / ``find-room`` goal of a category the DGSM does
+            not know (a meeting room for a model of offices), any place not yet covered by an
+            answer may be asked about, not only the novel ones: the robot cannot recognise
+            such a category itself, and its novelty flag alone misses rooms whose geometry the
+            model finds ordinary. With expectations on, the placeholders of places a person
+            named as another category are explored last (room-aware frontier).
     """
 
     planner: str = DEFAULT_PLANNER
@@ -192,6 +200,7 @@ class ExploreConfig:
     mapping: object = field(default_factory=_mapping_config_default)
     ask_person: bool = True
     answer_hops: int = 2
+    ask_unknown_goal: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -580,7 +589,7 @@ def answered_places(view: PlanningView, asked: Iterable[int], rooms=(), *, hops:
 
 def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, blocked: Iterable = (),
               asked: Mapping[int, str | None] | None = None, ask_person: bool = True,
-              rooms=None, answer_hops: int = 2) -> PlanningView:
+              rooms=None, answer_hops: int = 2, ask_all: bool = False) -> PlanningView:
     """The planning view the loop plans on: the knowledge base's
     (:func:`~dashkb.planning.view.planning_view_from_kb`), with
 
@@ -591,6 +600,8 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
     * the novel places already asked about, and the other novel places their answers cover
       (:func:`answered_places`: the same semantic room, or within ``answer_hops`` paths), taken
       out of the novel set (``asked``: place -> answer); with ``ask_person`` False, every one;
+    * with ``ask_all`` (and ``ask_person``), every place not covered by an answer in the novel
+      set (may be asked about), with :func:`~dashkb.planning.view.default_novel_answers`;
     * cut to the nodes the robot can reach over the remaining paths (a placeholder no path
       leads to is not left to explore).
     """
@@ -619,7 +630,14 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
                 del d[c]
             new_rooms.append(replace(r, categories=d))
         changes.update(categories=cats, rooms=tuple(new_rooms))
-    if view.novel:
+    if ask_all and ask_person:
+        gone = answered_places(view, asked, rooms, hops=answer_hops) if asked else set()
+        changes["novel"] = frozenset(int(v) for v in view.nodes[~view.placeholder] if int(v) not in gone)
+        if not view.novel_answers:
+            from dashkb.planning.view import default_novel_answers
+
+            changes["novel_answers"] = default_novel_answers()
+    elif view.novel:
         if not ask_person:
             changes["novel"] = frozenset()
         elif asked:
@@ -706,10 +724,14 @@ def goal_achievable(view: PlanningView, goal: str | Goal, costs: CostModel = Cos
     return any(r.categories.get(c, 0.0) >= mink and any(p in reach for p in r.places) for r in view.rooms)
 
 
-def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel()) -> list[PlanStep]:
+def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel(), *,
+                              avoid: Iterable[int] = ()) -> list[PlanStep]:
     """Plain frontier exploration: the moves to the nearest reachable placeholder (shortest
     path length [m] over known paths, through places only), ending with its ``explore``; []
     when no placeholder is reachable.
+
+    ``avoid``: places whose placeholders are explored only when no other placeholder is
+    reachable (the loop's room-aware frontier, :func:`closed_room_places`).
 
     Examples:
         >>> from dashkb.planning.view import planning_view
@@ -732,14 +754,20 @@ def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel()
     adj = coo_matrix((length[pp], (ei[pp], ej[pp])), shape=(n, n)).tocsr()
     start = view.index(view.robot)
     dist, pred = dijkstra(adj, directed=False, indices=start, return_predecessors=True)
-    best = (math.inf, -1, -1)
-    for a, b, d in zip(ei.tolist(), ej.tolist(), length.tolist()):
-        if ph[a] == ph[b]:
-            continue
-        q, h = (b, a) if ph[a] else (a, b)
-        tot = dist[q] + d
-        if np.isfinite(tot) and (tot, int(view.nodes[h])) < (best[0], best[2] if best[2] >= 0 else math.inf):
-            best = (tot, q, int(view.nodes[h]))
+    avoid = {int(v) for v in avoid}
+    for skip in ((True, False) if avoid else (False,)):
+        best = (math.inf, -1, -1)
+        for a, b, d in zip(ei.tolist(), ej.tolist(), length.tolist()):
+            if ph[a] == ph[b]:
+                continue
+            q, h = (b, a) if ph[a] else (a, b)
+            if skip and int(view.nodes[q]) in avoid:
+                continue
+            tot = dist[q] + d
+            if np.isfinite(tot) and (tot, int(view.nodes[h])) < (best[0], best[2] if best[2] >= 0 else math.inf):
+                best = (tot, q, int(view.nodes[h]))
+        if best[1] >= 0:
+            break
     if best[1] < 0:
         return []
     _, q, h = best
@@ -755,6 +783,39 @@ def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel()
         act = "explore" if b == h else "move"
         steps.append(PlanStep(act, (node_name(a), node_name(b)), int(cost_of.get((a, b), 0)), a, b, b))
     return steps
+
+
+#: Categories that connect rooms: their places' placeholders lead on to other rooms.
+CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
+
+
+def closed_room_places(view: PlanningView, category: str, *, min_probability: float = 0.5,
+                       connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> set[int]:
+    """The places of rooms that cannot be of ``category``: rooms of the semantic layer that are
+    not novel and whose most likely category is another room category (not a connector such
+    as a corridor or a doorway) with probability at least ``min_probability``.
+
+    The loop's room-aware frontier explores their placeholders last when the goal is a
+    category the DGSM does not know (a meeting room for a model of offices): the robot can
+    only find such a room by meeting a novel place and asking a person, and a room it already
+    recognises as a large office extends into more large office, not into a new room.
+
+    Examples:
+        >>> from dashkb.planning.view import RoomFacts, planning_view
+        >>> v = planning_view(places={0: (0, 0), 1: (0.8, 0), 2: (1.6, 0)}, paths=[(0, 1, 1.0), (1, 2, 1.0)], robot=0,
+        ...                   rooms=[RoomFacts(0, (0, 1), {"large_office": 0.9}), RoomFacts(2, (2,), {"corridor": 0.8})])
+        >>> sorted(closed_room_places(v, "meeting_room"))
+        [0, 1]
+    """
+    conn = set(connectors) | {category}
+    out: set[int] = set()
+    for r in view.rooms:
+        if r.novel or not r.categories:
+            continue
+        top, p = max(r.categories.items(), key=lambda kv: kv[1])
+        if top not in conn and p >= min_probability:
+            out.update(int(v) for v in r.places)
+    return out
 
 
 @dataclass(frozen=True)
@@ -953,7 +1014,15 @@ class ExploreLoop:
     def _view(self, rooms=None) -> PlanningView:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},
                          blocked=self.blocked, asked=self.asked, ask_person=self.config.ask_person, rooms=rooms,
-                         answer_hops=self.config.answer_hops)
+                         answer_hops=self.config.answer_hops, ask_all=self._ask_all())
+
+    def _goal_unknown_to_model(self) -> bool:
+        """Whether the goal is a find goal of a category the DGSM does not know."""
+        return (self.goal.kind in ("find-place", "find-room")
+                and self.goal.category not in {category_key(str(k)) for k in self._classes()})
+
+    def _ask_all(self) -> bool:
+        return bool(self.config.ask_unknown_goal and self.config.ask_person and self._goal_unknown_to_model())
 
     def _limits(self) -> str | None:
         c = self.config
@@ -1048,8 +1117,19 @@ class ExploreLoop:
         else:
             ev.update(status="unsolvable", reason="no action reachable achieves the goal (relaxed test)",
                       source="relaxed")
-        # no plan: plain frontier exploration
-        steps = nearest_placeholder_steps(view, c.costs)
+        # no plan: frontier exploration; room-aware (recognised rooms of other categories last)
+        # when the goal's category is one the DGSM does not know and expectations are on
+        avoid: set[int] = set()
+        if c.expectations and self._goal_unknown_to_model():
+            # rooms the DGSM recognises as another category; when the robot asks anywhere, only
+            # what a person named (the DGSM may take a room of the goal for a known one)
+            avoid = set() if self._ask_all() else closed_room_places(view, self.goal.category)
+            # a person named another room category (not a connector: corridors lead on to rooms)
+            named = [q for q, a in self.asked.items()
+                     if a is not None and a != self.goal.category and a not in CONNECTOR_CATEGORIES]
+            avoid |= answered_places(view, named, view.rooms, hops=c.answer_hops)
+            ev["avoided_places"] = len(avoid)
+        steps = nearest_placeholder_steps(view, c.costs, avoid=avoid)
         ev["frontier"] = [str(s) for s in steps]
         ev["source"] = "frontier" if steps else "none"
         self.plan_steps = steps

@@ -124,14 +124,14 @@ class DGSM:
     ``pseudo_count=20``, ``max_epochs=100`` (the stopping rule rarely fires before, as the
     counts accumulate), ``score_unknown="state"``.
 
-    Measured (COLD-Stockholm, splits test floor 4 / 5 / 6 / 7, one thread on a shared 2-core
-    machine; accuracy = mean of per-class recall, mean +- std over the splits; novelty ROC
-    AUC pooled over the splits, with the default score (UNKNOWN marginalised) / the paper's
-    (UNKNOWN as a state); completion of masked 90-degree sectors)::
+    Measured (``dashkb evaluate cold``, COLD-Stockholm, splits test floor 4 / 5 / 6 / 7, one
+    thread on a shared 2-core machine; accuracy = mean of per-class recall, mean +- std over
+    the splits; novelty ROC AUC pooled over the splits, each recipe with its own score (default:
+    UNKNOWN marginalised; paper: UNKNOWN as a state); completion of masked 90-degree sectors)::
 
-        recipe                      accuracy per split         mean +- std    AUC          completion  fit
-        default (pc 1, <= 30 ep.)   83.7 / 93.9 / 84.1 / 87.7  87.3 +- 4.1 %  0.845 / 0.76  0.78        ~60 s/split
-        paper (pc 20, 100 ep.)      84.5 / 93.0 / 80.9 / 87.4  86.5 +- 4.4 %  0.845 / 0.76  0.78        ~230 s/split
+        recipe                      accuracy per split         mean +- std    AUC    completion  fit
+        default (pc 1, <= 30 ep.)   82.6 / 93.7 / 83.7 / 87.2  86.8 +- 4.4 %  0.845  0.78        11-17 s/split
+        paper (pc 20, 100 ep.)      85.1 / 93.0 / 81.0 / 87.4  86.6 +- 4.3 %  0.764  0.78        40-54 s/split
 
     (Paper: 92.7 +- 6.2 %, AUC 0.81, completion 77.1 %. The shortfall in accuracy is in small
     offices taken for large ones on floor 4, large for small on floors 6 and 7.)

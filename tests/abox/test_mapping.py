@@ -89,3 +89,33 @@ def test_place_match_rate_is_one_to_one():
     assert place_match_rate(a, b) == 0.5
     assert place_match_rate(b, a) == 1.0
     assert place_match_rate(a, np.array([[5.0, 5.0]])) == 0.0
+
+
+def test_timings_split_every_processed_scan_and_change_nothing(small_model, runs):
+    from dashkb.abox.mapping import TIMING_PARTS
+
+    world = tiny_world("office_corridor")
+    timings = {}
+    res = build_knowledge_base(_stream(world, 0), small_model, config=_config(), progress=False, rng=0,
+                               timings=timings)
+    # the same run as the untimed one: same places at the same positions, same semantics
+    ref = runs[0].kb
+    assert res.processed == runs[0].processed
+    g, h = res.kb.topology.graph, ref.topology.graph
+    assert res.kb.topology.places() == ref.topology.places()
+    assert res.kb.topology.placeholders() == ref.topology.placeholders()
+    for p in res.kb.topology.places():
+        assert g.nodes[p]["xy"] == h.nodes[p]["xy"]
+        assert np.array_equal(res.kb.semantics.get(p).probabilities, ref.semantics.get(p).probabilities)
+    assert res.kb.in_step()
+    # one entry per processed scan and part; the parts add up to the whole update
+    assert set(timings) == set(TIMING_PARTS)
+    parts = {k: np.array(v) for k, v in timings.items()}
+    assert all(len(v) == res.processed for v in parts.values())
+    assert all((v >= 0).all() for v in parts.values())
+    summed = sum(parts[k] for k in TIMING_PARTS if k != "total")
+    assert np.allclose(summed, parts["total"], rtol=1e-9, atol=1e-6)
+    # new places got grids and semantics on some scans, so those parts were timed there
+    assert (parts["topology"] > 0).all() and (parts["polar"] > 0).any() and (parts["dgsm"] > 0).any()
+    # the timed scans add up to (at most) the loop's wall time
+    assert parts["total"].sum() / 1e3 <= res.wall_s

@@ -100,3 +100,38 @@ def test_start_in_an_obstacle_is_unreachable():
     g = OccupancyMap(_room(), 0.05)
     r = navigability(g, [0.01, 0.01], [[2.0, 2.0]])[0]
     assert not r.reachable
+
+
+def test_navigability_search_equals_full_dijkstra():
+    """The early-stopping grid search gives scipy's full Dijkstra distances on the same graph."""
+    import math
+
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from dashkb.abox._navigation_kernels import grid_dijkstra
+
+    rng = np.random.default_rng(3)
+    h, w, res = 23, 31, 0.05
+    cost = rng.uniform(0.0, 3.0, (h, w))
+    cost[rng.random((h, w)) < 0.25] = np.inf
+    cost[0, 0] = 0.5
+    src, dst, wt = [], [], []
+    for r in range(h):
+        for c in range(w):
+            for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+                rr, cc = r + dr, c + dc
+                if 0 <= rr < h and 0 <= cc < w and np.isfinite(cost[r, c]) and np.isfinite(cost[rr, cc]):
+                    x = max(res * math.hypot(dr, dc) * 0.5 * (cost[r, c] + cost[rr, cc]), 1e-9)
+                    src += [r * w + c, rr * w + cc]; dst += [rr * w + cc, r * w + c]; wt += [x, x]
+    full = dijkstra(csr_matrix((wt, (src, dst)), shape=(h * w, h * w)), indices=0)
+    goals = np.array([5 * w + 7, (h - 1) * w + w - 1, 12 * w + 20], dtype=np.int64)
+    dist, pred = np.empty(h * w), np.empty(h * w, dtype=np.int64)
+    settled = grid_dijkstra(np.ascontiguousarray(cost), res, 0, goals, dist, pred)
+    for g in goals:
+        assert dist[g] == pytest.approx(full[g], rel=1e-12) if np.isfinite(full[g]) else not np.isfinite(dist[g])
+    # the search stopped early: it settled fewer cells than the start reaches
+    assert settled <= np.isfinite(full).sum()
+    # every settled distance is final
+    done = np.isfinite(dist) & (dist <= max(dist[g] for g in goals if np.isfinite(dist[g])))
+    assert np.allclose(dist[done], full[done])
