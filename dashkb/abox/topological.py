@@ -48,16 +48,23 @@ class TopologyParams:
         reach_distance: [m] the robot has reached a placeholder when this close to it.
         window_margin: [m] nodes closer than this to the window's border are not re-evaluated
             (paths to them would be cut by the border).
+        remove_after: a path not yet travelled is removed when this many consecutive
+            re-evaluations find no way (1: at the first). With 2, a path is not lost to one
+            noisy window (a cell of the SLAM map flickering at a door jamb), which would make
+            the planner's view flicker with it. The count is transient state, not saved.
     """
 
     placement: PlacementParams = PlacementParams()
     lattice_spacing: float = 0.8
     reach_distance: float = 0.4
     window_margin: float = 0.3
+    remove_after: int = 2
 
     def __post_init__(self) -> None:
         if not self.reach_distance > 0:
             raise InvalidInputError(f"TopologyParams.reach_distance must be > 0, got {self.reach_distance!r}")
+        if not (isinstance(self.remove_after, int) and self.remove_after >= 1):
+            raise InvalidInputError(f"TopologyParams.remove_after must be an int >= 1, got {self.remove_after!r}")
 
 
 @dataclass
@@ -93,6 +100,7 @@ class TopologicalLayer:
         self._by_lattice: dict[tuple[int, int], int] = {}
         self.step = 0
         self.current_place: int | None = None
+        self._misses: dict[tuple[int, int], int] = {}  # failed re-evaluations in a row, per path
 
     # -- queries ----------------------------------------------------------------------------
     def places(self) -> list[int]:
@@ -218,7 +226,9 @@ class TopologicalLayer:
             navs = navigability(window, self.xy(q), [self.xy(t) for t in targets], p, graph=nav_graph)
             for t, nav in zip(targets, navs):
                 has = self.graph.has_edge(q, t)
+                key = (min(q, t), max(q, t))
                 if nav.reachable:
+                    self._misses.pop(key, None)
                     if has:
                         e = self.graph.edges[q, t]
                         if not e["travelled"]:
@@ -228,8 +238,11 @@ class TopologicalLayer:
                         self._add_path(q, t, nav.probability, nav.length_m)
                         rep.new_paths.append((q, t))
                 elif has and not self.graph.edges[q, t]["travelled"]:
-                    self.graph.remove_edge(q, t)
-                    rep.removed_paths.append((q, t))
+                    self._misses[key] = self._misses.get(key, 0) + 1
+                    if self._misses[key] >= self.params.remove_after:
+                        del self._misses[key]
+                        self.graph.remove_edge(q, t)
+                        rep.removed_paths.append((q, t))
         # placeholders left without any path are dropped (their space turned out unreachable)
         for n in [n for n in self.placeholders() if self.graph.degree(n) == 0]:
             self._remove_node(n)

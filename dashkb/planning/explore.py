@@ -14,10 +14,14 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    :data:`~dashkb.planning.hierarchy.HIERARCHY_MIN_NODES` nodes on). With semantic
    expectations on, each placeholder carries the categories the DGSM expects there
    (:func:`expectations_from_window`: the DGSM on the placeholder's partial polar grid in the
-   current perceptual window, UNKNOWN cells marginalised), which the planner uses as
-   assumptive actions (cost ``-log P``). When no plan exists but placeholders remain
-   reachable (expectations off, or none reaches the planner's threshold), the robot explores
-   the nearest reachable placeholder (plain frontier exploration, :func:`nearest_placeholder_steps`).
+   current perceptual window, UNKNOWN cells marginalised, the posterior calibrated by the
+   model's temperature), which the planner uses as assumptive actions (cost ``-log P``). When
+   no plan exists but placeholders remain reachable (expectations off, or none reaches the
+   planner's threshold), the robot explores the nearest reachable placeholder (plain frontier
+   exploration, :func:`nearest_placeholder_steps`). For a goal category the DGSM does not know
+   (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any place no answer
+   covers yet, and, with expectations on, explores the placeholders of rooms a person named as
+   another category last.
    A relaxed reachability test (:func:`goal_achievable`) proves most such cases unsolvable
    without calling the planner.
 3. **Act.** The plan's steps are executed one at a time. A ``move`` / ``explore`` drives to the
@@ -176,6 +180,10 @@ class ExploreConfig:
             such a category itself, and its novelty flag alone misses rooms whose geometry the
             model finds ordinary. With expectations on, the placeholders of places a person
             named as another category are explored last (room-aware frontier).
+        explore_search: the Fast Downward search for ``explore`` goals (None: the planner's
+            default). Exploring every placeholder is a travelling-salesman problem: weighted
+            A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
+            after most steps anyway, so the default is greedy best-first search on FF.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -201,6 +209,7 @@ class ExploreConfig:
     ask_person: bool = True
     answer_hops: int = 2
     ask_unknown_goal: bool = True
+    explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -517,19 +526,23 @@ class SimulatedRobot:
 # knowledge for the planner
 # ---------------------------------------------------------------------------------------------
 
-def expectations_from_window(model, window, points: Mapping[int, Iterable[float]], classes) -> dict:
+def expectations_from_window(model, window, points: Mapping[int, Iterable[float]], classes, *,
+                             temperature: float = 1.0) -> dict:
     """The categories the DGSM expects at points of the perceptual window (placeholders).
 
     Each point's polar grid is computed in the window
     (:func:`~dashkb.perception.polar.polar_grid_from_occupancy_map`, visibility on, heading 0,
     as for places), and the DGSM's posterior is taken with the UNKNOWN cells marginalised
-    (``mask = cells == UNKNOWN``).
+    (``mask = cells == UNKNOWN``) and tempered by ``temperature`` (the default models' is fitted
+    on their training places, ``info["temperature"]``: the DGSM's own posterior is nearly
+    one-hot, so that an expectation would be 0 or 1 and the planner's ``-log P`` costs meaningless).
 
     Args:
         model: a fitted DGSM (``predict_proba(grids, mask=)``).
         window: the perceptual window (OccupancyMap).
         points: node id -> (x, y) [m].
         classes: the category key of each of the model's columns.
+        temperature: T > 0 of temperature scaling (1: the model's own posterior).
 
     Returns:
         node id -> (category key -> P).
@@ -543,7 +556,10 @@ def expectations_from_window(model, window, points: Mapping[int, Iterable[float]
         return {}
     grids = np.stack([polar_grid_from_occupancy_map(window, Pose2D(float(x), float(y), 0.0)).cells
                       for x, y in (tuple(points[k]) for k in ids)])
-    proba = np.asarray(model.predict_proba(grids, mask=grids == UNKNOWN), dtype=float)
+    if temperature == 1.0:
+        proba = np.asarray(model.predict_proba(grids, mask=grids == UNKNOWN), dtype=float)
+    else:
+        proba = np.asarray(model.predict_proba(grids, mask=grids == UNKNOWN, temperature=temperature), dtype=float)
     keys = [category_key(str(c)) for c in classes]
     out = {}
     for n, row in zip(ids, proba):
@@ -909,6 +925,8 @@ class ExploreLoop:
         config: the loop's parameters.
         rng: randomness of the sensors and the particle filter.
         novelty_threshold: see :class:`~dashkb.abox.mapping.Mapper`.
+        temperature: temperature scaling of the expected categories at placeholders (see
+            :func:`expectations_from_window`; the default models' ``info["temperature"]``).
         kb_id: the knowledge base's id.
         pddl_dir: write every problem given to the planner there (``NNN-problem.pddl``, the
             domain files beside them).
@@ -920,7 +938,7 @@ class ExploreLoop:
 
     def __init__(self, world, goal: str | Goal, model, *, start=None, config: ExploreConfig = ExploreConfig(),
                  rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None,
-                 kb_id: str = "explore", pddl_dir: str | os.PathLike | None = None,
+                 temperature: float = 1.0, kb_id: str = "explore", pddl_dir: str | os.PathLike | None = None,
                  log_path: str | os.PathLike | None = None,
                  before_action: Callable[[ExploreLoop, PlanStep], None] | None = None, progress: bool = False):
         from dashkb.abox.mapping import Mapper
@@ -932,6 +950,9 @@ class ExploreLoop:
         self.goal = parse_goal(goal)
         self.model = model
         self.config = config
+        if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature > 0):
+            raise InvalidInputError(f"temperature must be a finite number > 0, got {temperature!r}")
+        self.temperature = float(temperature)
         g = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         if start is None:
             start = default_start_pose(world)
@@ -1009,7 +1030,8 @@ class ExploreLoop:
         window = self.mapper.layer.window
         x0, x1, y0, y1 = window.extent
         inside = {n: xy for n, xy in holders.items() if x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1}
-        self.expectations.update(expectations_from_window(self.model, window, inside, self._classes()))
+        self.expectations.update(expectations_from_window(self.model, window, inside, self._classes(),
+                                                          temperature=self.temperature))
 
     def _view(self, rooms=None) -> PlanningView:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},
@@ -1079,16 +1101,19 @@ class ExploreLoop:
             self._event(ev)
             return f"the goal {self.goal} names node {self.goal.node}, which the knowledge base does not hold"
         res = None
+        search = c.explore_search if (self.goal.kind == "explore" and c.planner == "fast-downward") else None
         if goal_achievable(view, self.goal, c.costs, assume=c.expectations):
             method = c.method
             if method == "auto":
                 method = "hierarchical" if view.n_nodes >= HIERARCHY_MIN_NODES else "flat"
             if method == "hierarchical":
                 res = solve_hierarchical(view, self.goal, planner=c.planner, timeout=c.plan_timeout_s,
-                                         costs=c.costs, assume=c.expectations, validate=False, max_segments=1)
+                                         costs=c.costs, assume=c.expectations, validate=False, max_segments=1,
+                                         search=search)
             else:
                 res = solve_flat(view, self.goal, planner=c.planner, timeout=c.plan_timeout_s, costs=c.costs,
-                                 assume=c.expectations, validate=False, keep_pddl=self.pddl_dir is not None)
+                                 assume=c.expectations, validate=False, keep_pddl=self.pddl_dir is not None,
+                                 search=search)
             self.planner_calls += 1
             dt = time.perf_counter() - t0
             ev["method"] = method
@@ -1460,6 +1485,7 @@ def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, star
 
     out.mkdir(parents=True, exist_ok=True)
     loop = ExploreLoop(world, goal, model, start=start, config=config, rng=seed, novelty_threshold=novelty_threshold,
+                       temperature=float(info.get("temperature", 1.0)),
                        kb_id=_kb_id(f"{world.name}-explore"), pddl_dir=out / "pddl", log_path=out / "plans.jsonl",
                        progress=progress)
     res = loop.run()

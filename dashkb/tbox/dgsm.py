@@ -36,6 +36,7 @@ Examples:
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,7 @@ from dashkb.errors import FileFormatError, InvalidInputError
 from dashkb.tbox.spn import SPNStructure, class_mixture_structure, dgsm_class_structure
 
 __all__ = [
+    "fit_temperature",
     "N_ANGLES",
     "N_RINGS",
     "N_CELLS",
@@ -65,6 +67,52 @@ N_VIEWS: int = 8
 _FORMAT = "dashkb-dgsm"
 _VERSION = 1
 _LEARNING = ("hard_em", "soft_em", "gd_ll", "gd_cll")
+
+
+def _log_normalise(j: np.ndarray) -> np.ndarray:
+    """Rows of log-weights to log-probabilities (guarded log-sum-exp)."""
+    mx = j.max(axis=1, keepdims=True)
+    mx = np.where(np.isfinite(mx), mx, 0.0)
+    return j - (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))
+
+
+def fit_temperature(joint_log: np.ndarray, labels: np.ndarray, *, bounds: tuple[float, float] = (1e-2, 1e4)) -> float:
+    """The temperature T that calibrates a classifier's posterior (temperature scaling, Guo et
+    al. 2017): the T minimising the mean negative log-likelihood of the labels under
+    ``softmax(joint_log / T)``, searched on log T within ``bounds``.
+
+    A DGSM's class posteriors are nearly one-hot (the classes' log-likelihoods over 1176 cells
+    differ by tens to hundreds of nats), also where it is wrong; a calibrated posterior gives
+    the planner's assumptive costs ``-log P`` their meaning.
+
+    Args:
+        joint_log: (N, K) ``log p(x, c)`` (e.g. ``class_log_likelihood + log prior``).
+        labels: (N,) column index of each sample's true class.
+
+    Examples:
+        >>> j = np.array([[0.0, -40.0], [0.0, -40.0], [-40.0, 0.0], [0.0, -40.0]])
+        >>> 10 < fit_temperature(j, np.array([0, 0, 1, 1])) < 100   # one in four wrong: softened
+        True
+    """
+    from scipy.optimize import minimize_scalar
+
+    j = np.asarray(joint_log, dtype=float)
+    y = np.asarray(labels).reshape(-1)
+    if j.ndim != 2 or j.shape[0] != y.size or y.size == 0:
+        raise InvalidInputError(f"fit_temperature wants (N, K) log-weights and N labels, got {j.shape} and {y.shape}")
+    if y.min() < 0 or y.max() >= j.shape[1]:
+        raise InvalidInputError(f"labels must be column indices in [0, {j.shape[1]}), got {y.min()}..{y.max()}")
+    ok = np.isfinite(j).all(axis=1)
+    j, y = j[ok], y[ok]
+    if y.size == 0:
+        return 1.0
+
+    def nll(log_t: float) -> float:
+        return float(-_log_normalise(j / math.exp(log_t))[np.arange(y.size), y].mean())
+
+    res = minimize_scalar(nll, bounds=(math.log(bounds[0]), math.log(bounds[1])), method="bounded",
+                          options={"xatol": 1e-3})
+    return float(math.exp(res.x))
 
 
 def view_cells(n_angles: int = N_ANGLES, n_rings: int = N_RINGS, n_views: int = N_VIEWS) -> list[np.ndarray]:
@@ -565,16 +613,22 @@ class DGSM:
     def _joint(self, grids, mask) -> np.ndarray:
         return self.class_log_likelihood(grids, mask) + np.log(self.class_prior_)
 
-    def predict_log_proba(self, grids, mask=None) -> np.ndarray:
-        """(N, n_classes) ``log p(c | x)`` (columns in the order of ``classes_``)."""
-        j = self._joint(grids, mask)
-        mx = j.max(axis=1, keepdims=True)
-        mx = np.where(np.isfinite(mx), mx, 0.0)
-        return j - (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))
+    def predict_log_proba(self, grids, mask=None, *, temperature: float = 1.0) -> np.ndarray:
+        """(N, n_classes) ``log p(c | x)`` (columns in the order of ``classes_``).
 
-    def predict_proba(self, grids, mask=None) -> np.ndarray:
-        """(N, n_classes) ``p(c | x)``, missing cells (``mask``) marginalised."""
-        return np.exp(self.predict_log_proba(grids, mask))
+        ``temperature`` T > 0 divides the joint log-probabilities before normalising
+        (``p(c | x) ~ (p(x | c) p(c))^(1/T)``, temperature scaling; T from
+        :func:`fit_temperature`); 1 is the model's own posterior.
+        """
+        if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature > 0):
+            raise InvalidInputError(f"temperature must be a finite number > 0, got {temperature!r}")
+        j = self._joint(grids, mask) / float(temperature)
+        return _log_normalise(j)
+
+    def predict_proba(self, grids, mask=None, *, temperature: float = 1.0) -> np.ndarray:
+        """(N, n_classes) ``p(c | x)``, missing cells (``mask``) marginalised (``temperature``:
+        see :meth:`predict_log_proba`)."""
+        return np.exp(self.predict_log_proba(grids, mask, temperature=temperature))
 
     def predict(self, grids, mask=None) -> np.ndarray:
         """(N,) the most probable class of each grid (a value of ``classes_``)."""

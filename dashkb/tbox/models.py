@@ -124,7 +124,7 @@ NOVELTY_QUANTILE: float = 0.05
 RECIPE_VERSION: int = 1
 #: Name and version of the cache entries' info files.
 CACHE_FORMAT: str = "dashkb.default_model"
-CACHE_VERSION: int = 1
+CACHE_VERSION: int = 2
 
 _TRAININGS = ("auto", "cold", "generated")
 _DEFAULT_BUILDING = "Stockholm"
@@ -382,7 +382,7 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
         InvalidInputError: a row is not a known-class place, or fewer than 2 classes.
     """
     from dashkb.abox.semantic import novelty_threshold_from_training
-    from dashkb.tbox.dgsm import DGSM
+    from dashkb.tbox.dgsm import DGSM, fit_temperature
 
     rows = np.asarray(rows, dtype=np.int64)
     labels = dataset.labels[rows]
@@ -402,8 +402,12 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     t0 = time.perf_counter()
     # the novelty score is the one the semantic layer uses: score_samples
     loglik = np.asarray(model.score_samples(dataset.cells[rows]), dtype=float)
-    pred = np.asarray(model.predict(dataset.cells[rows]))
+    joint = model.class_log_likelihood(dataset.cells[rows]) + np.log(model.class_prior_)
+    pred = model.classes_[np.argmax(joint, axis=1)]
     threshold = novelty_threshold_from_training(loglik, quantile=novelty_quantile)
+    # temperature scaling of the class posterior on the training places (for the planner's
+    # expected categories at placeholders, whose costs are -log P)
+    temperature = fit_temperature(joint, np.searchsorted(model.classes_, labels))
     names = list(dataset.class_names)
     info = {
         "class_names": names,
@@ -415,6 +419,9 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
         "train_accuracy": float((pred == labels).mean()),
         "novelty_threshold": float(threshold),
         "novelty_quantile": float(novelty_quantile),
+        "temperature": float(temperature),
+        "temperature_rule": ("temperature scaling of p(c | x) fitted on the training places "
+                             "(dashkb.tbox.dgsm.fit_temperature)"),
         "novelty_rule": (f"the {novelty_quantile:g} quantile of the log-likelihoods of the training places "
                          "(dashkb.abox.semantic.novelty_threshold_from_training)"),
         "train_loglik_median": float(np.median(loglik)),

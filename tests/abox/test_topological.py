@@ -83,3 +83,37 @@ def test_promote_rejects_a_place():
     _drive(layer, _two_rooms(), [(1.0, 1.5)])
     with pytest.raises(InvalidInputError, match="not a placeholder"):
         layer.promote(0)
+
+
+def test_a_path_goes_after_remove_after_failed_checks_in_a_row():
+    """A door that closes: its paths survive one window without a way, and go at the second
+    (``remove_after=2``); with 1 at the first. A way found again resets the count."""
+    from dashkb.abox.topological import TopologyParams
+
+    world = _two_rooms()
+    cells = world.cells.copy()
+    cells[:, 80] = OCCUPIED
+    closed = OccupancyMap(cells, world.resolution)
+    route = [(x, 1.5) for x in np.arange(1.0, 3.61, 0.2)]
+
+    def across(layer):
+        return {(a, b) for a, b in layer.graph.edges() if (layer.xy(a)[0] - 4.0) * (layer.xy(b)[0] - 4.0) < 0}
+
+    for remove_after in (1, 2):
+        layer = TopologicalLayer(origin=(1.0, 1.5), params=TopologyParams(remove_after=remove_after))
+        _drive(layer, world, route)
+        door = across(layer)
+        assert door, "no path through the open door"
+        here = route[-1]
+        first = _drive(layer, closed, [here])[0]
+        if remove_after == 1:
+            assert door & {tuple(sorted(p)) for p in first.removed_paths}
+            continue
+        assert not door & {tuple(sorted(p)) for p in first.removed_paths}   # one miss: kept
+        _drive(layer, world, [here])                                        # open again: reset
+        again = _drive(layer, closed, [here])[0]
+        assert not door & {tuple(sorted(p)) for p in again.removed_paths}
+        gone = _drive(layer, closed, [here])[0]                             # two misses in a row
+        assert door & {tuple(sorted(p)) for p in gone.removed_paths}
+    with pytest.raises(InvalidInputError, match="remove_after"):
+        TopologyParams(remove_after=0)

@@ -30,6 +30,7 @@ from dashkb.planning.explore import (
     goal_achievable,
     goal_holds,
     loop_view,
+    closed_room_places,
     nearest_placeholder_steps,
     person_answer,
 )
@@ -165,6 +166,39 @@ def test_loop_view_filters_what_the_goal_test_would_not_accept():
     assert goal_holds(kb, "explore", loop_view(kb, "explore", blocked=[(a, h), (b, h2)]))
 
 
+def test_a_goal_the_model_cannot_recognise_may_be_asked_anywhere_not_yet_answered():
+    kb, (a, b, c, h, h2) = _small_kb()
+    plain = loop_view(kb, "find-room:meeting_room")
+    assert plain.novel == {c}
+    every = loop_view(kb, "find-room:meeting_room", ask_all=True)
+    assert every.novel == {a, b, c} and every.novel_answers["meeting_room"] > 0
+    assert goal_achievable(every, "find-room:meeting_room")
+    # an answer covers the asked place and the places two paths from it
+    assert loop_view(kb, "find-room:meeting_room", ask_all=True, asked={a: "corridor"}).novel == frozenset()
+    assert loop_view(kb, "find-room:meeting_room", ask_all=True, asked={a: "corridor"}, answer_hops=0).novel == {b, c}
+    assert loop_view(kb, "find-room:meeting_room", ask_all=True, ask_person=False).novel == frozenset()
+
+
+def test_the_room_aware_frontier_explores_recognised_rooms_last():
+    from dashkb.planning.view import RoomFacts
+
+    # the robot in a recognised large office (0, 1); its placeholder 4 is nearer than the corridor's 5
+    v = planning_view(places={0: (0, 0), 1: (0.8, 0), 2: (0, -0.8)}, placeholders={4: (0.8, 0.8), 5: (0, -2.4)},
+                      paths=[(0, 1, 1.0), (0, 2, 1.0), (1, 4, 0.9), (2, 5, 0.9)], robot=0,
+                      rooms=[RoomFacts(0, (0, 1), {"large_office": 0.9}), RoomFacts(2, (2,), {"corridor": 0.9})])
+    avoid = closed_room_places(v, "meeting_room")
+    assert avoid == {0, 1}
+    assert [str(s) for s in nearest_placeholder_steps(v)][-1] == "(explore n1 n4)"
+    assert [str(s) for s in nearest_placeholder_steps(v, avoid=avoid)] == ["(move n0 n2)", "(explore n2 n5)"]
+    # when only avoided placeholders are left, they are explored
+    only = planning_view(places={0: (0, 0), 1: (0.8, 0)}, placeholders={4: (0.8, 0.8)},
+                         paths=[(0, 1, 1.0), (1, 4, 0.9)], robot=0)
+    assert [str(s) for s in nearest_placeholder_steps(only, avoid={0, 1})][-1] == "(explore n1 n4)"
+    # a room that may be the goal, or a weakly recognised one, is not closed
+    assert closed_room_places(v, "large_office") == set()
+    assert closed_room_places(v, "meeting_room", min_probability=0.95) == set()
+
+
 def test_expectations_marginalise_the_unknown_cells_of_the_window():
     cells = np.full((100, 100), UNKNOWN, np.uint8)
     cells[20:80, 20:50] = FREE                    # seen: x 1.0..2.5 m; beyond it unknown
@@ -236,8 +270,10 @@ def test_a_replan_happens_when_the_true_world_blocks_the_path():
             loop.set_true_map(closed)
             swapped.append(str(step))
 
+    # the planner's default search (weighted A*) plans through the door first; the loop's greedy
+    # search for explore goals may take the near placeholders first
     res = explore(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(max_steps=3,
-                  expectations=False), rng=0, before_action=close_the_door)
+                  expectations=False, explore_search=None), rng=0, before_action=close_the_door)
     assert swapped, "no plan went through the door"
     actions = [e for e in res.events if e["event"] == "action"]
     hit = next(i for i, e in enumerate(actions) if e["action"] == swapped[0])

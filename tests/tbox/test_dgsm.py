@@ -307,3 +307,27 @@ def test_augmentation_priors_and_fine_tuning_options(data):
                      (dict(pseudo_per="node"), "pseudo_per must be")):
         with pytest.raises(InvalidInputError, match=msg):
             DGSM(**dict(small, **bad)).fit(xtr[:6], ytr[:6])
+
+
+def test_temperature_scaling_softens_the_posterior_and_is_fitted_by_likelihood(model, data):
+    from dashkb.tbox.dgsm import fit_temperature
+
+    _, (xte, yte) = data
+    p1 = model.predict_proba(xte)
+    np.testing.assert_allclose(model.predict_proba(xte, temperature=1.0), p1)
+    hot = model.predict_proba(xte, temperature=1e6)
+    np.testing.assert_allclose(hot, np.full_like(hot, 1 / 3), atol=1e-3)     # T -> inf: uniform
+    warm = model.predict_proba(xte, temperature=10.0)
+    assert (warm.argmax(axis=1) == p1.argmax(axis=1)).all()                 # the ranking stays
+    np.testing.assert_allclose(warm.sum(axis=1), 1.0)
+    with pytest.raises(InvalidInputError, match="temperature"):
+        model.predict_proba(xte, temperature=0.0)
+    # the fitted T minimises the labels' negative log-likelihood: better than T = 1 and T = 1e4
+    joint = model.class_log_likelihood(xte) + np.log(model.class_prior_)
+    y = np.searchsorted(model.classes_, yte)
+    t = fit_temperature(joint, y)
+
+    def nll(temp):
+        return -model.predict_log_proba(xte, temperature=temp)[np.arange(y.size), y].mean()
+
+    assert nll(t) <= min(nll(1.0), nll(1e4), nll(t * 2), nll(t / 2)) + 1e-9
