@@ -18,9 +18,12 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    model's temperature), which the planner uses as assumptive actions (cost ``-log P``). When
    no plan exists but placeholders remain reachable (expectations off, or none reaches the
    planner's threshold), the robot explores the nearest reachable placeholder (plain frontier
-   exploration, :func:`nearest_placeholder_steps`). For a goal category the DGSM does not know
-   (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any place no answer
-   covers yet, and, with expectations on, explores the placeholders of rooms a person named as
+   exploration, :func:`nearest_placeholder_steps`); with expectations on, that frontier is
+   room-aware: the placeholders of rooms recognised as another room category or as novel
+   (:func:`closed_room_places`) come last. Expected categories below
+   ``ExploreConfig.min_expectation`` are not given to the planner. For a goal category the
+   DGSM does not know (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any
+   place no answer covers yet, and explores the placeholders of rooms a person named as
    another category last.
    A relaxed reachability test (:func:`goal_achievable`) proves most such cases unsolvable
    without calling the planner.
@@ -180,6 +183,11 @@ class ExploreConfig:
             such a category itself, and its novelty flag alone misses rooms whose geometry the
             model finds ordinary. With expectations on, the placeholders of places a person
             named as another category are explored last (room-aware frontier).
+        min_expectation: a placeholder's expected category is given to the planner only when
+            its calibrated probability reaches this: weaker bets lead the robot into rooms it
+            has little reason to expect the goal in, where plain frontier exploration would
+            follow the corridor (on COLD floor 5, with the planner's own threshold of 0.05,
+            finding a small office took 139 m against the nearest frontier's 56 m).
         explore_search: the Fast Downward search for ``explore`` goals (None: the planner's
             default). Exploring every placeholder is a travelling-salesman problem: weighted
             A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
@@ -210,6 +218,7 @@ class ExploreConfig:
     answer_hops: int = 2
     ask_unknown_goal: bool = True
     explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
+    min_expectation: float = 0.3
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -220,6 +229,8 @@ class ExploreConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidInputError(f"ExploreConfig.{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.min_expectation, (int, float)) and 0.0 <= self.min_expectation < 1.0):
+            raise InvalidInputError(f"ExploreConfig.min_expectation must be in [0, 1), got {self.min_expectation!r}")
         for name in ("max_distance_m", "max_wall_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -806,15 +817,16 @@ CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
 
 
 def closed_room_places(view: PlanningView, category: str, *, min_probability: float = 0.5,
-                       connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> set[int]:
+                       connectors: Iterable[str] = CONNECTOR_CATEGORIES, novel_closed: bool = False) -> set[int]:
     """The places of rooms that cannot be of ``category``: rooms of the semantic layer that are
     not novel and whose most likely category is another room category (not a connector such
-    as a corridor or a doorway) with probability at least ``min_probability``.
+    as a corridor or a doorway) with probability at least ``min_probability``; with
+    ``novel_closed`` (for a category the DGSM knows: a novel room is of none of them), the
+    novel rooms too.
 
-    The loop's room-aware frontier explores their placeholders last when the goal is a
-    category the DGSM does not know (a meeting room for a model of offices): the robot can
-    only find such a room by meeting a novel place and asking a person, and a room it already
-    recognises as a large office extends into more large office, not into a new room.
+    The loop's room-aware frontier explores their placeholders last: a room the robot already
+    recognises as a large office (or as none of the known categories) extends into more of
+    the same, not into a room of the goal's category; the corridors and doorways lead on.
 
     Examples:
         >>> from dashkb.planning.view import RoomFacts, planning_view
@@ -826,7 +838,11 @@ def closed_room_places(view: PlanningView, category: str, *, min_probability: fl
     conn = set(connectors) | {category}
     out: set[int] = set()
     for r in view.rooms:
-        if r.novel or not r.categories:
+        if r.novel:
+            if novel_closed:
+                out.update(int(v) for v in r.places)
+            continue
+        if not r.categories:
             continue
         top, p = max(r.categories.items(), key=lambda kv: kv[1])
         if top not in conn and p >= min_probability:
@@ -1030,8 +1046,9 @@ class ExploreLoop:
         window = self.mapper.layer.window
         x0, x1, y0, y1 = window.extent
         inside = {n: xy for n, xy in holders.items() if x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1}
-        self.expectations.update(expectations_from_window(self.model, window, inside, self._classes(),
-                                                          temperature=self.temperature))
+        new = expectations_from_window(self.model, window, inside, self._classes(), temperature=self.temperature)
+        lo = self.config.min_expectation
+        self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
 
     def _view(self, rooms=None) -> PlanningView:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},
@@ -1145,7 +1162,10 @@ class ExploreLoop:
         # no plan: frontier exploration; room-aware (recognised rooms of other categories last)
         # when the goal's category is one the DGSM does not know and expectations are on
         avoid: set[int] = set()
-        if c.expectations and self._goal_unknown_to_model():
+        if c.expectations and self.goal.kind in ("find-place", "find-room") and not self._goal_unknown_to_model():
+            avoid = closed_room_places(view, self.goal.category, novel_closed=True)
+            ev["avoided_places"] = len(avoid)
+        elif c.expectations and self._goal_unknown_to_model():
             # rooms the DGSM recognises as another category; when the robot asks anywhere, only
             # what a person named (the DGSM may take a room of the goal for a known one)
             avoid = set() if self._ask_all() else closed_room_places(view, self.goal.category)
