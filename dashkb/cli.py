@@ -20,21 +20,9 @@ __all__ = ["main", "build_parser"]
 def _write_json(path: str | None, payload: dict) -> None:
     if not path:
         return
-    from dashkb.perception.io import atomic_write_text
+    from dashkb.perception.io import atomic_write_text, json_default
 
-    atomic_write_text(path, json.dumps(payload, indent=2, sort_keys=False, default=_json_default) + "\n")
-
-
-def _json_default(obj):
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+    atomic_write_text(path, json.dumps(payload, indent=2, sort_keys=False, default=json_default) + "\n")
 
 
 def _add_json(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "default_data_dir"]
+__all__ = ["atomic_write", "atomic_write_text", "default_data_dir", "json_default"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
@@ -48,3 +48,23 @@ def default_data_dir() -> Path:
         if cand.is_dir():
             return cand
     return repo.parent / "shared" / "data"
+
+
+def json_default(obj):
+    """``json.dumps(..., default=json_default)``: numpy scalars and arrays as Python numbers and
+    lists, paths as text; anything else raises TypeError naming its type.
+
+    Examples:
+        >>> import json, numpy as np
+        >>> json.dumps({"a": np.float32(0.5), "b": np.arange(2), "c": Path("x")}, default=json_default)
+        '{"a": 0.5, "b": [0, 1], "c": "x"}'
+    """
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -84,6 +84,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import InvalidInputError, NoPathError
+from dashkb.perception.io import json_default
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.solve import DEFAULT_PLANNER, PlanResult, PlanStatus, PlanStep
@@ -1019,7 +1020,7 @@ class ExploreLoop:
             if self._log_file is None:
                 self.log_path.parent.mkdir(parents=True, exist_ok=True)
                 self._log_file = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in run()
-            self._log_file.write(json.dumps(ev, default=_json_default) + "\n")
+            self._log_file.write(json.dumps(ev, default=json_default) + "\n")
             self._log_file.flush()
 
     def _feed(self, messages) -> int:
@@ -1460,16 +1461,6 @@ def explore(world, goal: str | Goal, model, **kwargs) -> ExploreResult:
     return ExploreLoop(world, goal, model, **kwargs).run()
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 # ---------------------------------------------------------------------------------------------
 # the jobs: dashkb explore, dashkb plan, dashkb demo
 # ---------------------------------------------------------------------------------------------
@@ -1648,7 +1639,7 @@ def run_demo(out_dir: str | os.PathLike = "demo-out", *, world: str = "generated
     summary["wall_s"] = round(time.perf_counter() - t0, 3)
     from dashkb.perception.io import atomic_write_text
 
-    atomic_write_text(Path(out_dir) / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    atomic_write_text(Path(out_dir) / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     return summary
 
 
