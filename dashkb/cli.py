@@ -422,7 +422,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     from dashkb.abox.mapping import run_build
 
     summary = run_build(world=args.world, log=args.log, model_path=args.model, out_dir=args.out,
-                        data_dir=args.data, seed=args.seed, max_scans=args.max_scans,
+                        data_dir=args.data, seed=args.seed, route_seed=args.route_seed, max_scans=args.max_scans,
                         particles=args.particles, scan_topic=args.scan_topic, odom_topic=args.odom_topic,
                         novelty_threshold=args.novelty_threshold)
     print(f"{summary['source']}: {summary['scans']} scans ({summary['processed']} processed), "
@@ -658,7 +658,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help="a trained DGSM (default: the cached default model for the "
                    "world, trained on first use)")
     p.add_argument("--out", required=True, help="output folder (knowledge base in OUT/kb, figures)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter")
+    p.add_argument("--seed", type=int, default=0, help="seed of the laser and odometry noise and the particle "
+                   "filter (default 0)")
+    p.add_argument("--route-seed", type=int, default=None,
+                   help="seed of the route's start (default: --seed; give the same one to compare noise seeds "
+                        "on one route)")
     p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
     p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
     p.add_argument("--novelty-threshold", type=float, default=None,

@@ -631,12 +631,16 @@ def _authors_place_counts(world_name: str, data_dir) -> dict | None:
 
 
 def run_build(*, world: str | None = None, log: str | None = None, model_path: str | None = None,
-              out_dir: str | os.PathLike, data_dir=None, seed: int = 0, max_scans: int | None = None,
+              out_dir: str | os.PathLike, data_dir=None, seed: int = 0, route_seed: int | None = None,
+              max_scans: int | None = None,
               particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
               odom_topic: str | None = None, novelty_threshold: float | None = None) -> dict:
     """Build a knowledge base from a world (the simulator drives a route through every room) or
     a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
-    prints and writes with ``--json`` (see the README for the keys)."""
+    prints and writes with ``--json`` (see the README for the keys).
+
+    ``seed`` seeds the laser and odometry noise and the particle filter; ``route_seed`` the
+    simulated route's start (default: ``seed``), so that two noise seeds can drive one route."""
     from dashkb.perception.sources import open_source
     from dashkb.tbox.dgsm import DGSM
 
@@ -651,7 +655,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         from dashkb.perception.world import world_from_name
 
         w = world_from_name(world, data_dir=data_dir)
-        route = w.meta.get("route") if w.meta.get("route") is not None else route_through_rooms(w, rng=seed)
+        rs = seed if route_seed is None else route_seed
+        route = w.meta.get("route") if w.meta.get("route") is not None else route_through_rooms(w, rng=rs)
         stream = simulate_drive(w, np.asarray(route), laser=LaserConfig(), rng=seed)
     else:
         stream = open_source(log, scan_topic=scan_topic, odom_topic=odom_topic)
@@ -690,6 +695,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "update_ms": res.update_ms,
         "slam_ms": res.slam_ms,
         "wall_s": time.perf_counter() - t0,
+        "seed": int(seed),
+        "route_seed": None if w is None else int(seed if route_seed is None else route_seed),
         "kb": str(kb_dir),
         "figures": figures,
         "model": {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))},
