@@ -19,8 +19,8 @@ the block ends (and before any query). Rooms (from the semantic layer) and navig
 (the components of places over navigation paths, which make "every placeholder reachable from
 here" a lookup instead of a traversal) are recomputed when what they depend on changed, before
 the next write. Changes made to the layers directly, bypassing the API, reach the store with
-:meth:`~KnowledgeBase.sync`. Mutations use the topological layer's own ``_add_node``,
-``_add_path`` and ``_remove_node``, so ids, lattice cells and views follow its rules.
+:meth:`~KnowledgeBase.sync`. Mutations use the topological layer's own ``add_node``,
+``add_path`` and ``remove_node``, so ids, lattice cells and views follow its rules.
 
 **Queries.** The named affordance queries (:mod:`dashkb.abox.queries`: places of a category,
 reachable placeholders, path affordances, novel places, rooms, a place's categories) bind their
@@ -528,7 +528,7 @@ class KnowledgeBase:
         if other is not None:
             raise InvalidInputError(f"lattice cell {ij} already holds node {other} (one node per cell)")
         with self._tracking((), regions=kind == "place") as extra:
-            n = self.topology._add_node(kind, (x, y), ij)
+            n = self.topology.add_node(kind, (x, y), ij)
             extra.add(("node", n))
         return n
 
@@ -573,7 +573,7 @@ class KnowledgeBase:
         length = (float(np.linalg.norm(np.subtract(g.nodes[a]["xy"], g.nodes[b]["xy"])))
                   if length_m is None else self._check_length(length_m))
         with self._tracking([("path", *sorted((a, b)))], rooms=True, regions=True):
-            self.topology._add_path(a, b, p, length)
+            self.topology.add_path(a, b, p, length)
             g.edges[a, b]["travelled"] = bool(travelled)
 
     @staticmethod
@@ -632,7 +632,7 @@ class KnowledgeBase:
             self.semantics.remove(n)
             self._grids.pop(n, None)
             self._headings.pop(n, None)
-            self.topology._remove_node(n)
+            self.topology.remove_node(n)
             if self.topology.current_place == n:
                 self.topology.current_place = None
 
@@ -848,7 +848,7 @@ class KnowledgeBase:
                        "paths": t.graph.number_of_edges(), "semantics": len(s), "grids": len(self._grids),
                        "rooms": len(self.rooms())},
             "topology": {"origin": list(t.lattice.origin), "params": _dataclass_to_json(t.params),
-                         "step": int(t.step), "next_id": int(t._next_id),
+                         "step": int(t.step), "next_id": int(t.next_id),
                          "current_place": t.current_place, "graph_attributes": dict(t.graph.graph)},
             "semantics": {"classes": list(s.classes), "novelty_threshold": s.novelty_threshold,
                           "doorway_class": s.doorway_class, "room_novel_share": s.room_novel_share},
@@ -999,7 +999,6 @@ class KnowledgeBase:
             g.add_node(n, kind=_KINDS[int(a["node_kind"][i])],
                        xy=(float(a["node_xy"][i, 0]), float(a["node_xy"][i, 1])), lattice=ij,
                        created=int(a["node_created"][i]), visited=None if visited < 0 else visited)
-            topo._by_lattice[ij] = n
         n_edges = a["edge_ends"].shape[0]
         for i in range(n_edges):
             u, v = (int(x) for x in a["edge_ends"][i])
@@ -1009,7 +1008,7 @@ class KnowledgeBase:
                     views[end] = k
             g.add_edge(u, v, probability=float(a["edge_probability"][i]), travelled=bool(a["edge_travelled"][i]),
                        length_m=float(a["edge_length"][i]), views=views)
-        topo._next_id = int(topo_m["next_id"])
+        topo.reindex(int(topo_m["next_id"]))
         topo.step = int(topo_m["step"])
         cur = topo_m["current_place"]
         topo.current_place = None if cur is None else int(cur)

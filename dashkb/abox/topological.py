@@ -128,7 +128,24 @@ class TopologicalLayer:
         return out
 
     # -- mutation ---------------------------------------------------------------------------
-    def _add_node(self, kind: str, xy, ij) -> int:
+    @property
+    def next_id(self) -> int:
+        """The id the next node gets (ids are never reused)."""
+        return self._next_id
+
+    def reindex(self, next_id: int) -> None:
+        """Rebuild the lattice index from :attr:`graph` and set the next node id (after the
+        graph was filled from a saved knowledge base)."""
+        self._by_lattice = {tuple(d["lattice"]): int(n) for n, d in self.graph.nodes(data=True)}
+        ids = [int(n) for n in self.graph]
+        if ids and int(next_id) <= max(ids):
+            raise InvalidInputError(f"next_id {next_id} must exceed every node id (largest {max(ids)})")
+        self._next_id = int(next_id)
+        self._misses.clear()
+
+    def add_node(self, kind: str, xy, ij) -> int:
+        """Add a ``"place"`` or ``"placeholder"`` at xy [m] in lattice cell ij; returns its id.
+        The caller checks that the cell is free (:meth:`node_at_lattice`)."""
         nid = self._next_id
         self._next_id += 1
         ij = (int(ij[0]), int(ij[1]))
@@ -137,7 +154,9 @@ class TopologicalLayer:
         self._by_lattice[ij] = nid
         return nid
 
-    def _add_path(self, a: int, b: int, probability: float, length_m: float) -> None:
+    def add_path(self, a: int, b: int, probability: float, length_m: float) -> None:
+        """Add the path a-b (neighbouring lattice cells) with its navigability probability and
+        length [m], tied to the view of each end that points at the other, not travelled."""
         ia, ib = self.graph.nodes[a]["lattice"], self.graph.nodes[b]["lattice"]
         views = {a: self.lattice.view_index(ia, ib), b: self.lattice.view_index(ib, ia)}
         self.graph.add_edge(a, b, probability=float(probability), travelled=False,
@@ -165,7 +184,7 @@ class TopologicalLayer:
         ij = tuple(int(v) for v in self.lattice.index_of(robot[None])[0])
         here = self._by_lattice.get(ij)
         if here is None:
-            here = self._add_node("place", robot, ij)
+            here = self.add_node("place", robot, ij)
             rep.new_places.append(here)
         elif self.graph.nodes[here]["kind"] == "placeholder":
             if np.linalg.norm(self.xy(here) - robot) <= self.params.reach_distance:
@@ -181,7 +200,7 @@ class TopologicalLayer:
                 self.graph.edges[prev, self.current_place]["travelled"] = True
             elif self._neighbours(prev, self.current_place):
                 length = float(np.linalg.norm(self.xy(prev) - self.xy(self.current_place)))
-                self._add_path(prev, self.current_place, 1.0, length)
+                self.add_path(prev, self.current_place, 1.0, length)
                 self.graph.edges[prev, self.current_place]["travelled"] = True
                 rep.new_paths.append((prev, self.current_place))
 
@@ -206,10 +225,10 @@ class TopologicalLayer:
         for i, c in enumerate(cands):
             if not links[i]:
                 continue
-            nid = self._add_node("placeholder", c.xy, c.lattice_index)
+            nid = self.add_node("placeholder", c.xy, c.lattice_index)
             rep.new_placeholders.append(nid)
             for q, nav in links[i]:
-                self._add_path(q, nid, nav.probability, nav.length_m)
+                self.add_path(q, nid, nav.probability, nav.length_m)
                 rep.new_paths.append((q, nid))
 
         # 3. refresh paths inside the window, add paths between neighbouring places
@@ -235,7 +254,7 @@ class TopologicalLayer:
                             e["probability"] = nav.probability
                             e["length_m"] = nav.length_m
                     else:
-                        self._add_path(q, t, nav.probability, nav.length_m)
+                        self.add_path(q, t, nav.probability, nav.length_m)
                         rep.new_paths.append((q, t))
                 elif has and not self.graph.edges[q, t]["travelled"]:
                     self._misses[key] = self._misses.get(key, 0) + 1
@@ -245,11 +264,12 @@ class TopologicalLayer:
                         rep.removed_paths.append((q, t))
         # placeholders left without any path are dropped (their space turned out unreachable)
         for n in [n for n in self.placeholders() if self.graph.degree(n) == 0]:
-            self._remove_node(n)
+            self.remove_node(n)
             rep.removed_placeholders.append(n)
         return rep
 
-    def _remove_node(self, n: int) -> None:
+    def remove_node(self, n: int) -> None:
+        """Remove a node and its paths."""
         ij = self.graph.nodes[n]["lattice"]
         self.graph.remove_node(n)
         if self._by_lattice.get(ij) == n:

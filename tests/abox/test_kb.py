@@ -316,7 +316,7 @@ def _assert_same(a: KnowledgeBase, b: KnowledgeBase) -> None:
     assert dict(ga.nodes(data=True)) == dict(gb.nodes(data=True))
     assert {tuple(sorted(e[:2])): e[2] for e in ga.edges(data=True)} == {
         tuple(sorted(e[:2])): e[2] for e in gb.edges(data=True)}
-    for name in ("step", "_next_id", "current_place", "_by_lattice", "params"):
+    for name in ("step", "next_id", "current_place", "_by_lattice", "params"):
         assert getattr(a.topology, name) == getattr(b.topology, name), name
     assert a.topology.lattice == b.topology.lattice
     sa, sb = a.semantics.arrays(), b.semantics.arrays()
