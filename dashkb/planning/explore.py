@@ -185,10 +185,13 @@ class ExploreConfig:
             model finds ordinary. With expectations on, the placeholders of places a person
             named as another category are explored last (room-aware frontier).
         min_expectation: a placeholder's expected category is given to the planner only when
-            its calibrated probability reaches this: weaker bets lead the robot into rooms it
-            has little reason to expect the goal in, where plain frontier exploration would
-            follow the corridor (on COLD floor 5, with the planner's own threshold of 0.05,
-            finding a small office took 139 m against the nearest frontier's 56 m).
+            its calibrated probability reaches this (default 0.5: a bet that holds more often
+            than not). Weaker bets lead the robot into rooms it has little reason to expect
+            the goal in, where plain frontier exploration follows the corridor: on COLD floor
+            5 (``find-room:small_office`` from the far end of the corridor) the robot travelled
+            110 m at 0.3 (139 m at the planner's own 0.05 without the room-aware frontier) and
+            55.7 m at 0.5 or 0.6, as the nearest frontier did: no bet reached 0.5 before the
+            frontier came to the office.
         explore_search: the Fast Downward search for ``explore`` goals (None: the planner's
             default). Exploring every placeholder is a travelling-salesman problem: weighted
             A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
@@ -219,7 +222,7 @@ class ExploreConfig:
     answer_hops: int = 2
     ask_unknown_goal: bool = True
     explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
-    min_expectation: float = 0.3
+    min_expectation: float = 0.5
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
