@@ -37,10 +37,12 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    check the goal where the robot stands; ``ask-person`` asks the simulated person (the
    world's room annotation at the robot's true position, :func:`person_answer`).
 4. **Replan** when the knowledge base changed in a way that matters (:func:`kb_changes`: new
-   placeholders or places, a path removed or its probability changed by at least
+   placeholders or places, a path of the remaining plan removed or its probability changed by at least
    ``replan_probability_change``, a node of the remaining plan gone, the semantics of a place
    of the remaining plan changed), when an action failed, when a bet did not hold, or when the
-   plan ran out; until the goal holds (:func:`goal_holds`) or nothing is left to explore.
+   plan ran out; until the goal holds (:func:`goal_holds`) or nothing is left to explore. When
+   the robot goes back and forth (its last 8 places are at most 3 distinct ones: each new
+   placeholder flipping the plan), new nodes stop triggering replans until the plan runs out.
 
 Statuses (:class:`ExploreResult`): ``"succeeded"`` (the goal holds; for ``explore``: no
 reachable placeholder is left), ``"explored_all"`` (nothing left to explore and the goal does
@@ -877,7 +879,8 @@ def kb_changes(before: _Snapshot, kb, remaining: Iterable[PlanStep] = (), *, tar
                probability_change: float = 0.3, new_nodes: bool = True) -> list[str]:
     """What changed in the knowledge base since a snapshot that matters to a plan (see the
     module docstring); [] when nothing did. ``target`` is the node the last action went to
-    (its promotion from placeholder to place is expected)."""
+    (its promotion from placeholder to place is expected). Paths count when the remaining
+    plan uses them (a path removed elsewhere leaves the plan as good as it was)."""
     after = _snapshot(kb)
     out = []
     if new_nodes:
@@ -890,10 +893,12 @@ def kb_changes(before: _Snapshot, kb, remaining: Iterable[PlanStep] = (), *, tar
             out.append(f"{n_new_ph} new placeholders")
         if n_new_pl:
             out.append(f"{n_new_pl} new places")
-    removed = [e for e in before.paths if e not in after.paths]
-    if removed:
-        out.append(f"{len(removed)} paths removed")
     rem = list(remaining)
+    plan_paths = {(min(s.source, s.target), max(s.source, s.target)) for s in rem
+                  if s.source is not None and s.target is not None}
+    removed = [e for e in before.paths if e not in after.paths and e in plan_paths]
+    if removed:
+        out.append(f"{len(removed)} plan paths removed")
     plan_nodes = {s.target for s in rem if s.target is not None} | {s.source for s in rem if s.source is not None}
     plan_nodes |= {s.node for s in rem if s.node is not None}
     gone = [n for n in plan_nodes if n not in after.kinds]
@@ -1003,6 +1008,7 @@ class ExploreLoop:
         self.plan_source = ""
         self._t0 = time.perf_counter()
         self._stuck = 0
+        self._recent: list[int] = []
         self._log_file = None
         self._domains_written: set[str] = set()
 
@@ -1409,9 +1415,18 @@ class ExploreLoop:
                 if outcome != "ok":
                     need_plan, why = True, [f"action {step} failed: {outcome}"]
                     continue
+                here = self.kb.topology.current_place
+                if here is not None:
+                    self._recent.append(int(here))
+                    del self._recent[:-8]
+                # going back and forth (the last 8 places are at most 3): new nodes no longer
+                # trigger a replan until the plan runs out; a failure or a gone node still does
+                dithering = len(self._recent) == 8 and len(set(self._recent)) <= 3
                 changes = kb_changes(before, self.kb, self.plan_steps, target=step.target,
                                      probability_change=c.replan_probability_change,
-                                     new_nodes=c.replan_on_new_nodes)
+                                     new_nodes=c.replan_on_new_nodes and not dithering)
+                if dithering and not changes:
+                    self._recent.clear()
                 if changes:
                     need_plan, why = True, changes
                 continue
