@@ -61,6 +61,7 @@ except ImportError:  # pragma: no cover
 __all__ = [
     "InverseSensorModel",
     "LogOddsGrid",
+    "crop_cell_range",
     "LikelihoodField",
     "OCCUPIED_PROBABILITY",
     "FREE_PROBABILITY",
@@ -283,6 +284,27 @@ def grow_log_odds_grid(grid: LogOddsGrid, x_min: float, y_min: float, x_max: flo
     return LogOddsGrid(lo, ob, res, (ox - pad_l * res, oy - pad_b * res))
 
 
+def crop_cell_range(resolution: float, origin: tuple[float, float], x_min: float, y_min: float,
+                    x_max: float, y_max: float) -> tuple[int, int, int, int]:
+    """The cell range ``(r0, c0, r1, c1)`` (end exclusive, may lie outside a grid) of a world
+    rectangle [m] on a grid of this resolution [m/cell] and origin [m]: from the cell holding
+    ``(x_min, y_min)`` to the one holding ``(x_max, y_max)`` (a border exactly on a cell edge
+    excluded). Raises InvalidInputError for an empty rectangle.
+
+    Examples:
+        >>> crop_cell_range(0.5, (0.0, 0.0), -1.0, 0.0, 1.0, 1.0)
+        (0, -2, 2, 2)
+    """
+    ox, oy = origin
+    c0 = int(math.floor((x_min - ox) / resolution + 1e-9))
+    r0 = int(math.floor((y_min - oy) / resolution + 1e-9))
+    c1 = int(math.ceil((x_max - ox) / resolution - 1e-9))
+    r1 = int(math.ceil((y_max - oy) / resolution - 1e-9))
+    if c1 <= c0 or r1 <= r0:
+        raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
+    return r0, c0, r1, c1
+
+
 def crop_log_odds_grid(grid: LogOddsGrid, x_min: float, y_min: float, x_max: float,
                        y_max: float) -> LogOddsGrid:
     """The part of a grid inside a world rectangle [m] (new arrays), padded with unobserved
@@ -297,13 +319,7 @@ def crop_log_odds_grid(grid: LogOddsGrid, x_min: float, y_min: float, x_max: flo
         ((2, 4), (-1.0, 0.0))
     """
     res = grid.resolution
-    ox, oy = grid.origin
-    c0 = int(math.floor((x_min - ox) / res + 1e-9))
-    r0 = int(math.floor((y_min - oy) / res + 1e-9))
-    c1 = int(math.ceil((x_max - ox) / res - 1e-9))
-    r1 = int(math.ceil((y_max - oy) / res - 1e-9))
-    if c1 <= c0 or r1 <= r0:
-        raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
+    r0, c0, r1, c1 = crop_cell_range(res, grid.origin, x_min, y_min, x_max, y_max)
     lo = np.zeros((r1 - r0, c1 - c0), np.float32)
     ob = np.zeros(lo.shape, bool)
     h, w = grid.shape
@@ -312,7 +328,7 @@ def crop_log_odds_grid(grid: LogOddsGrid, x_min: float, y_min: float, x_max: flo
     if sr1 > sr0 and sc1 > sc0:
         lo[sr0 - r0:sr1 - r0, sc0 - c0:sc1 - c0] = grid.log_odds[sr0:sr1, sc0:sc1]
         ob[sr0 - r0:sr1 - r0, sc0 - c0:sc1 - c0] = grid.observed[sr0:sr1, sc0:sc1]
-    return LogOddsGrid(lo, ob, res, (ox + c0 * res, oy + r0 * res))
+    return LogOddsGrid(lo, ob, res, (grid.origin[0] + c0 * res, grid.origin[1] + r0 * res))
 
 
 # -- beams ------------------------------------------------------------------------------------

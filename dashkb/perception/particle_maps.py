@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, _trace, njit
+from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, _trace, crop_cell_range, njit
 
 __all__ = ["ParticleMaps"]
 
@@ -391,12 +391,5 @@ class ParticleMaps:
     def crop(self, i: int, x_min: float, y_min: float, x_max: float, y_max: float) -> LogOddsGrid:
         """Particle ``i``'s map inside a world rectangle [m], aligned to the cells (as
         :func:`~dashkb.perception.occupancy.crop_log_odds_grid`)."""
-        res = self.resolution
-        ox, oy = self.origin
-        c0 = int(math.floor((x_min - ox) / res + 1e-9))
-        r0 = int(math.floor((y_min - oy) / res + 1e-9))
-        c1 = int(math.ceil((x_max - ox) / res - 1e-9))
-        r1 = int(math.ceil((y_max - oy) / res - 1e-9))
-        if c1 <= c0 or r1 <= r0:
-            raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
+        r0, c0, r1, c1 = crop_cell_range(self.resolution, self.origin, x_min, y_min, x_max, y_max)
         return self.crop_cells(i, r0, c0, r1 - r0, c1 - c0)

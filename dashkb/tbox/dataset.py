@@ -263,6 +263,30 @@ def _floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]
     return best
 
 
+def _dataset_from_rows(cells: np.ndarray, edges: np.ndarray, out: dict, *, building: str,
+                       params: dict) -> PlaceDataset:
+    """A :class:`PlaceDataset` (heading 0) from the per-place lists the builders collect."""
+    from dashkb.tbox.ontology import known_classes
+
+    total = cells.shape[0]
+    return PlaceDataset(
+        cells=cells,
+        ring_edges=edges,
+        heading=0.0,
+        poses=np.array(out["poses"], dtype=float).reshape(total, 2),
+        floors=np.array(out["floors"], dtype=str),
+        sequences=np.array(out["sequences"], dtype=str),
+        node_ids=np.array(out["node_ids"], dtype=np.int64),
+        room_ids=np.array(out["room_ids"], dtype=str),
+        codes=np.array(out["codes"], dtype=str),
+        categories=np.array(out["categories"], dtype=str),
+        classes=np.array(out["classes"], dtype=str),
+        class_names=known_classes(),
+        building=building,
+        params=params,
+    )
+
+
 def build_cold_place_dataset(
     cold_root: str | os.PathLike,
     building: str = "Stockholm",
@@ -296,7 +320,7 @@ def build_cold_place_dataset(
     import warnings
 
     from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
-    from dashkb.tbox.ontology import category_from_code, known_classes
+    from dashkb.tbox.ontology import category_from_code
 
     root = Path(cold_root)
     if not isinstance(building, str) or not building:
@@ -386,22 +410,7 @@ def build_cold_place_dataset(
     params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
               "source_resolution": resolution, "heading": 0.0, "source": "cold-graphspn",
               "origin": "the centre of the map pixel holding the node pose"}
-    return PlaceDataset(
-        cells=cells,
-        ring_edges=edges,
-        heading=0.0,
-        poses=np.array(out["poses"], dtype=float).reshape(total, 2),
-        floors=np.array(out["floors"], dtype=str),
-        sequences=np.array(out["sequences"], dtype=str),
-        node_ids=np.array(out["node_ids"], dtype=np.int64),
-        room_ids=np.array(out["room_ids"], dtype=str),
-        codes=np.array(out["codes"], dtype=str),
-        categories=np.array(out["categories"], dtype=str),
-        classes=np.array(out["classes"], dtype=str),
-        class_names=known_classes(),
-        building=bdir.name,
-        params=params,
-    )
+    return _dataset_from_rows(cells, edges, out, building=bdir.name, params=params)
 
 
 # -- file format ---------------------------------------------------------------------------------
@@ -752,7 +761,7 @@ def build_world_place_dataset(
     from tqdm import tqdm
 
     from dashkb.perception.world import World
-    from dashkb.tbox.ontology import category_from_code, known_classes
+    from dashkb.tbox.ontology import category_from_code
 
     if isinstance(worlds, World):
         worlds = [worlds]
@@ -825,19 +834,4 @@ def build_world_place_dataset(
               "worlds": per_world,
               "source_resolution": sorted({float(w.map.resolution) for w in worlds}),
               "origin": "the centre of the map pixel holding the place"}
-    return PlaceDataset(
-        cells=cells,
-        ring_edges=edges,
-        heading=0.0,
-        poses=np.array(out["poses"], dtype=float).reshape(total, 2),
-        floors=np.array(out["floors"], dtype=str),
-        sequences=np.array(out["sequences"], dtype=str),
-        node_ids=np.array(out["node_ids"], dtype=np.int64),
-        room_ids=np.array(out["room_ids"], dtype=str),
-        codes=np.array(out["codes"], dtype=str),
-        categories=np.array(out["categories"], dtype=str),
-        classes=np.array(out["classes"], dtype=str),
-        class_names=known_classes(),
-        building="worlds",
-        params=params,
-    )
+    return _dataset_from_rows(cells, edges, out, building="worlds", params=params)
