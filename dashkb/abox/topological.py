@@ -52,6 +52,13 @@ class TopologyParams:
             re-evaluations find no way (1: at the first). With 2, a path is not lost to one
             noisy window (a cell of the SLAM map flickering at a door jamb), which would make
             the planner's view flicker with it. The count is transient state, not saved.
+        max_drops: a lattice cell whose placeholder was dropped (no path left to it) this many
+            times gets no new placeholder again; the robot may still make a place there by
+            going there. None: no limit. In cluttered rooms the SLAM map around a chair or a
+            table changes from one view to the next, so a placeholder there is made, found
+            unreachable, dropped and made again as the robot moves; an explore-everything
+            goal then never runs out of placeholders. The counts are kept in
+            ``graph.graph["dropped_cells"]`` (``"i,j"`` -> count) and saved with the graph.
     """
 
     placement: PlacementParams = PlacementParams()
@@ -59,12 +66,15 @@ class TopologyParams:
     reach_distance: float = 0.4
     window_margin: float = 0.3
     remove_after: int = 2
+    max_drops: int | None = None
 
     def __post_init__(self) -> None:
         if not self.reach_distance > 0:
             raise InvalidInputError(f"TopologyParams.reach_distance must be > 0, got {self.reach_distance!r}")
         if not (isinstance(self.remove_after, int) and self.remove_after >= 1):
             raise InvalidInputError(f"TopologyParams.remove_after must be an int >= 1, got {self.remove_after!r}")
+        if self.max_drops is not None and not (isinstance(self.max_drops, int) and self.max_drops >= 1):
+            raise InvalidInputError(f"TopologyParams.max_drops must be an int >= 1 or None, got {self.max_drops!r}")
 
 
 @dataclass
@@ -114,6 +124,18 @@ class TopologicalLayer:
 
     def node_at_lattice(self, ij: tuple[int, int]) -> int | None:
         return self._by_lattice.get(tuple(ij))
+
+    def drops(self, ij: tuple[int, int]) -> int:
+        """How many times a placeholder was dropped from lattice cell ij."""
+        return int(self.graph.graph.get("dropped_cells", {}).get(f"{int(ij[0])},{int(ij[1])}", 0))
+
+    def closed_cells(self) -> set[tuple[int, int]]:
+        """The lattice cells that get no new placeholder (dropped ``max_drops`` times)."""
+        k = self.params.max_drops
+        if k is None:
+            return set()
+        return {tuple(int(v) for v in key.split(",")) for key, n in self.graph.graph.get("dropped_cells", {}).items()
+                if n >= k}
 
     def views(self, place: int) -> list[dict]:
         """The 8 views of a place: view index, the lattice neighbour it points to, the node
@@ -206,7 +228,7 @@ class TopologicalLayer:
 
         # 2. new placeholders by MPE in the window
         inside = self._nodes_inside(window)
-        occupied = set(self._by_lattice)
+        occupied = set(self._by_lattice) | self.closed_cells()
         existing = np.array([self.graph.nodes[n]["xy"] for n in inside]).reshape(-1, 2)
         cands = mpe_placeholders(window, self.lattice, occupied, existing, p, phi=phi)
         places_inside = [n for n in inside if self.graph.nodes[n]["kind"] == "place"]
@@ -264,6 +286,9 @@ class TopologicalLayer:
                         rep.removed_paths.append((q, t))
         # placeholders left without any path are dropped (their space turned out unreachable)
         for n in [n for n in self.placeholders() if self.graph.degree(n) == 0]:
+            i, j = self.graph.nodes[n]["lattice"]
+            dropped = self.graph.graph.setdefault("dropped_cells", {})
+            dropped[f"{i},{j}"] = dropped.get(f"{i},{j}", 0) + 1
             self.remove_node(n)
             rep.removed_placeholders.append(n)
         return rep

@@ -43,6 +43,11 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    plan ran out; until the goal holds (:func:`goal_holds`) or nothing is left to explore. When
    the robot goes back and forth (its last 8 places are at most 3 distinct ones: each new
    placeholder flipping the plan), new nodes stop triggering replans until the plan runs out.
+   For an ``explore`` goal the robot commits to the plan's first placeholder
+   (``ExploreConfig.explore_commit``): the plan is cut after its first ``explore`` action,
+   new nodes do not trigger a replan on the way (a replan follows at the placeholder anyway),
+   and only a failure or a change on the way to it does. Each such plan ends with a placeholder
+   explored or gone, so, with ``TopologyParams.max_drops``, the run ends.
 
 Statuses (:class:`ExploreResult`): ``"succeeded"`` (the goal holds; for ``explore``: no
 reachable placeholder is left), ``"explored_all"`` (nothing left to explore and the goal does
@@ -130,11 +135,14 @@ ESCAPE_M = 0.6
 def _mapping_config_default():
     """The mapping loop's defaults, except that the filter processes a scan after 0.5 rad of
     turning (GMapping's default) rather than 0.25 rad: the robot turns in place towards every
-    next node, and a place is reached by travelling (0.25 m stays)."""
+    next node, and a place is reached by travelling (0.25 m stays); and a lattice cell whose
+    placeholder was dropped twice gets none again (``TopologyParams.max_drops`` 2), so that
+    placeholders that appear and vanish in a cluttered room do not hold an explore goal
+    open for ever."""
     from dashkb.abox.mapping import MappingConfig
 
     m = MappingConfig()
-    return replace(m, slam=replace(m.slam, angular_update=0.5))
+    return replace(m, slam=replace(m.slam, angular_update=0.5), topology=replace(m.topology, max_drops=2))
 
 
 def _laser_default():
@@ -198,6 +206,11 @@ class ExploreConfig:
             default). Exploring every placeholder is a travelling-salesman problem: weighted
             A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
             after most steps anyway, so the default is greedy best-first search on FF.
+        explore_commit: for an ``explore`` goal, execute the plan only to its first
+            placeholder, then replan; new nodes on the way do not trigger a replan. Without
+            it, each replan of the whole tour (the planner's tours differ from call to call)
+            sent the robot another way: on COLD floor 7 it went back and forth near its
+            start for 200 actions while placeholders came and went elsewhere.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -225,6 +238,7 @@ class ExploreConfig:
     ask_unknown_goal: bool = True
     explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
     min_expectation: float = 0.5
+    explore_commit: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -1070,6 +1084,10 @@ class ExploreLoop:
         return (self.goal.kind in ("find-place", "find-room")
                 and self.goal.category not in {category_key(str(k)) for k in self._classes()})
 
+    def _committing(self) -> bool:
+        """Whether plans are cut after their first placeholder (an explore goal)."""
+        return self.config.explore_commit and self.goal.kind == "explore"
+
     def _ask_all(self) -> bool:
         return bool(self.config.ask_unknown_goal and self.config.ask_person and self._goal_unknown_to_model())
 
@@ -1159,6 +1177,11 @@ class ExploreLoop:
                 return f"planner {c.planner}: {res.status.value}: {res.reason}"
             if res.solved:
                 steps = list(res.steps)
+                if self._committing():
+                    first = next((i for i, st in enumerate(steps) if st.action == "explore"), None)
+                    if first is not None and first + 1 < len(steps):
+                        ev["committed"] = first + 1
+                        steps = steps[:first + 1]
                 if res.unrefined:
                     ev["unrefined"] = [str(s) for s in res.unrefined]
                 ev["source"] = "planner"
@@ -1424,7 +1447,7 @@ class ExploreLoop:
                 dithering = len(self._recent) == 8 and len(set(self._recent)) <= 3
                 changes = kb_changes(before, self.kb, self.plan_steps, target=step.target,
                                      probability_change=c.replan_probability_change,
-                                     new_nodes=c.replan_on_new_nodes and not dithering)
+                                     new_nodes=c.replan_on_new_nodes and not dithering and not self._committing())
                 if dithering and not changes:
                     self._recent.clear()
                 if changes:

@@ -306,6 +306,7 @@ def _rich_kb(kb_id="saved", store=None) -> KnowledgeBase:
         kb.set_pose((1.25, -0.5, 0.1))  # 0.1 + pi - pi is not 0.1 in floating point
         kb.set_semantics(3, [1 / 3, 1 / 3, 1 / 6, 1 / 6], -512.25)
     kb.topology.step = 17
+    kb.topology.graph.graph["dropped_cells"] = {"3,-2": 2, "0,5": 1}  # TopologyParams.max_drops counts
     kb.set_metadata("world", "hand-built")
     kb.set_metadata("seeds", [1, 2, 3])
     return kb
@@ -313,6 +314,7 @@ def _rich_kb(kb_id="saved", store=None) -> KnowledgeBase:
 
 def _assert_same(a: KnowledgeBase, b: KnowledgeBase) -> None:
     ga, gb = a.topology.graph, b.topology.graph
+    assert ga.graph == gb.graph
     assert dict(ga.nodes(data=True)) == dict(gb.nodes(data=True))
     assert {tuple(sorted(e[:2])): e[2] for e in ga.edges(data=True)} == {
         tuple(sorted(e[:2])): e[2] for e in gb.edges(data=True)}

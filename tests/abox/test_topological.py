@@ -117,3 +117,42 @@ def test_a_path_goes_after_remove_after_failed_checks_in_a_row():
         assert door & {tuple(sorted(p)) for p in gone.removed_paths}
     with pytest.raises(InvalidInputError, match="remove_after"):
         TopologyParams(remove_after=0)
+
+
+def test_a_cell_whose_placeholder_was_dropped_max_drops_times_gets_none_again():
+    """A door that opens and closes: each time it closes, the placeholders behind it lose their
+    paths and are dropped; each time it opens they come back, until their lattice cells were
+    dropped ``max_drops`` times. Without a limit they come back every time."""
+    from dashkb.abox.topological import TopologyParams
+
+    world = _two_rooms()
+    cells = world.cells.copy()
+    cells[:, 80] = OCCUPIED
+    closed = OccupancyMap(cells, world.resolution)
+    route = [(x, 1.5) for x in np.arange(1.0, 3.61, 0.2)]
+    here = route[-1]
+
+    def behind(layer):
+        return {layer.graph.nodes[n]["lattice"] for n in layer.placeholders() if layer.xy(n)[0] > 4.0}
+
+    for max_drops in (None, 2):
+        layer = TopologicalLayer(origin=(1.0, 1.5), params=TopologyParams(max_drops=max_drops))
+        _drive(layer, world, route)
+        first = behind(layer)
+        assert first, "no placeholder behind the open door"
+        counts = []
+        for _ in range(3):
+            _drive(layer, closed, [here, here])                  # two misses: paths and placeholders go
+            assert not behind(layer)
+            counts.append(max(layer.drops(ij) for ij in first))
+            _drive(layer, world, [here])                         # open again
+        assert counts == [1, 2, 3] if max_drops is None else counts[:2] == [1, 2]
+        if max_drops is None:
+            assert behind(layer) & first                         # back in the same cells
+        else:
+            assert layer.closed_cells() >= {ij for ij in first if layer.drops(ij) >= 2}
+            assert not behind(layer) & layer.closed_cells()      # no placeholder in a closed cell
+    # the counts are part of the graph's attributes (saved with the knowledge base)
+    assert layer.graph.graph["dropped_cells"]
+    with pytest.raises(InvalidInputError, match="max_drops"):
+        TopologyParams(max_drops=0)

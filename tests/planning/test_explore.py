@@ -285,6 +285,31 @@ def test_a_replan_happens_when_the_true_world_blocks_the_path():
     assert res.status == "failed" and res.reason.startswith("step limit")
 
 
+def test_an_explore_goal_commits_to_the_first_placeholder_of_each_plan():
+    """For ``explore`` the plan is cut after its first explore action: the robot goes there
+    (new placeholders on the way do not make it replan) and replans there."""
+    res = explore(tiny_world("two_rooms"), "explore", GeometryModel(), start=(1.0, 1.5, 0.0),
+                  config=_config(max_steps=6), rng=0)
+    events = [e for e in res.events if e["event"] in ("plan", "action")]
+    plans = [i for i, e in enumerate(events) if e["event"] == "plan"]
+    assert len(plans) >= 3
+    for k, i in enumerate(plans):
+        plan = events[i]
+        assert not any("new placeholders" in w or "new places" in w for w in plan["why"]), plan["why"]
+        full = plan.get("actions") or plan.get("frontier")
+        first = next(j for j, a in enumerate(full) if a.startswith("(explore"))
+        if plan["source"] == "planner" and first + 1 < len(full):
+            assert plan["committed"] == first + 1
+        done = [e["action"] for e in events[i + 1:plans[k + 1] if k + 1 < len(plans) else None]]
+        assert done == full[:len(done)] and len(done) <= first + 1
+        if k + 1 < len(plans) and events[plans[k + 1]]["why"] == ["the plan ran out"]:
+            assert done[-1].startswith("(explore")
+    # without commitment the loop keeps the whole tour
+    res = explore(tiny_world("two_rooms"), "explore", GeometryModel(), start=(1.0, 1.5, 0.0),
+                  config=_config(max_steps=2, explore_commit=False), rng=0)
+    assert not any("committed" in e for e in res.events if e["event"] == "plan")
+
+
 def test_outcomes_are_statuses_not_exceptions():
     world = tiny_world("office_corridor")
     res = explore(world, "explore", GeometryModel(), start=(2.5, 1.0, 0.0),
