@@ -12,6 +12,8 @@ import math
 import numba
 import numpy as np
 
+from dashkb.perception._grid_steps import axis_step
+
 _SQRT2 = math.sqrt(2.0)
 _SPHERE_MIN = 4.0  # [cells]: sphere trace at or above, traverse cell by cell below
 _OCC = 1
@@ -88,30 +90,10 @@ def _cast_one(dist, cells, r0, c0, mode, px, py, dx, dy, tmax):
                 return inf
             continue
         # Exact traversal (Amanatides & Woo) from parameter t, starting in cell (cx, cy).
-        if dx > 0.0:
-            step_x = 1
-            tdx = 1.0 / dx
-            tnx = t + (cx + 1.0 - x) / dx
-        elif dx < 0.0:
-            step_x = -1
-            tdx = -1.0 / dx
-            tnx = t + (cx - x) / dx
-        else:
-            step_x = 0
-            tdx = inf
-            tnx = inf
-        if dy > 0.0:
-            step_y = 1
-            tdy = 1.0 / dy
-            tny = t + (cy + 1.0 - y) / dy
-        elif dy < 0.0:
-            step_y = -1
-            tdy = -1.0 / dy
-            tny = t + (cy - y) / dy
-        else:
-            step_y = 0
-            tdy = inf
-            tny = inf
+        step_x, tdx, tnx = axis_step(x, cx, dx)
+        step_y, tdy, tny = axis_step(y, cy, dy)
+        tnx += t
+        tny += t
         t_cell = t
         while True:
             d = dist[cy, cx]

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dashkb.errors import InvalidInputError
+from dashkb.perception._grid_steps import axis_step
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from dashkb.perception.sensors import LaserScan, Pose2D
 
@@ -372,33 +373,8 @@ def _trace(x0, y0, x1, y1, rows, cols):
     r = int(math.floor(y0))
     ce = int(math.floor(x1))
     re = int(math.floor(y1))
-    dx = x1 - x0
-    dy = y1 - y0
-    inf = 1e300
-    if dx > 0:
-        sc = 1
-        tdx = 1.0 / dx
-        tmx = (c + 1 - x0) * tdx
-    elif dx < 0:
-        sc = -1
-        tdx = -1.0 / dx
-        tmx = (x0 - c) * tdx
-    else:
-        sc = 0
-        tdx = inf
-        tmx = inf
-    if dy > 0:
-        sr = 1
-        tdy = 1.0 / dy
-        tmy = (r + 1 - y0) * tdy
-    elif dy < 0:
-        sr = -1
-        tdy = -1.0 / dy
-        tmy = (y0 - r) * tdy
-    else:
-        sr = 0
-        tdy = inf
-        tmy = inf
+    sc, tdx, tmx = axis_step(x0, c, x1 - x0)
+    sr, tdy, tmy = axis_step(y0, r, y1 - y0)
     n = 0
     rows[n] = r
     cols[n] = c

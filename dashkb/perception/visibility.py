@@ -125,6 +125,8 @@ def _kernels():
         return _KERNELS
     import numba
 
+    from dashkb.perception._grid_steps import axis_step
+
     @numba.njit(cache=True, nogil=True)
     def trace_rays(blocking, ox, oy, half, max_range_cells, visible):
         """Rays from (ox, oy) [cell units, cell (r, c) spans [c, c+1) x [r, r+1)] to the centre
@@ -155,30 +157,8 @@ def _kernels():
             dy /= length
             c = c0
             r = r0
-            if dx > 0.0:
-                step_c = 1
-                t_max_c = (c0 + 1.0 - ox) / dx
-                t_delta_c = 1.0 / dx
-            elif dx < 0.0:
-                step_c = -1
-                t_max_c = (ox - c0) / -dx
-                t_delta_c = -1.0 / dx
-            else:
-                step_c = 0
-                t_max_c = np.inf
-                t_delta_c = np.inf
-            if dy > 0.0:
-                step_r = 1
-                t_max_r = (r0 + 1.0 - oy) / dy
-                t_delta_r = 1.0 / dy
-            elif dy < 0.0:
-                step_r = -1
-                t_max_r = (oy - r0) / -dy
-                t_delta_r = -1.0 / dy
-            else:
-                step_r = 0
-                t_max_r = np.inf
-                t_delta_r = np.inf
+            step_c, t_delta_c, t_max_c = axis_step(ox, c0, dx)
+            step_r, t_delta_r, t_max_r = axis_step(oy, r0, dy)
             t = 0.0
             first = True
             limit = max_range_cells + 1.5
