@@ -1067,12 +1067,17 @@ class ExploreLoop:
         keys = {category_key(str(c)) for c in self._classes()}
         if self.goal.kind not in ("find-place", "find-room") or self.goal.category not in keys:
             return
+        new = self._window_expectations(holders)
+        lo = self.config.min_expectation
+        self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
+
+    def _window_expectations(self, holders: Mapping[int, tuple]) -> dict:
+        """The calibrated expectations (node -> category key -> P, before
+        ``min_expectation``) at the placeholders inside the current perceptual window."""
         window = self.mapper.layer.window
         x0, x1, y0, y1 = window.extent
         inside = {n: xy for n, xy in holders.items() if x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1}
-        new = expectations_from_window(self.model, window, inside, self._classes(), temperature=self.temperature)
-        lo = self.config.min_expectation
-        self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
+        return expectations_from_window(self.model, window, inside, self._classes(), temperature=self.temperature)
 
     def _view(self, rooms=None) -> PlanningView:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},

@@ -1,0 +1,109 @@
+"""Benchmark: how well the DGSM's expectations at placeholders predict the category of the room
+behind them, in a plan-and-explore run.
+
+It runs the loop (``find-room:CATEGORY`` on a world, the default model for that world, the
+default start) and records every calibrated expectation the loop computes
+(:func:`dashkb.planning.explore.expectations_from_window`, before ``min_expectation``). Each
+placeholder is then labelled with the true category of the room at its position (the world's
+annotation, as a person would name it, :func:`dashkb.planning.explore.person_answer`). It prints,
+per true category: the placeholders, the mean and largest P(goal category) (each placeholder's
+last expectation, the most informed one), and how many reach ``min_expectation`` (bets the
+planner would make); and the ROC AUC of P(goal) for "the room there is of the goal category".
+An AUC near 0.5 means the expectations cannot steer the search; the planner then gains nothing
+over the nearest frontier.
+
+Usage::
+
+    .venv/bin/python benchmarks/expectations.py [--world cold:stockholm-5] [--goal find-room:small_office]
+                                                [--max-steps 90] [--seed 0] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--world", default="cold:stockholm-5")
+    ap.add_argument("--goal", default="find-room:small_office")
+    ap.add_argument("--max-steps", type=int, default=90)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args(argv)
+
+    from sklearn.metrics import roc_auc_score
+
+    from dashkb.perception.io import default_data_dir
+    from dashkb.perception.world import world_from_name
+    from dashkb.planning import explore as ex
+    from dashkb.planning.goals import parse_goal
+
+    goal = parse_goal(args.goal)
+    if goal.kind not in ("find-place", "find-room"):
+        ap.error(f"--goal must be find-place:C or find-room:C, got {args.goal!r}")
+    world = world_from_name(args.world, data_dir=default_data_dir())
+    model, info = ex._load_model(args.world, None, default_data_dir(), None, True)
+    records: list[tuple[int, int, tuple, dict]] = []  # (call, node, xy, expectation)
+
+    class RecordingLoop(ex.ExploreLoop):
+        def _window_expectations(self, holders):
+            out = super()._window_expectations(holders)
+            call = len({r[0] for r in records})
+            records.extend((call, int(n), tuple(holders[n]), d) for n, d in out.items())
+            return out
+
+    config = ex.ExploreConfig(max_steps=args.max_steps)
+    t0 = time.perf_counter()
+    loop = RecordingLoop(world, goal, model, start=ex.default_start_pose(world), config=config, rng=args.seed,
+                         novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)),
+                         progress=True)
+    res = loop.run()
+    wall = time.perf_counter() - t0
+
+    last: dict[int, tuple] = {}
+    for call, n, xy, d in records:
+        last[n] = (xy, d)
+    by_cat: dict[str, list[float]] = defaultdict(list)
+    labels, scores = [], []
+    for n, (xy, d) in last.items():
+        truth = ex.person_answer(world, xy) or "(no room)"
+        p = float(d.get(goal.category, 0.0))
+        by_cat[truth].append(p)
+        labels.append(truth == goal.category)
+        scores.append(p)
+    lo = config.min_expectation
+    rows = []
+    for cat, ps in sorted(by_cat.items(), key=lambda kv: -len(kv[1])):
+        a = np.array(ps)
+        rows.append({"true_category": cat, "placeholders": len(a), "mean_p": float(a.mean()), "max_p": float(a.max()),
+                     "bets": int((a >= lo).sum())})
+    auc = float(roc_auc_score(labels, scores)) if 0 < sum(labels) < len(labels) else None
+    summary = {"world": args.world, "goal": str(goal), "status": res.status, "distance_m": res.distance_m,
+               "steps": res.steps, "wall_s": wall, "expectation_calls": len({r[0] for r in records}),
+               "placeholders": len(last), "min_expectation": lo, "auc": auc, "by_true_category": rows}
+
+    print(f"{args.world} {goal}: {res.status}, {res.distance_m:.1f} m, {res.steps} actions, {wall:.0f} s; "
+          f"{summary['expectation_calls']} expectation passes over {len(last)} placeholders")
+    print(f"{'true category':<16} {'placeholders':>12} {'mean P':>8} {'max P':>7} {'>= ' + str(lo):>8}")
+    for r in rows:
+        print(f"{r['true_category']:<16} {r['placeholders']:>12} {r['mean_p']:>8.3f} {r['max_p']:>7.3f} {r['bets']:>8}")
+    print(f"ROC AUC of P({goal.category}) for a room of that category: "
+          f"{'n/a (one class only)' if auc is None else f'{auc:.3f}'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
