@@ -8,7 +8,9 @@ placeholder is then labelled with the true category of the room at its position 
 annotation, as a person would name it, :func:`dashkb.planning.explore.person_answer`). It prints,
 per true category: the placeholders, the mean and largest P(goal category) (each placeholder's
 last expectation, the most informed one), and how many reach ``min_expectation`` (bets the
-planner would make); and the ROC AUC of P(goal) for "the room there is of the goal category".
+planner would make); and the ROC AUC of P(goal) for "the room there is of the goal category",
+over all placeholders and over those in rooms only (not corridors, doorways or outside the
+annotated rooms: the choice that matters, which door to go through).
 An AUC near 0.5 means the expectations cannot steer the search; the planner then gains nothing
 over the nearest frontier.
 
@@ -88,18 +90,29 @@ def main(argv=None) -> int:
         a = np.array(ps)
         rows.append({"true_category": cat, "placeholders": len(a), "mean_p": float(a.mean()), "max_p": float(a.max()),
                      "bets": int((a >= lo).sum())})
-    auc = float(roc_auc_score(labels, scores)) if 0 < sum(labels) < len(labels) else None
+    def _auc(keep):
+        y = [lab for lab, k in zip(labels, keep) if k]
+        p = [sc for sc, k in zip(scores, keep) if k]
+        return float(roc_auc_score(y, p)) if 0 < sum(y) < len(y) else None
+
+    truths = [ex.person_answer(world, xy) for xy, _ in last.values()]
+    auc = _auc([True] * len(labels))
+    auc_rooms = _auc([t is not None and t not in ex.CONNECTOR_CATEGORIES for t in truths])
     summary = {"world": args.world, "goal": str(goal), "status": res.status, "distance_m": res.distance_m,
                "steps": res.steps, "wall_s": wall, "expectation_calls": len({r[0] for r in records}),
-               "placeholders": len(last), "min_expectation": lo, "auc": auc, "by_true_category": rows}
+               "placeholders": len(last), "min_expectation": lo, "auc": auc, "auc_rooms": auc_rooms,
+               "by_true_category": rows}
 
     print(f"{args.world} {goal}: {res.status}, {res.distance_m:.1f} m, {res.steps} actions, {wall:.0f} s; "
           f"{summary['expectation_calls']} expectation passes over {len(last)} placeholders")
     print(f"{'true category':<16} {'placeholders':>12} {'mean P':>8} {'max P':>7} {'>= ' + str(lo):>8}")
     for r in rows:
         print(f"{r['true_category']:<16} {r['placeholders']:>12} {r['mean_p']:>8.3f} {r['max_p']:>7.3f} {r['bets']:>8}")
-    print(f"ROC AUC of P({goal.category}) for a room of that category: "
-          f"{'n/a (one class only)' if auc is None else f'{auc:.3f}'}")
+    def _fmt(v):
+        return "n/a (one class only)" if v is None else f"{v:.3f}"
+
+    print(f"ROC AUC of P({goal.category}) for a room of that category: all placeholders {_fmt(auc)}, "
+          f"placeholders in rooms {_fmt(auc_rooms)}")
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
     return 0
