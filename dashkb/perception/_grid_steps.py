@@ -2,7 +2,9 @@
 kernels of :mod:`~dashkb.perception.occupancy`, :mod:`~dashkb.perception.visibility` and
 :mod:`~dashkb.perception.raycast`.
 
-Coordinates are in cell units along one axis: cell ``k`` spans ``[k, k+1)``.
+Coordinates are in cell units along one axis: cell ``k`` spans ``[k, k+1)``. The module also
+gives those kernels ``njit`` (numba's, or, without numba, a pass-through that keeps them
+importable).
 """
 
 from __future__ import annotations

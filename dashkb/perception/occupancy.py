@@ -47,17 +47,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception._grid_steps import axis_step
+from dashkb.perception._grid_steps import axis_step, njit
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from dashkb.perception.sensors import LaserScan, Pose2D
-
-try:  # numba is a dependency; the fallback only keeps the module importable without it
-    from numba import njit
-except ImportError:  # pragma: no cover
-    def njit(*args, **kwargs):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
 
 __all__ = [
     "InverseSensorModel",
@@ -400,6 +392,17 @@ def _trace(x0, y0, x1, y1, rows, cols):
 
 
 @njit(cache=True, nogil=True)
+def _trace_buffers(sx, sy, ex, ey):
+    """Row and column buffers long enough for :func:`_trace` of every beam (sx, sy)-(ex[k], ey[k])."""
+    maxlen = 4
+    for k in range(ex.shape[0]):
+        m = int(abs(ex[k] - sx) + abs(ey[k] - sy)) + 4
+        if m > maxlen:
+            maxlen = m
+    return np.empty(maxlen, np.int64), np.empty(maxlen, np.int64)
+
+
+@njit(cache=True, nogil=True)
 def _integrate_dense(log_odds, observed, sx, sy, ex, ey, is_hit, l_hit, l_miss, l_min, l_max):
     """Integrate beams (cell units; grid already covers them) into dense arrays in place.
     Each cell is updated at most once; hits first, so a hit wins over a miss."""
@@ -415,13 +418,7 @@ def _integrate_dense(log_odds, observed, sx, sy, ex, ey, is_hit, l_hit, l_miss, 
                 v = log_odds[r, c] + l_hit
                 log_odds[r, c] = l_max if v > l_max else v
                 observed[r, c] = True
-    maxlen = 4
-    for k in range(n):
-        m = int(abs(ex[k] - sx) + abs(ey[k] - sy)) + 4
-        if m > maxlen:
-            maxlen = m
-    rows = np.empty(maxlen, np.int64)
-    cols = np.empty(maxlen, np.int64)
+    rows, cols = _trace_buffers(sx, sy, ex, ey)
     for k in range(n):
         cnt = _trace(sx, sy, ex[k], ey[k], rows, cols)
         last = cnt - 1 if is_hit[k] else cnt

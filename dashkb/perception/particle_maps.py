@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, _trace, crop_cell_range, njit
+from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, _trace, _trace_buffers, crop_cell_range, njit
 
 __all__ = ["ParticleMaps"]
 
@@ -94,13 +94,7 @@ def _integrate_tiled(table, pool, bits, refcount, free, nfree, stamp, stamp_val,
                 else:
                     bits[t, lr] &= ~(np.uint32(1) << np.uint32(lc))
         k += 1
-    maxlen = 4
-    for j in range(n):
-        m = int(abs(ex[j] - sx) + abs(ey[j] - sy)) + 4
-        if m > maxlen:
-            maxlen = m
-    rows = np.empty(maxlen, np.int64)
-    cols = np.empty(maxlen, np.int64)
+    rows, cols = _trace_buffers(sx, sy, ex, ey)
     while k < 2 * n:
         j = k - n
         # a ray can need at most one new tile per tile it crosses
