@@ -614,7 +614,7 @@ class KnowledgeBase:
         if not self.topology.graph.has_edge(a, b):
             raise InvalidInputError(f"there is no path {a}-{b}")
         with self._tracking([("path", *sorted((a, b)))], rooms=True, regions=True):
-            self.topology.graph.remove_edge(a, b)
+            self.topology.remove_path(a, b)
 
     def promote(self, placeholder: int) -> None:
         """Turn a placeholder into a place (the robot reached it); its IRI stays."""

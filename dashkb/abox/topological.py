@@ -51,7 +51,8 @@ class TopologyParams:
         remove_after: a path not yet travelled is removed when this many consecutive
             re-evaluations find no way (1: at the first). With 2, a path is not lost to one
             noisy window (a cell of the SLAM map flickering at a door jamb), which would make
-            the planner's view flicker with it. The count is transient state, not saved.
+            the planner's view flicker with it. The counts are kept in
+            ``graph.graph["path_misses"]`` (``"a,b"`` -> count, a < b) and saved with the graph.
         max_drops: a lattice cell whose placeholder was dropped (no path left to it) this many
             times gets no new placeholder again; the robot may still make a place there by
             going there. None: no limit. In cluttered rooms the SLAM map around a chair or a
@@ -110,7 +111,6 @@ class TopologicalLayer:
         self._by_lattice: dict[tuple[int, int], int] = {}
         self.step = 0
         self.current_place: int | None = None
-        self._misses: dict[tuple[int, int], int] = {}  # failed re-evaluations in a row, per path
 
     # -- queries ----------------------------------------------------------------------------
     def places(self) -> list[int]:
@@ -163,7 +163,6 @@ class TopologicalLayer:
         if ids and int(next_id) <= max(ids):
             raise InvalidInputError(f"next_id {next_id} must exceed every node id (largest {max(ids)})")
         self._next_id = int(next_id)
-        self._misses.clear()
 
     def add_node(self, kind: str, xy, ij) -> int:
         """Add a ``"place"`` or ``"placeholder"`` at xy [m] in lattice cell ij; returns its id.
@@ -183,6 +182,11 @@ class TopologicalLayer:
         views = {a: self.lattice.view_index(ia, ib), b: self.lattice.view_index(ib, ia)}
         self.graph.add_edge(a, b, probability=float(probability), travelled=False,
                             length_m=float(length_m), views=views)
+
+    def remove_path(self, a: int, b: int) -> None:
+        """Remove the path a-b (and its count of failed re-evaluations)."""
+        self.graph.remove_edge(a, b)
+        self.graph.graph.get("path_misses", {}).pop(f"{min(a, b)},{max(a, b)}", None)
 
     def promote(self, placeholder: int) -> None:
         """Turn a placeholder into a place (the robot reached it)."""
@@ -256,6 +260,7 @@ class TopologicalLayer:
         # 3. refresh paths inside the window, add paths between neighbouring places
         inside = self._nodes_inside(window)
         inside_set = set(inside)
+        misses = self.graph.graph.setdefault("path_misses", {})  # failed re-evaluations in a row
         for q in [n for n in inside if self.graph.nodes[n]["kind"] == "place"]:
             qi, qj = self.graph.nodes[q]["lattice"]
             # each pair of places once (from the smaller id); placeholders from every place
@@ -267,9 +272,9 @@ class TopologicalLayer:
             navs = navigability(window, self.xy(q), [self.xy(t) for t in targets], p, graph=nav_graph)
             for t, nav in zip(targets, navs):
                 has = self.graph.has_edge(q, t)
-                key = (min(q, t), max(q, t))
+                key = f"{min(q, t)},{max(q, t)}"
                 if nav.reachable:
-                    self._misses.pop(key, None)
+                    misses.pop(key, None)
                     if has:
                         e = self.graph.edges[q, t]
                         if not e["travelled"]:
@@ -279,10 +284,9 @@ class TopologicalLayer:
                         self.add_path(q, t, nav.probability, nav.length_m)
                         rep.new_paths.append((q, t))
                 elif has and not self.graph.edges[q, t]["travelled"]:
-                    self._misses[key] = self._misses.get(key, 0) + 1
-                    if self._misses[key] >= self.params.remove_after:
-                        del self._misses[key]
-                        self.graph.remove_edge(q, t)
+                    misses[key] = misses.get(key, 0) + 1
+                    if misses[key] >= self.params.remove_after:
+                        self.remove_path(q, t)
                         rep.removed_paths.append((q, t))
         # placeholders left without any path are dropped (their space turned out unreachable)
         for n in [n for n in self.placeholders() if self.graph.degree(n) == 0]:
@@ -295,6 +299,9 @@ class TopologicalLayer:
 
     def remove_node(self, n: int) -> None:
         """Remove a node and its paths."""
+        misses = self.graph.graph.get("path_misses", {})
+        for m in list(self.graph.neighbors(n)):
+            misses.pop(f"{min(n, m)},{max(n, m)}", None)
         ij = self.graph.nodes[n]["lattice"]
         self.graph.remove_node(n)
         if self._by_lattice.get(ij) == n:

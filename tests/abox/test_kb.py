@@ -307,6 +307,7 @@ def _rich_kb(kb_id="saved", store=None) -> KnowledgeBase:
         kb.set_semantics(3, [1 / 3, 1 / 3, 1 / 6, 1 / 6], -512.25)
     kb.topology.step = 17
     kb.topology.graph.graph["dropped_cells"] = {"3,-2": 2, "0,5": 1}  # TopologyParams.max_drops counts
+    kb.topology.graph.graph["path_misses"] = {"1,2": 1}  # TopologyParams.remove_after counts
     kb.set_metadata("world", "hand-built")
     kb.set_metadata("seeds", [1, 2, 3])
     return kb

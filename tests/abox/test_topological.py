@@ -110,6 +110,8 @@ def test_a_path_goes_after_remove_after_failed_checks_in_a_row():
             assert door & {tuple(sorted(p)) for p in first.removed_paths}
             continue
         assert not door & {tuple(sorted(p)) for p in first.removed_paths}   # one miss: kept
+        # the count is part of the graph's attributes (saved with the knowledge base)
+        assert {f"{min(a, b)},{max(a, b)}" for a, b in door} <= set(layer.graph.graph["path_misses"])
         _drive(layer, world, [here])                                        # open again: reset
         again = _drive(layer, closed, [here])[0]
         assert not door & {tuple(sorted(p)) for p in again.removed_paths}
