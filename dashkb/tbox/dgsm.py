@@ -192,19 +192,24 @@ class DGSM:
     0.01: 78 %; 3 epochs at 0.002: 83.6 %, no change), a start count of 0.1 (79 %), start counts per sum instead of per weight
     (84 %, as 1 per weight), balanced class priors (+- 0.5 %), max-product classification
     (80 %), UNKNOWN as missing in training (76 % mean of splits 4 and 6; better novelty),
-    an ensemble of 3 structure seeds (83.5 %). All four splits, the default otherwise (the
-    default itself: 86.7 / 86.2 / 86.7 % with ``random_state`` 0 / 1 / 2, so differences below
-    about 1 point are seed noise): UNKNOWN cells marginalised at test time only, the model
+    an ensemble of 3 structure seeds (83.5 %). All four splits, the default otherwise, on the
+    dataset as the code of 2026-12-13 11:30 builds it (the default itself: 86.7 / 86.2 /
+    86.7 % with ``random_state`` 0 / 1 / 2, so differences below about 1 point are seed
+    noise): UNKNOWN cells marginalised at test time only, the model
     trained with UNKNOWN as a state (``predict(grids, mask=grids == 2)``: 72.7 %),
     ``pseudo_count=5`` (86.5 %), ``n_view_components=20`` (86.7 %), ``max_epochs=100`` (the
     paper's stopping rule, which then fires after 26-64 epochs: 86.9 %), training grids also
     turned by 180 degrees (``rotations=2``, which keeps the building's axes: 88.1 / 86.5 /
-    86.4 % for seeds 0 / 1 / 2; chosen by leave-one-floor-out inside the training floors at
-    seed 0, 87.2 against 85.9 %, but +0.5 on average over the seeds), dropping the
-    ``floor6_base`` sequences from the dataset (84.2 %). Most remaining errors are in three
-    rooms whose size contradicts their label (``4-1PO-1``, 14.7 m2 and 3.1 m wide, against
-    2.3-2.7 m for the other small offices; ``6-MPO-1``, 3.4 m; ``7-2PO-1``, 2.7 m): 52, 14 and
-    21 % right; without them in the test sets the default reaches 89.5 %.
+    86.4 % for seeds 0 / 1 / 2, +0.5 on average), or, with the training grids augmented
+    before ``fit``, mirrored (x -> -x: 87.2 / 86.3 / 86.2 %) or under all four axis
+    symmetries (identity, both mirrors, half turn; 4 x the data: 87.8 / 86.7 / 87.6 %, +0.8
+    on average, the best we found; leave-one-floor-out inside the training floors at seed 0,
+    never the test floor, prefers the half turn and the four symmetries too: 87.2 and 87.0
+    against 85.9 %), dropping the ``floor6_base`` sequences from the dataset (84.2 %). Most
+    remaining errors are in three rooms whose size contradicts their label (``4-1PO-1``,
+    14.7 m2 and 3.1 m across y, against 2.3-2.7 m for the other small offices; ``6-MPO-1``,
+    3.4 m, and ``7-2PO-1``, 2.7 m, against 3.5-4.9 m for the other large offices): 52, 14 and
+    21 % of their places right; without them in the test sets the default reaches 89.5 %.
 
     Args (hyper-parameters, stored as given):
         n_view_components: sums at the top of each view (the view descriptor's values).
