@@ -47,7 +47,8 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    (``ExploreConfig.explore_commit``): the plan is cut after its first ``explore`` action,
    new nodes do not trigger a replan on the way (a replan follows at the placeholder anyway),
    and only a failure or a change on the way to it does. Each such plan ends with a placeholder
-   explored or gone, so, with ``TopologyParams.max_drops``, the run ends.
+   explored or gone, so, with ``TopologyParams.max_drops`` (``ExploreConfig.explore_max_drops``),
+   the run ends.
 
 Statuses (:class:`ExploreResult`): ``"succeeded"`` (the goal holds; for ``explore``: no
 reachable placeholder is left), ``"explored_all"`` (nothing left to explore and the goal does
@@ -135,14 +136,11 @@ ESCAPE_M = 0.6
 def _mapping_config_default():
     """The mapping loop's defaults, except that the filter processes a scan after 0.5 rad of
     turning (GMapping's default) rather than 0.25 rad: the robot turns in place towards every
-    next node, and a place is reached by travelling (0.25 m stays); and a lattice cell whose
-    placeholder was dropped twice gets none again (``TopologyParams.max_drops`` 2), so that
-    placeholders that appear and vanish in a cluttered room do not hold an explore goal
-    open for ever."""
+    next node, and a place is reached by travelling (0.25 m stays)."""
     from dashkb.abox.mapping import MappingConfig
 
     m = MappingConfig()
-    return replace(m, slam=replace(m.slam, angular_update=0.5), topology=replace(m.topology, max_drops=2))
+    return replace(m, slam=replace(m.slam, angular_update=0.5))
 
 
 def _laser_default():
@@ -211,6 +209,13 @@ class ExploreConfig:
             it, each replan of the whole tour (the planner's tours differ from call to call)
             sent the robot another way: on COLD floor 7 it went back and forth near its
             start for 200 actions while placeholders came and went elsewhere.
+        explore_max_drops: for an ``explore`` goal, the mapping loop's
+            ``TopologyParams.max_drops`` when its own is None: a lattice cell whose placeholder
+            was dropped this many times gets none again, so that placeholders that appear and
+            vanish in a cluttered room (the SLAM map around chairs and tables changes from one
+            view to the next) do not hold the goal open for ever. Find goals keep every cell
+            open: on the demo floor, closing cells after two drops took the robot 224 actions
+            and more to the meeting room, against 94 with them open.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -239,6 +244,7 @@ class ExploreConfig:
     explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
     min_expectation: float = 0.5
     explore_commit: bool = True
+    explore_max_drops: int | None = 2
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -249,6 +255,10 @@ class ExploreConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidInputError(f"ExploreConfig.{name} must be a finite number > 0, got {v!r}")
+        if self.explore_max_drops is not None and not (isinstance(self.explore_max_drops, int)
+                                                       and self.explore_max_drops >= 1):
+            raise InvalidInputError(f"ExploreConfig.explore_max_drops must be an int >= 1 or None, got "
+                                    f"{self.explore_max_drops!r}")
         if not (isinstance(self.min_expectation, (int, float)) and 0.0 <= self.min_expectation < 1.0):
             raise InvalidInputError(f"ExploreConfig.min_expectation must be in [0, 1), got {self.min_expectation!r}")
         for name in ("max_distance_m", "max_wall_s"):
@@ -1002,7 +1012,10 @@ class ExploreLoop:
             start = Pose2D(*v) if len(v) == 3 else Pose2D(v[0], v[1], 0.0)
         self.start = start
         self.robot = SimulatedRobot(world.map, start, config, rng=g.integers(2**63))
-        self.mapper = Mapper(model, config=config.mapping, kb_id=kb_id, rng=int(g.integers(2**31)),
+        mapping = config.mapping
+        if self.goal.kind == "explore" and mapping.topology.max_drops is None and config.explore_max_drops is not None:
+            mapping = replace(mapping, topology=replace(mapping.topology, max_drops=config.explore_max_drops))
+        self.mapper = Mapper(model, config=mapping, kb_id=kb_id, rng=int(g.integers(2**31)),
                              novelty_threshold=novelty_threshold)
         self.pddl_dir = Path(pddl_dir) if pddl_dir is not None else None
         self.log_path = Path(log_path) if log_path is not None else None

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from dashkb.abox.kb import KnowledgeBase
+from dashkb.errors import InvalidInputError
 from dashkb.abox.mapping import MappingConfig
 from dashkb.perception.generated import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
@@ -304,6 +305,13 @@ def test_an_explore_goal_commits_to_the_first_placeholder_of_each_plan():
         assert done == full[:len(done)] and len(done) <= first + 1
         if k + 1 < len(plans) and events[plans[k + 1]]["why"] == ["the plan ran out"]:
             assert done[-1].startswith("(explore")
+    # explore goals close lattice cells whose placeholder was dropped twice; find goals do not
+    assert res.kb.topology.params.max_drops == 2
+    find = ExploreLoop(tiny_world("two_rooms"), "find-room:small_office", GeometryModel(), start=(1.0, 1.5, 0.0),
+                       config=_config(max_steps=1), rng=0)
+    assert find.mapper.config.topology.max_drops is None
+    with pytest.raises(InvalidInputError, match="explore_max_drops"):
+        ExploreConfig(explore_max_drops=0)
     # without commitment the loop keeps the whole tour
     res = explore(tiny_world("two_rooms"), "explore", GeometryModel(), start=(1.0, 1.5, 0.0),
                   config=_config(max_steps=2, explore_commit=False), rng=0)
