@@ -20,7 +20,9 @@ formulation (:meth:`dashkb.tbox.engine.CompiledSPN._cart_lin`) materialises the 
 products of every group and column; this one keeps them in registers, which is several times
 faster. :func:`cart2_down` is the downward step of the same buckets (the MPE choice, or the
 unweighted hard-EM choice with its tie rule, the counts and the activity of the chosen
-factor nodes), one loop instead of a dozen tensor operations. Compiled lazily on first use
+factor nodes), one loop instead of a dozen tensor operations. :func:`leaf_fill` writes the
+indicator leaves' log-values straight into the pass's buffer (one pass instead of a gather,
+two comparisons, a table lookup and a copy). Compiled lazily on first use
 (a few seconds) and cached on disk by numba.
 """
 
@@ -245,5 +247,20 @@ def kernels():
                 for j in range(L):
                     act[child_leaves[g, c, j], b] = True
 
-    _KERNELS = {"cart2_sum": cart2_sum, "cart2_down": cart2_down, "table_down": table_down}
+    @numba.njit(cache=True, nogil=True)
+    def leaf_fill(xe, leaf_var, leaf_state, n_states, out):
+        """The indicator leaves' log-values, written into ``out`` (L, B) in one pass: 0 where
+        the evidence code ``xe[leaf_var[r], b]`` is the leaf's state or the variable's
+        missing code (``n_states[v]``), else -inf."""
+        B = xe.shape[1]
+        ninf = -math.inf
+        for r in range(leaf_var.shape[0]):
+            v = leaf_var[r]
+            s = leaf_state[r]
+            miss = n_states[v]
+            for b in range(B):
+                c = xe[v, b]
+                out[r, b] = 0.0 if (c == s or c == miss) else ninf
+
+    _KERNELS = {"cart2_sum": cart2_sum, "cart2_down": cart2_down, "table_down": table_down, "leaf_fill": leaf_fill}
     return _KERNELS

@@ -564,6 +564,8 @@ class CompiledSPN(torch.nn.Module):
         self._n_leaf_rows = nl
         self._leaf_var = torch.as_tensor(s.leaf_var[leaves])        # in leaf order (rows above)
         self._leaf_state = torch.as_tensor(s.leaf_state[leaves]).unsqueeze(1)
+        self._leaf_var_np = np.ascontiguousarray(s.leaf_var[leaves], dtype=np.int64)   # (for the numba kernel)
+        self._leaf_state_np = np.ascontiguousarray(s.leaf_state[leaves], dtype=np.int64)
         n_pos = nl
         binary = kind == LEAF   # node values can only be 0 or -inf (indicators and their products)
 
@@ -663,6 +665,7 @@ class CompiledSPN(torch.nn.Module):
         table[s.leaf_var[leaves], s.leaf_state[leaves]] = pos[leaves]
         self._leaf_table = torch.as_tensor(table)
         self._n_states_t = torch.as_tensor(ns, dtype=torch.int64)
+        self._n_states_np = np.ascontiguousarray(ns, dtype=np.int64)
         self._small_states = bool(ns.max() < 255)
         if log_weights is None:
             gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
@@ -1197,14 +1200,21 @@ class CompiledSPN(torch.nn.Module):
         B = x.shape[0]
         buf = torch.empty((self.n_values, B), dtype=self.dtype)
         xe = self._codes(x, mask) if (self._has_table or self._n_leaf_rows) else None
-        if self._n_leaf_rows:
-            buf[:self._n_leaf_rows] = self._leaf_values(x, mask, xe=xe)
         codes, choice = {}, {}
         grad = torch.is_grad_enabled() and lw.requires_grad
         prep = self._prepared(lw, mode, grad)
         lin_mode = mode == "sum" and self.n_scales > 0
         # numba kernels: sum mode, no gradient (tables read in place by the kernels)
         direct = mode == "sum" and not grad and self.kernels and self.dtype in (torch.float32, torch.float64)
+        if self._n_leaf_rows:
+            if self.kernels and self.dtype in (torch.float32, torch.float64):
+                from dashkb.tbox._kernels import kernels
+
+                n = self._n_leaf_rows
+                kernels()["leaf_fill"](xe.numpy(), self._leaf_var_np[:n], self._leaf_state_np[:n], self._n_states_np,
+                                       buf.numpy()[:n])
+            else:
+                buf[:self._n_leaf_rows] = self._leaf_values(x, mask, xe=xe)
         lbuf = torch.empty((self.n_values, B), dtype=self.dtype) if lin_mode else None
         scales = torch.empty((self.n_scales, B), dtype=self.dtype) if lin_mode else None
         for i, bk in enumerate(self._buckets):
