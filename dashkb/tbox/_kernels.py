@@ -100,6 +100,9 @@ def kernels():
         e2 = np.empty((s2, B), dtype=dt)
         m = np.empty(B, dtype=dt)
         acc = np.empty((K, B), dtype=dt)
+        mx = np.empty(B, dtype=np.float64)      # the max of each column, then 2^-exponent
+        mx_bits = mx.view(np.int64)
+        mx_ex = np.empty(B, dtype=np.int64)
         for g in range(G):
             m[:] = 0.0
             in1 = _factor(buf, lbuf, scales, rows1, srow1, kind1, tab1, tcode1, tg1, g, e1, m, B)
@@ -133,17 +136,34 @@ def kernels():
                             ak[b] += wk * (x1[b] * x2[b])
             row = start + g * K
             if write_lin:
+                # rescale by a power of two (exact, no log), so that the max over the group's
+                # sums lands in [0.5, 1): the max's binary exponent read off its float64 bits
+                # (zero, subnormal or non-finite maxima by frexp); loops over the batch only
                 for b in range(B):
-                    mx = acc[0, b]
-                    for k in range(1, K):
-                        if acc[k, b] > mx:
-                            mx = acc[k, b]
-                    # rescale by a power of two (exact, no log): the max lands in [0.5, 1)
-                    ex = math.frexp(mx)[1] if mx > 0.0 else 0
-                    r = math.ldexp(1.0, -ex)
-                    for k in range(K):
-                        lbuf[row + k, b] = acc[k, b] * r
-                    scales[gbase + g, b] = m[b] + ex * 0.6931471805599453
+                    mx[b] = acc[0, b]
+                for k in range(1, K):
+                    ak = acc[k]
+                    for b in range(B):
+                        v = ak[b]
+                        mx[b] = v if v > mx[b] else mx[b]
+                for b in range(B):
+                    f = (mx_bits[b] >> 52) & 0x7FF
+                    if f == 0 or f >= 2045 or not mx[b] > 0.0:
+                        v = mx[b]
+                        ex = math.frexp(v)[1] if v > 0.0 else 0
+                        mx_ex[b] = ex
+                        mx[b] = math.ldexp(1.0, -ex)
+                    else:
+                        mx_ex[b] = f - 1022
+                        mx_bits[b] = (2045 - f) << 52        # 2^-(f - 1022)
+                for k in range(K):
+                    ak = acc[k]
+                    lo = lbuf[row + k]
+                    for b in range(B):
+                        lo[b] = ak[b] * mx[b]
+                sc = scales[gbase + g]
+                for b in range(B):
+                    sc[b] = m[b] + mx_ex[b] * 0.6931471805599453
             if write_log:
                 for k in range(K):
                     for b in range(B):
