@@ -178,7 +178,7 @@ class DGSM:
     UNKNOWN marginalised; paper: UNKNOWN as a state); completion of masked 90-degree sectors)::
 
         recipe                      accuracy per split         mean +- std    AUC    completion  fit
-        default (pc 1, <= 30 ep.)   82.6 / 93.7 / 83.7 / 87.2  86.8 +- 4.4 %  0.845  0.78        11-17 s/split
+        default (pc 1, <= 30 ep.)   83.4 / 93.3 / 83.2 / 87.1  86.7 +- 4.1 %  0.845  0.78        11-17 s/split
         paper (pc 20, 100 ep.)      85.1 / 93.0 / 81.0 / 87.4  86.6 +- 4.3 %  0.764  0.78        40-54 s/split
 
     (Paper: 92.7 +- 6.2 %, AUC 0.81, completion 77.1 %. The shortfall in accuracy is in small
