@@ -171,6 +171,14 @@ def kernels():
                         buf[row + k, b] = (math.log(a) if a > 0.0 else -math.inf) + m[b]
 
     @numba.njit(cache=True, nogil=True)
+    def _reached(act, row, K, b):
+        """The first of a group's K sums (activity rows row .. row+K-1) active in column b, or -1."""
+        for k in range(K):
+            if act[row + k, b]:
+                return k
+        return -1
+
+    @numba.njit(cache=True, nogil=True)
     def cart2_down(buf, act, rows1, rows2, edge_first, lw, counts, start, weighted, tol, do_counts):
         """Downward step of a one-block, two-factor Cartesian bucket: for every reached sum
         (activity rows start + g * K + k), choose a child (i, j), mark its two factor nodes
@@ -183,11 +191,7 @@ def kernels():
         B = buf.shape[1]
         for g in range(G):
             for b in range(B):
-                k = -1
-                for kk in range(K):
-                    if act[start + g * K + kk, b]:
-                        k = kk
-                        break
+                k = _reached(act, start + g * K, K, b)
                 if k < 0:
                     continue
                 ef = edge_first[g, k]
@@ -254,11 +258,7 @@ def kernels():
         B = codes.shape[1]
         for g in range(G):
             for b in range(B):
-                k = -1
-                for kk in range(K):
-                    if act[start + g * K + kk, b]:
-                        k = kk
-                        break
+                k = _reached(act, start + g * K, K, b)
                 if k < 0:
                     continue
                 c = arg[g, k, codes[g, b]]

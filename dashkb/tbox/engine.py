@@ -1704,6 +1704,16 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, leave=False)
 
 
+def _end_epoch(hist: list, total: float, n: int, bar, tol: float, label: str = "ll") -> bool:
+    """Record an epoch's mean objective, advance the progress bar; True when the mean changed
+    by less than ``tol`` since the previous epoch (the stopping rule)."""
+    hist.append(total / max(n, 1))
+    if bar is not None:
+        bar.update(1)
+        bar.set_postfix({label: f"{hist[-1]:.3f}"})
+    return len(hist) >= 2 and abs(hist[-1] - hist[-2]) < tol
+
+
 def _check_fit_args(tol, max_epochs, batch_size):
     if not tol >= 0:
         raise InvalidInputError(f"tol must be >= 0, got {tol}")
@@ -1788,11 +1798,7 @@ def fit_hard_em(spn: CompiledSPN, x, mask=None, *, pseudo_count: float = 20.0, t
             n += idx.numel()
         if not accumulate:
             spn.set_log_weights(spn.weights_from_counts(acc))
-        hist.append(total / max(n, 1))
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(ll=f"{hist[-1]:.3f}")
-        if len(hist) >= 2 and abs(hist[-1] - hist[-2]) < tol:
+        if _end_epoch(hist, total, n, bar, tol):
             converged = True
             break
     if bar is not None:
@@ -1831,11 +1837,7 @@ def fit_soft_em(spn: CompiledSPN, x, mask=None, *, pseudo_count: float = 1.0, to
             keep = acc <= 0
             acc = torch.where(keep, torch.exp(spn.log_weights.detach().double()), acc)
         spn.set_log_weights(spn.weights_from_counts(acc))
-        hist.append(total / max(n, 1))
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(ll=f"{hist[-1]:.3f}")
-        if len(hist) >= 2 and abs(hist[-1] - hist[-2]) < tol:
+        if _end_epoch(hist, total, n, bar, tol):
             converged = True
             break
     if bar is not None:
@@ -1892,11 +1894,7 @@ def fit_gradient(spn: CompiledSPN, x, mask=None, *, objective: str = "ll", class
             opt.step()
             total += float(ll.detach().double().sum())
             n += idx.numel()
-        hist.append(total / max(n, 1))
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(obj=f"{hist[-1]:.3f}")
-        if len(hist) >= 2 and abs(hist[-1] - hist[-2]) < tol:
+        if _end_epoch(hist, total, n, bar, tol, "obj"):
             converged = True
             break
     if bar is not None:
