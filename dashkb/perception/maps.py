@@ -37,6 +37,7 @@ __all__ = [
     "FREE",
     "OCCUPIED",
     "UNKNOWN",
+    "GridGeometry",
     "OccupancyMap",
     "load_map_yaml",
     "save_map_yaml",
@@ -50,8 +51,46 @@ OCCUPIED: int = 1
 UNKNOWN: int = 2
 
 
+class GridGeometry:
+    """The cell geometry of a regular grid, shared by the grids of this package: a subclass
+    gives ``shape`` (rows, cols), ``resolution`` [m/cell] and ``origin`` (x [m], y [m] of the
+    lower-left corner of cell (0, 0)); row 0 is at the smallest y."""
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) [m] of the grid's outer border (matplotlib's ``extent``)."""
+        ox, oy = self.origin
+        h, w = self.shape
+        return (ox, ox + w * self.resolution, oy, oy + h * self.resolution)
+
+    def cell_from_world(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (rows, cols) int arrays of the cells that points (N, 2) [m] fall into.
+
+        Points outside the grid give indices outside ``[0, H) x [0, W)``; see :meth:`contains`.
+        """
+        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
+        ox, oy = self.origin
+        cols = np.floor((pts[:, 0] - ox) / self.resolution).astype(np.int64)
+        rows = np.floor((pts[:, 1] - oy) / self.resolution).astype(np.int64)
+        return rows, cols
+
+    def world_from_cell(self, rows, cols) -> np.ndarray:
+        """Return the centres (N, 2) [m] of cells; scalars give shape (2,)."""
+        r = np.asarray(rows, dtype=float)
+        c = np.asarray(cols, dtype=float)
+        ox, oy = self.origin
+        return np.stack([ox + (c + 0.5) * self.resolution, oy + (r + 0.5) * self.resolution], axis=-1)
+
+    def contains(self, rows, cols) -> np.ndarray:
+        """Boolean mask: which (rows, cols) lie inside the grid."""
+        h, w = self.shape
+        rows = np.asarray(rows)
+        cols = np.asarray(cols)
+        return (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+
+
 @dataclass(frozen=True, eq=False)
-class OccupancyMap:
+class OccupancyMap(GridGeometry):
     """A trinary occupancy map on a regular grid.
 
     Attributes:
@@ -86,39 +125,6 @@ class OccupancyMap:
     def shape(self) -> tuple[int, int]:
         """(rows, cols)."""
         return self.cells.shape  # type: ignore[return-value]
-
-    @property
-    def extent(self) -> tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) [m] of the map's outer border (matplotlib's ``extent``)."""
-        ox, oy = self.origin
-        h, w = self.shape
-        return (ox, ox + w * self.resolution, oy, oy + h * self.resolution)
-
-    def cell_from_world(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Return (rows, cols) int arrays of the cells that points (N, 2) [m] fall into.
-
-        Points outside the map give indices outside ``[0, H) x [0, W)``; see :meth:`contains`.
-        """
-        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        ox, oy = self.origin
-        cols = np.floor((pts[:, 0] - ox) / self.resolution).astype(np.int64)
-        rows = np.floor((pts[:, 1] - oy) / self.resolution).astype(np.int64)
-        return rows, cols
-
-    def world_from_cell(self, rows, cols) -> np.ndarray:
-        """Return the centres (N, 2) [m] of cells; scalars give shape (2,)."""
-        r = np.asarray(rows, dtype=float)
-        c = np.asarray(cols, dtype=float)
-        ox, oy = self.origin
-        out = np.stack([ox + (c + 0.5) * self.resolution, oy + (r + 0.5) * self.resolution], axis=-1)
-        return out
-
-    def contains(self, rows, cols) -> np.ndarray:
-        """Boolean mask: which (rows, cols) lie inside the map."""
-        h, w = self.shape
-        rows = np.asarray(rows)
-        cols = np.asarray(cols)
-        return (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
 
     def state_at(self, xy: np.ndarray) -> np.ndarray:
         """Cell state at points (N, 2) [m]; points outside the map are UNKNOWN."""

@@ -48,7 +48,7 @@ import numpy as np
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception._grid_steps import axis_step, njit
-from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, GridGeometry, OccupancyMap
 from dashkb.perception.sensors import LaserScan, Pose2D
 
 __all__ = [
@@ -143,7 +143,7 @@ class InverseSensorModel:
 
 
 @dataclass(frozen=True, eq=False)
-class LogOddsGrid:
+class LogOddsGrid(GridGeometry):
     """A log-odds occupancy grid with unknown cells explicit.
 
     The dataclass is frozen but its arrays are ordinary numpy arrays: functions that change a
@@ -186,30 +186,9 @@ class LogOddsGrid:
         """(rows, cols)."""
         return self.log_odds.shape  # type: ignore[return-value]
 
-    @property
-    def extent(self) -> tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) [m] of the grid's outer border."""
-        ox, oy = self.origin
-        h, w = self.shape
-        return (ox, ox + w * self.resolution, oy, oy + h * self.resolution)
-
     def copy(self) -> LogOddsGrid:
         """An independent copy (new arrays)."""
         return LogOddsGrid(self.log_odds.copy(), self.observed.copy(), self.resolution, self.origin)
-
-    def cell_from_world(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(rows, cols) of the cells points (N, 2) [m] fall into (may lie outside the grid)."""
-        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        ox, oy = self.origin
-        return (np.floor((pts[:, 1] - oy) / self.resolution).astype(np.int64),
-                np.floor((pts[:, 0] - ox) / self.resolution).astype(np.int64))
-
-    def world_from_cell(self, rows, cols) -> np.ndarray:
-        """Centres (N, 2) [m] of cells."""
-        ox, oy = self.origin
-        r = np.asarray(rows, dtype=float)
-        c = np.asarray(cols, dtype=float)
-        return np.stack([ox + (c + 0.5) * self.resolution, oy + (r + 0.5) * self.resolution], axis=-1)
 
     def probability(self) -> np.ndarray:
         """Occupancy probability (H, W); NaN where never observed."""
