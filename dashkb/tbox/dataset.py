@@ -263,6 +263,25 @@ def _floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]
     return best
 
 
+def _labeller():
+    """A cached function: COLD category code -> (category label, DGSM class key or ``""``);
+    a code the ontology does not know is its own label, with no class."""
+    from dashkb.tbox.ontology import category_from_code
+
+    cache: dict[str, tuple[str, str]] = {}
+
+    def label(code: str) -> tuple[str, str]:
+        if code not in cache:
+            try:
+                cat = category_from_code(code)
+                cache[code] = (cat.label, cat.dgsm_class or "")
+            except InvalidInputError:
+                cache[code] = (code, "")
+        return cache[code]
+
+    return label
+
+
 def _dataset_from_rows(cells: np.ndarray, edges: np.ndarray, out: dict, *, building: str,
                        params: dict) -> PlaceDataset:
     """A :class:`PlaceDataset` (heading 0) from the per-place lists the builders collect."""
@@ -320,7 +339,6 @@ def build_cold_place_dataset(
     import warnings
 
     from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
-    from dashkb.tbox.ontology import category_from_code
 
     root = Path(cold_root)
     if not isinstance(building, str) or not building:
@@ -354,16 +372,7 @@ def build_cold_place_dataset(
     starts = np.cumsum([0] + [len(rows) for *_, rows in plan])
     total = int(starts[-1])
 
-    cat_cache: dict[str, tuple[str, str]] = {}
-
-    def label(code: str) -> tuple[str, str]:
-        if code not in cat_cache:
-            try:
-                cat = category_from_code(code)
-                cat_cache[code] = (cat.label, cat.dgsm_class or "")
-            except InvalidInputError:
-                cat_cache[code] = (code, "")
-        return cat_cache[code]
+    label = _labeller()
 
     edges = ring_edges()
     cells = np.empty((total, N_ANGLES, N_RINGS), dtype=np.uint8)
@@ -761,7 +770,6 @@ def build_world_place_dataset(
     from tqdm import tqdm
 
     from dashkb.perception.world import World
-    from dashkb.tbox.ontology import category_from_code
 
     if isinstance(worlds, World):
         worlds = [worlds]
@@ -792,16 +800,7 @@ def build_world_place_dataset(
         plan.append((w, offset, _lattice_points(w, spacing, clearance, offset), _doorway_centres(w)))
     total = sum(len(p) + len(d) for _, _, p, d in plan)
 
-    labels: dict[str, tuple[str, str]] = {}
-
-    def label(code: str) -> tuple[str, str]:
-        if code not in labels:
-            try:
-                cat = category_from_code(code)
-                labels[code] = (cat.label, cat.dgsm_class or "")
-            except InvalidInputError:
-                labels[code] = (code, "")
-        return labels[code]
+    label = _labeller()
 
     edges = ring_edges()
     cells = np.empty((total, N_ANGLES, N_RINGS), dtype=np.uint8)
