@@ -7,8 +7,8 @@ default start) and records every calibrated expectation the loop computes
 placeholder is then labelled with the true category of the room at its position (the world's
 annotation, as a person would name it, :func:`dashkb.planning.explore.person_answer`). It prints,
 per true category: the placeholders, the mean and largest P(goal category) (each placeholder's
-last expectation, the most informed one), and how many reach ``min_expectation`` (bets the
-planner would make); and the ROC AUC of P(goal) for "the room there is of the goal category",
+last expectation, the most informed one), how many reach ``min_expectation`` (bets the
+planner would make) and the categories expected most; and the ROC AUC of P(goal) for "the room there is of the goal category",
 over all placeholders and over those in rooms only (not corridors, doorways or outside the
 annotated rooms: the choice that matters, which door to go through).
 An AUC near 0.5 means the expectations cannot steer the search; the planner then gains nothing
@@ -77,11 +77,14 @@ def main(argv=None) -> int:
     for call, n, xy, d in records:
         last[n] = (xy, d)
     by_cat: dict[str, list[float]] = defaultdict(list)
+    tops: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     labels, scores = [], []
     for n, (xy, d) in last.items():
         truth = ex.person_answer(world, xy) or "(no room)"
         p = float(d.get(goal.category, 0.0))
         by_cat[truth].append(p)
+        if d:
+            tops[truth][max(d, key=d.get)] += 1
         labels.append(truth == goal.category)
         scores.append(p)
     lo = config.min_expectation
@@ -89,7 +92,7 @@ def main(argv=None) -> int:
     for cat, ps in sorted(by_cat.items(), key=lambda kv: -len(kv[1])):
         a = np.array(ps)
         rows.append({"true_category": cat, "placeholders": len(a), "mean_p": float(a.mean()), "max_p": float(a.max()),
-                     "bets": int((a >= lo).sum())})
+                     "bets": int((a >= lo).sum()), "top_expected": dict(tops[cat])})
     def _auc(keep):
         y = [lab for lab, k in zip(labels, keep) if k]
         p = [sc for sc, k in zip(scores, keep) if k]
@@ -105,9 +108,10 @@ def main(argv=None) -> int:
 
     print(f"{args.world} {goal}: {res.status}, {res.distance_m:.1f} m, {res.steps} actions, {wall:.0f} s; "
           f"{summary['expectation_calls']} expectation passes over {len(last)} placeholders")
-    print(f"{'true category':<16} {'placeholders':>12} {'mean P':>8} {'max P':>7} {'>= ' + str(lo):>8}")
+    print(f"{'true category':<16} {'placeholders':>12} {'mean P':>8} {'max P':>7} {'>= ' + str(lo):>8}  top expected category")
     for r in rows:
-        print(f"{r['true_category']:<16} {r['placeholders']:>12} {r['mean_p']:>8.3f} {r['max_p']:>7.3f} {r['bets']:>8}")
+        top = ", ".join(f"{k} {v}" for k, v in sorted(r["top_expected"].items(), key=lambda kv: -kv[1]))
+        print(f"{r['true_category']:<16} {r['placeholders']:>12} {r['mean_p']:>8.3f} {r['max_p']:>7.3f} {r['bets']:>8}  {top}")
     def _fmt(v):
         return "n/a (one class only)" if v is None else f"{v:.3f}"
 
