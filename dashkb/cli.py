@@ -455,6 +455,9 @@ def _print_explore(summary: dict) -> None:
     mean = "-" if ps["mean"] is None else f"{ps['mean']:.2f}"
     mx = "-" if ps["max"] is None else f"{ps['max']:.2f}"
     print(f"{summary['world']} {summary['goal']}: {summary['status']} ({summary['reason']})")
+    if summary.get("goal_true") is False and summary["status"] == "succeeded":
+        room = summary["final_true_room"]
+        print(f"  but the world's annotation disagrees: the robot stopped in {room['id']} ({room['category']})")
     print(f"  distance {summary['distance_m']:.1f} m, {summary['steps']} actions, {summary['replans']} replans, "
           f"planning {mean} s mean / {mx} s max per plan ({summary['planner_calls']} planner calls), "
           f"{summary['places']} places, {summary['wall_s']:.0f} s")
@@ -466,8 +469,12 @@ def _print_explore(summary: dict) -> None:
     if "compare" in summary:
         c = summary["compare"]
         e, n = c["expectations"], c["nearest_placeholder"]
-        print(f"  with semantic expectations: {e['status']}, {e['distance_m']:.1f} m; nearest placeholder: "
-              f"{n['status']}, {n['distance_m']:.1f} m")
+        def _truth(r):
+            return "" if r.get("goal_true") is not False or r["status"] != "succeeded" else \
+                f" (in truth {r['final_true_room']['category']})"
+
+        print(f"  with semantic expectations: {e['status']}{_truth(e)}, {e['distance_m']:.1f} m; nearest placeholder: "
+              f"{n['status']}{_truth(n)}, {n['distance_m']:.1f} m")
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")

@@ -110,6 +110,7 @@ __all__ = [
     "loop_view",
     "answered_places",
     "goal_holds",
+    "goal_true",
     "goal_achievable",
     "nearest_placeholder_steps",
     "closed_room_places",
@@ -1579,7 +1580,32 @@ def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, star
         "problems_written": loop.planner_calls,
         "final_true_room": _true_room(world, res.true_trajectory[-1] if len(res.true_trajectory) else None),
     })
+    summary["goal_true"] = goal_true(goal, res.status, summary["final_true_room"])
     return res, summary
+
+
+def goal_true(goal: str | Goal, status: str, true_room: dict | None) -> bool | None:
+    """Whether a find goal's success holds in the world's annotation: the run succeeded and
+    the annotated room where the robot stopped is of the goal's category (a doorway is not its
+    room). False for a success in a room of another category (the DGSM took it for the goal's,
+    and its novelty flag missed it) and for a run that did not succeed; None for goals that
+    are not ``find-place`` / ``find-room`` and where the robot stopped outside every annotated
+    room.
+
+    Examples:
+        >>> goal_true("find-room:small_office", "succeeded", {"id": "7-WS-1", "code": "WS", "category": "workshop"})
+        False
+        >>> goal_true("find-room:small_office", "succeeded", {"id": "5-1PO-2", "code": "1PO", "category": "small_office"})
+        True
+    """
+    g = parse_goal(goal)
+    if g.kind not in ("find-place", "find-room"):
+        return None
+    if status != "succeeded":
+        return False
+    if true_room is None:
+        return None
+    return true_room.get("category") == g.category
 
 
 def _true_room(world, xy) -> dict | None:
@@ -1635,9 +1661,10 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
                             novelty_threshold=threshold)
         sem, near = (summary, s2) if cfg.expectations else (s2, summary)
         summary["compare"] = {
-            "expectations": {k: sem[k] for k in ("status", "reason", "distance_m", "replans", "steps", "planning_s")},
+            "expectations": {k: sem[k] for k in ("status", "reason", "distance_m", "replans", "steps", "planning_s",
+                                                  "final_true_room", "goal_true")},
             "nearest_placeholder": {k: near[k] for k in ("status", "reason", "distance_m", "replans", "steps",
-                                                          "planning_s")},
+                                                          "planning_s", "final_true_room", "goal_true")},
             "distance_ratio": (sem["distance_m"] / near["distance_m"]) if near["distance_m"] else None,
             "out": s2["kb"].rsplit("/kb", 1)[0],
         }

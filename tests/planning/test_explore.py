@@ -318,6 +318,18 @@ def test_an_explore_goal_commits_to_the_first_placeholder_of_each_plan():
     assert not any("committed" in e for e in res.events if e["event"] == "plan")
 
 
+def test_goal_true_checks_a_find_goal_against_the_annotation():
+    from dashkb.planning.explore import goal_true
+
+    office = {"id": "1-1PO-1", "code": "1PO", "category": "small_office"}
+    workshop = {"id": "7-WS-1", "code": "WS", "category": "workshop"}
+    assert goal_true("find-room:small_office", "succeeded", office) is True
+    assert goal_true("find-place:small_office", "succeeded", workshop) is False   # taken for an office
+    assert goal_true("find-room:small_office", "failed", office) is False
+    assert goal_true("find-room:small_office", "succeeded", None) is None         # outside every room
+    assert goal_true("explore", "succeeded", office) is None
+
+
 def test_outcomes_are_statuses_not_exceptions():
     world = tiny_world("office_corridor")
     res = explore(world, "explore", GeometryModel(), start=(2.5, 1.0, 0.0),
@@ -370,6 +382,9 @@ def test_cli_explore_and_plan_write_their_files_and_keys(tmp_path, monkeypatch, 
     assert set(d["planning_s"]) >= {"mean", "max"}
     assert d["compare"]["expectations"]["distance_m"] == d["distance_m"]
     assert d["compare"]["nearest_placeholder"]["distance_m"] > 0
+    # the success checked against the world's annotation (the office or a failed run)
+    assert d["goal_true"] == (d["status"] == "succeeded" and d["final_true_room"]["category"] == "small_office")
+    assert set(d["compare"]["nearest_placeholder"]) >= {"final_true_room", "goal_true"}
     assert (out / "knowledge.png").stat().st_size > 10_000 and (out / "kb" / "manifest.json").is_file()
     assert (out / "plans.jsonl").is_file() and list((out / "pddl").glob("*-problem.pddl"))
     assert (out / "nearest" / "knowledge.png").is_file()
