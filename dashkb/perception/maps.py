@@ -38,6 +38,7 @@ __all__ = [
     "OCCUPIED",
     "UNKNOWN",
     "GridGeometry",
+    "crop_cell_range",
     "OccupancyMap",
     "load_map_yaml",
     "save_map_yaml",
@@ -49,6 +50,27 @@ __all__ = [
 FREE: int = 0
 OCCUPIED: int = 1
 UNKNOWN: int = 2
+
+
+def crop_cell_range(resolution: float, origin: tuple[float, float], x_min: float, y_min: float,
+                    x_max: float, y_max: float) -> tuple[int, int, int, int]:
+    """The cell range ``(r0, c0, r1, c1)`` (end exclusive, may lie outside a grid) of a world
+    rectangle [m] on a grid of this resolution [m/cell] and origin [m]: from the cell holding
+    ``(x_min, y_min)`` to the one holding ``(x_max, y_max)`` (a border exactly on a cell edge
+    excluded). Raises InvalidInputError for an empty rectangle.
+
+    Examples:
+        >>> crop_cell_range(0.5, (0.0, 0.0), -1.0, 0.0, 1.0, 1.0)
+        (0, -2, 2, 2)
+    """
+    ox, oy = origin
+    c0 = int(math.floor((x_min - ox) / resolution + 1e-9))
+    r0 = int(math.floor((y_min - oy) / resolution + 1e-9))
+    c1 = int(math.ceil((x_max - ox) / resolution - 1e-9))
+    r1 = int(math.ceil((y_max - oy) / resolution - 1e-9))
+    if c1 <= c0 or r1 <= r0:
+        raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
+    return r0, c0, r1, c1
 
 
 class GridGeometry:
@@ -139,14 +161,9 @@ class OccupancyMap(GridGeometry):
 
         The crop is aligned to this map's cells (its origin is a cell corner of this map).
         """
+        r0, c0, r1, c1 = crop_cell_range(self.resolution, self.origin, x_min, y_min, x_max, y_max)
         ox, oy = self.origin
         res = self.resolution
-        c0 = int(math.floor((x_min - ox) / res + 1e-9))
-        r0 = int(math.floor((y_min - oy) / res + 1e-9))
-        c1 = int(math.ceil((x_max - ox) / res - 1e-9))
-        r1 = int(math.ceil((y_max - oy) / res - 1e-9))
-        if c1 <= c0 or r1 <= r0:
-            raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
         out = np.full((r1 - r0, c1 - c0), UNKNOWN, dtype=np.uint8)
         h, w = self.shape
         sr0, sr1 = max(r0, 0), min(r1, h)

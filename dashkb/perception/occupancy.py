@@ -48,7 +48,7 @@ import numpy as np
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception._grid_steps import axis_step, njit
-from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, GridGeometry, OccupancyMap
+from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, GridGeometry, OccupancyMap, crop_cell_range
 from dashkb.perception.sensors import LaserScan, Pose2D
 
 __all__ = [
@@ -254,27 +254,6 @@ def grow_log_odds_grid(grid: LogOddsGrid, x_min: float, y_min: float, x_max: flo
     lo[pad_b:pad_b + h, pad_l:pad_l + w] = grid.log_odds
     ob[pad_b:pad_b + h, pad_l:pad_l + w] = grid.observed
     return LogOddsGrid(lo, ob, res, (ox - pad_l * res, oy - pad_b * res))
-
-
-def crop_cell_range(resolution: float, origin: tuple[float, float], x_min: float, y_min: float,
-                    x_max: float, y_max: float) -> tuple[int, int, int, int]:
-    """The cell range ``(r0, c0, r1, c1)`` (end exclusive, may lie outside a grid) of a world
-    rectangle [m] on a grid of this resolution [m/cell] and origin [m]: from the cell holding
-    ``(x_min, y_min)`` to the one holding ``(x_max, y_max)`` (a border exactly on a cell edge
-    excluded). Raises InvalidInputError for an empty rectangle.
-
-    Examples:
-        >>> crop_cell_range(0.5, (0.0, 0.0), -1.0, 0.0, 1.0, 1.0)
-        (0, -2, 2, 2)
-    """
-    ox, oy = origin
-    c0 = int(math.floor((x_min - ox) / resolution + 1e-9))
-    r0 = int(math.floor((y_min - oy) / resolution + 1e-9))
-    c1 = int(math.ceil((x_max - ox) / resolution - 1e-9))
-    r1 = int(math.ceil((y_max - oy) / resolution - 1e-9))
-    if c1 <= c0 or r1 <= r0:
-        raise InvalidInputError(f"crop rectangle is empty: ({x_min}, {y_min}) - ({x_max}, {y_max})")
-    return r0, c0, r1, c1
 
 
 def crop_log_odds_grid(grid: LogOddsGrid, x_min: float, y_min: float, x_max: float,
