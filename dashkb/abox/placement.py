@@ -300,8 +300,8 @@ def navigability(
     if not grid.contains(sr, sc) or not np.isfinite(cost[sr, sc]):
         return [NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))) for _ in goals]
     gr, gc = grid.cell_from_world(goals)
-    inside = np.array([grid.contains(r, c) for r, c in zip(gr, gc)], bool).reshape(-1)
-    targets = np.where(inside, np.asarray(gr) * w + np.asarray(gc), -1).astype(np.int64).reshape(-1)
+    inside = grid.contains(gr, gc)
+    targets = np.where(inside, gr * w + gc, -1).astype(np.int64)
     dist = np.empty(h * w)
     pred = np.empty(h * w, dtype=np.int64)
     grid_dijkstra(cost, float(graph.resolution), sr * w + sc, targets, dist, pred)

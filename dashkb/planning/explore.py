@@ -581,7 +581,7 @@ def expectations_from_window(model, window, points: Mapping[int, Iterable[float]
     one-hot, so that an expectation would be 0 or 1 and the planner's ``-log P`` costs meaningless).
 
     Args:
-        model: a fitted DGSM (``predict_proba(grids, mask=)``).
+        model: a fitted DGSM (``predict_proba(grids, mask=, temperature=)``).
         window: the perceptual window (OccupancyMap).
         points: node id -> (x, y) [m].
         classes: the category key of each of the model's columns.
@@ -599,10 +599,7 @@ def expectations_from_window(model, window, points: Mapping[int, Iterable[float]
         return {}
     grids = np.stack([polar_grid_from_occupancy_map(window, Pose2D(float(x), float(y), 0.0)).cells
                       for x, y in (tuple(points[k]) for k in ids)])
-    if temperature == 1.0:
-        proba = np.asarray(model.predict_proba(grids, mask=grids == UNKNOWN), dtype=float)
-    else:
-        proba = np.asarray(model.predict_proba(grids, mask=grids == UNKNOWN, temperature=temperature), dtype=float)
+    proba = np.asarray(model.predict_proba(grids, mask=grids == UNKNOWN, temperature=temperature), dtype=float)
     keys = [category_key(str(c)) for c in classes]
     out = {}
     for n, row in zip(ids, proba):
@@ -1079,8 +1076,7 @@ class ExploreLoop:
         if not self.config.expectations or self.mapper.layer is None:
             return
         # the planner reads expectations for find goals of a category the DGSM knows only
-        keys = {category_key(str(c)) for c in self._classes()}
-        if self.goal.kind not in ("find-place", "find-room") or self.goal.category not in keys:
+        if self.goal.kind not in ("find-place", "find-room") or self._goal_unknown_to_model():
             return
         new = self._window_expectations(holders)
         lo = self.config.min_expectation

@@ -69,11 +69,16 @@ _VERSION = 1
 _LEARNING = ("hard_em", "soft_em", "gd_ll", "gd_cll")
 
 
-def _log_normalise(j: np.ndarray) -> np.ndarray:
-    """Rows of log-weights to log-probabilities (guarded log-sum-exp)."""
+def _log_sum_exp(j: np.ndarray) -> np.ndarray:
+    """(N, 1) ``log sum_k exp j[:, k]``, guarded (a row of -inf gives -inf, not NaN)."""
     mx = j.max(axis=1, keepdims=True)
     mx = np.where(np.isfinite(mx), mx, 0.0)
-    return j - (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))
+    return mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True))
+
+
+def _log_normalise(j: np.ndarray) -> np.ndarray:
+    """Rows of log-weights to log-probabilities."""
+    return j - _log_sum_exp(j)
 
 
 def fit_temperature(joint_log: np.ndarray, labels: np.ndarray, *, bounds: tuple[float, float] = (1e-2, 1e4)) -> float:
@@ -667,9 +672,7 @@ class DGSM:
             j = self._joint(cells, unk if extra is None else unk | extra)
         else:
             j = self._joint(grids, mask)
-        mx = j.max(axis=1, keepdims=True)
-        mx = np.where(np.isfinite(mx), mx, 0.0)
-        return (mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True)))[:, 0]
+        return _log_sum_exp(j)[:, 0]
 
     def _mpe(self, x, m, want_descriptors: bool = False):
         """MPE over class, latents and missing cells: (states, class index, view, place).

@@ -1205,9 +1205,10 @@ class CompiledSPN(torch.nn.Module):
         prep = self._prepared(lw, mode, grad)
         lin_mode = mode == "sum" and self.n_scales > 0
         # numba kernels: sum mode, no gradient (tables read in place by the kernels)
-        direct = mode == "sum" and not grad and self.kernels and self.dtype in (torch.float32, torch.float64)
+        numba_ok = self.kernels and self.dtype in (torch.float32, torch.float64)
+        direct = mode == "sum" and not grad and numba_ok
         if self._n_leaf_rows:
-            if self.kernels and self.dtype in (torch.float32, torch.float64):
+            if numba_ok:       # (the leaves hold no weights: no gradient flows through them)
                 from dashkb.tbox._kernels import kernels
 
                 n = self._n_leaf_rows

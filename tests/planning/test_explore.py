@@ -61,7 +61,7 @@ class GeometryModel:
         first = np.where(stop.any(axis=2), stop.argmax(axis=2), 21)
         return ring_edges()[first]
 
-    def predict_proba(self, grids, mask=None):
+    def predict_proba(self, grids, mask=None, temperature=1.0):   # (the DGSM's signature; no tempering here)
         self.calls.append((np.asarray(grids).copy(), None if mask is None else np.asarray(mask).copy()))
         r = self._reach(grids, mask)
         across, along = r[:, 0] + r[:, 28], r[:, 14] + r[:, 42]
