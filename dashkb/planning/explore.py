@@ -61,7 +61,10 @@ the robot's place has top category C and is not novel, or a person named C there
 and that is not novel, or a person named C there; ``explore`` no reachable placeholder is
 left; ``ask`` every reachable novel place has been asked (``ask:N``: N has). So that the
 planner's ``recognise-*`` actions mean the same, the loop's planning view keeps a category C
-of a goal only for places and rooms whose top category it is (:func:`loop_view`).
+of a goal only for places and rooms whose top category it is (:func:`loop_view`). When a find
+goal first holds at a place on the robot's own recognition, the robot looks around there
+(``ExploreConfig.confirm_look_around``), the place's grid and semantics are recomputed, and
+the run ends only if the goal still holds (a ``confirm`` event in the log); otherwise it replans.
 
 **Novel places** (the semantic layer's novelty flag) carry the knowledge base's
 human-interaction affordance (``dash:HumanInteractionAffordance``, the ``novel_places``
@@ -106,6 +109,7 @@ __all__ = [
     "explore",
     "default_start_pose",
     "corridor_end_pose",
+    "corridor_poses",
     "expectations_from_window",
     "loop_view",
     "answered_places",
@@ -135,13 +139,25 @@ ESCAPE_M = 0.6
 
 
 def _mapping_config_default():
-    """The mapping loop's defaults, except that the filter processes a scan after 0.5 rad of
-    turning (GMapping's default) rather than 0.25 rad: the robot turns in place towards every
-    next node, and a place is reached by travelling (0.25 m stays)."""
+    """The mapping loop's defaults, except for two settings of the particle filter:
+
+    * it processes a scan after 0.5 rad of turning (GMapping's default) rather than 0.25 rad:
+      the robot turns in place towards every next node, and a place is reached by travelling
+      (0.25 m stays);
+    * a beam with no return marks nothing free (``no_return_free_range = 0``; GMapping, too,
+      skips readings beyond the laser's range). The simulated laser's no-returns are its
+      dropouts (1 % of the beams, whatever they hit), not open space: marked free for 5 m,
+      each one drew a spoke of free cells through the wall behind it, and after a turn in
+      place the rooms on either side of a corridor looked open, with placeholders and
+      peripersonal grids made on those spokes. On COLD floor 5 (``find-room:small_office``)
+      this made the robot explore the corridor's northern end first in both settings, and
+      took each run about 2 min; without the spokes neither goes north, and a run takes
+      0.5 to 1 min.
+    """
     from dashkb.abox.mapping import MappingConfig
 
     m = MappingConfig()
-    return replace(m, slam=replace(m.slam, angular_update=0.5))
+    return replace(m, slam=replace(m.slam, angular_update=0.5, no_return_free_range=0.0))
 
 
 def _laser_default():
@@ -218,6 +234,13 @@ class ExploreConfig:
             view to the next) do not hold the goal open for ever. Find goals keep every cell
             open: on the demo floor, closing cells after two drops took the robot 224 actions
             and more to the meeting room, against 94 with them open.
+        confirm_look_around: [rad] before a ``find-place`` / ``find-room`` goal counts as
+            reached on the robot's own recognition, the robot turns this far in place (once
+            round by default) and the place's peripersonal grid and semantics are recomputed
+            from the window; the goal must still hold (0: no check). A place is first
+            classified from what the robot saw on its way in (the laser covers 180 degrees),
+            while the DGSM was trained on complete views; on COLD floor 5 a place just inside
+            the door of a large office was taken for a small office on that first view.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -247,6 +270,7 @@ class ExploreConfig:
     min_expectation: float = 0.5
     explore_commit: bool = True
     explore_max_drops: int | None = 2
+    confirm_look_around: float = 2 * math.pi
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -261,6 +285,10 @@ class ExploreConfig:
                                                        and self.explore_max_drops >= 1):
             raise InvalidInputError(f"ExploreConfig.explore_max_drops must be an int >= 1 or None, got "
                                     f"{self.explore_max_drops!r}")
+        if not (isinstance(self.confirm_look_around, (int, float)) and math.isfinite(self.confirm_look_around)
+                and self.confirm_look_around >= 0):
+            raise InvalidInputError(f"ExploreConfig.confirm_look_around must be finite and >= 0 [rad], got "
+                                    f"{self.confirm_look_around!r}")
         if not (isinstance(self.min_expectation, (int, float)) and 0.0 <= self.min_expectation < 1.0):
             raise InvalidInputError(f"ExploreConfig.min_expectation must be in [0, 1), got {self.min_expectation!r}")
         for name in ("max_distance_m", "max_wall_s"):
@@ -375,15 +403,12 @@ def default_start_pose(world):
     return corridor_end_pose(world)
 
 
-def corridor_end_pose(world, *, clearance_m: float = 0.35, end_band_m: float = 1.0):
-    """The far end of a world's corridor, chosen from the map and the corridor polygon only.
+def _corridor_cells(world, clearance_m: float):
+    """The free cells of a world's corridor with ``clearance_m`` to the walls, on its long axis.
 
-    The corridor is the largest room of code ``CR``. Its free cells with at least
-    ``clearance_m`` to the nearest non-free cell are projected on their principal axis (the
-    corridor's long axis) about their mean (the centroid); of the two ends, the one farther from
-    the centroid is chosen (ties: the end in the positive axis direction), and in the band of
-    ``end_band_m`` [m] at that end, the cell farthest from the walls. The heading points back
-    along the axis, into the corridor. Deterministic; it does not look at any goal.
+    Returns ``(xy (N, 2) [m], clearance (N,) [m], axis (2,), s (N,) [m])``: the cells' centres,
+    their distance to the nearest non-free cell, the corridor's principal axis (a fixed sign)
+    and each cell's coordinate along it about the centroid.
 
     Raises:
         InvalidInputError: the world has no corridor room, or no free cell in it with the clearance.
@@ -392,7 +417,6 @@ def corridor_end_pose(world, *, clearance_m: float = 0.35, end_band_m: float = 1
     from scipy import ndimage
 
     from dashkb.perception.maps import FREE
-    from dashkb.perception.sensors import Pose2D
 
     rooms = [r for r in world.rooms if r.code == "CR"]
     if not rooms:
@@ -406,25 +430,72 @@ def corridor_end_pose(world, *, clearance_m: float = 0.35, end_band_m: float = 1
     crop = m.crop(x0 - pad, y0 - pad, x1 + pad, y1 + pad)
     dist = ndimage.distance_transform_edt(crop.cells == FREE) * crop.resolution
     rr, cc = np.nonzero(dist >= clearance_m)
-    if rr.size == 0:
-        raise InvalidInputError(f"corridor {room.id} of {world.name!r} has no free cell {clearance_m} m from the walls")
     xy = crop.world_from_cell(rr, cc).reshape(-1, 2)
-    inside = MplPath(room.polygon).contains_points(xy)
+    inside = MplPath(room.polygon).contains_points(xy) if rr.size else np.zeros(0, dtype=bool)
     if not inside.any():
         raise InvalidInputError(f"corridor {room.id} of {world.name!r} has no free cell {clearance_m} m from the walls")
     xy, d = xy[inside], dist[rr[inside], cc[inside]]
     c = xy.mean(axis=0)
-    cov = np.cov((xy - c).T)
-    w, v = np.linalg.eigh(cov)
+    w, v = np.linalg.eigh(np.cov((xy - c).T))
     axis = v[:, int(np.argmax(w))]
     axis = axis if (axis[0], axis[1]) > (0.0, 0.0) else -axis  # a fixed sign: deterministic
-    s = (xy - c) @ axis
+    return xy, d, axis, (xy - c) @ axis
+
+
+def _pose_in_band(xy, d, axis, far, lo: float, hi: float, sign: float):
+    """The cell farthest from the walls among those with ``lo <= far <= hi``, heading along
+    ``-sign * axis`` (or None when the band is empty)."""
+    from dashkb.perception.sensors import Pose2D
+
+    band = (far >= lo) & (far <= hi)
+    if not band.any():
+        return None
+    k = int(np.flatnonzero(band)[np.argmax(d[band])])
+    return Pose2D(float(xy[k, 0]), float(xy[k, 1]), math.atan2(-sign * axis[1], -sign * axis[0]))
+
+
+def corridor_end_pose(world, *, clearance_m: float = 0.35, end_band_m: float = 1.0):
+    """The far end of a world's corridor, chosen from the map and the corridor polygon only.
+
+    The corridor is the largest room of code ``CR``. Its free cells with at least
+    ``clearance_m`` to the nearest non-free cell are projected on their principal axis (the
+    corridor's long axis) about their mean (the centroid); of the two ends, the one farther from
+    the centroid is chosen (ties: the end in the positive axis direction), and in the band of
+    ``end_band_m`` [m] at that end, the cell farthest from the walls. The heading points back
+    along the axis, into the corridor. Deterministic; it does not look at any goal.
+
+    Raises:
+        InvalidInputError: the world has no corridor room, or no free cell in it with the clearance.
+    """
+    xy, d, axis, s = _corridor_cells(world, clearance_m)
     sign = 1.0 if s.max() >= -s.min() else -1.0
     far = sign * s
-    band = far >= far.max() - end_band_m
-    k = int(np.flatnonzero(band)[np.argmax(d[band])])
-    heading = math.atan2(-sign * axis[1], -sign * axis[0])
-    return Pose2D(float(xy[k, 0]), float(xy[k, 1]), heading)
+    return _pose_in_band(xy, d, axis, far, far.max() - end_band_m, far.max(), sign)
+
+
+def corridor_poses(world, n: int, *, clearance_m: float = 0.35, band_m: float = 1.0) -> list:
+    """``n`` start poses spread evenly along a world's corridor, from the far end
+    (:func:`corridor_end_pose`, the first) to the other end: along the long axis at ``n``
+    evenly spaced positions, in a band of ``band_m`` [m] around each, the cell farthest from
+    the walls; headings point from the far end towards the other. Positions whose band holds no
+    cell are left out. Deterministic; it does not look at any goal.
+
+    Raises:
+        InvalidInputError: ``n < 1``, or the world has no corridor (see :func:`corridor_end_pose`).
+    """
+    if not (isinstance(n, int) and n >= 1):
+        raise InvalidInputError(f"n must be an int >= 1, got {n!r}")
+    xy, d, axis, s = _corridor_cells(world, clearance_m)
+    sign = 1.0 if s.max() >= -s.min() else -1.0
+    far = sign * s
+    hi, lo = far.max(), far.min() + band_m
+    out = []
+    for t in ([0.0] if n == 1 else np.linspace(0.0, 1.0, n)):
+        top = hi - t * (hi - lo)
+        p = _pose_in_band(xy, d, axis, far, top - band_m, top, sign)
+        if p is not None:
+            out.append(p)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1035,6 +1106,7 @@ class ExploreLoop:
         self._t0 = time.perf_counter()
         self._stuck = 0
         self._recent: list[int] = []
+        self._confirmed: set[int] = set()
         self._log_file = None
         self._domains_written: set[str] = set()
 
@@ -1272,6 +1344,33 @@ class ExploreLoop:
                 return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
         return None, stuck
 
+    def _confirm_needed(self) -> bool:
+        """Whether a find goal that holds here rests on a recognition not yet confirmed by a
+        look around (``ExploreConfig.confirm_look_around``; a person's answer needs none)."""
+        here = self.kb.topology.current_place
+        return (self.config.confirm_look_around > 0 and self.goal.kind in ("find-place", "find-room")
+                and here is not None and here not in self._confirmed and self.asked.get(here) != self.goal.category)
+
+    def _confirm(self, rooms) -> bool:
+        """Look around at the current place (one turn of ``confirm_look_around``), recompute its
+        grid and semantics from the window, and log a ``confirm`` event. Returns whether the
+        goal still holds."""
+        kb = self.kb
+        here = int(kb.topology.current_place)
+        before = kb.semantics.top_class(here) if kb.semantics.get(here) is not None else None
+        self._feed(self.robot.turn(self.config.confirm_look_around))
+        here2 = kb.topology.current_place
+        self._confirmed.add(here)
+        if here2 is not None:
+            self._confirmed.add(int(here2))
+            self._refresh_place(int(here2))
+        rooms = kb.rooms()
+        holds = goal_holds(kb, self.goal, self._view(rooms), asked=self.asked, rooms=rooms)
+        after = kb.semantics.top_class(here2) if here2 is not None and kb.semantics.get(here2) is not None else None
+        self._event({"event": "confirm", "step": self.steps, "place": here, "before": before, "after": after,
+                     "holds": bool(holds)})
+        return holds
+
     def _refresh_place(self, place: int) -> None:
         """Recompute a place's peripersonal grid and semantics from the current window (as the
         mapping loop computes them, :class:`~dashkb.abox.mapping.Mapper`). Used for the start
@@ -1415,6 +1514,11 @@ class ExploreLoop:
                 self._update_expectations()
             view = self._view(rooms)
             if goal_holds(self.kb, self.goal, view, asked=self.asked, rooms=rooms):
+                if self._confirm_needed():
+                    if not self._confirm(rooms):
+                        need_plan, why = True, [f"{self.goal} did not hold at "
+                                                f"{node_name(self.kb.topology.current_place)} after looking around"]
+                    continue
                 if self.goal.kind == "explore":
                     return self._finish("succeeded", "nothing left to explore: no reachable placeholder", bar)
                 return self._finish("succeeded", f"the goal {self.goal} holds at "

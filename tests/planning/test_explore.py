@@ -25,6 +25,7 @@ from dashkb.planning.explore import (
     ExploreConfig,
     ExploreLoop,
     corridor_end_pose,
+    corridor_poses,
     expectations_from_window,
     explore,
     free_prefix,
@@ -111,6 +112,15 @@ def test_corridor_end_pose_is_the_end_farther_from_the_centroid():
     assert 0.5 <= p.x <= 1.6 and abs(p.y - 1.1) < 0.15 and abs(p.theta) < 0.2
     assert world.map.state_at(np.array([[p.x, p.y]]))[0] == FREE
     assert corridor_end_pose(world).as_tuple() == p.as_tuple()    # deterministic
+    # spread along the corridor: the far end first, then eastwards, all facing east
+    poses = corridor_poses(world, 4)
+    assert poses[0].as_tuple() == p.as_tuple()
+    xs = [q.x for q in poses]
+    assert len(poses) == 4 and xs == sorted(xs) and xs[-1] > 8.5
+    assert np.diff(xs).min() > 2.0 and all(abs(q.theta) < 0.2 for q in poses)
+    assert (world.map.state_at(np.array([[q.x, q.y] for q in poses])) == FREE).all()
+    with pytest.raises(InvalidInputError):
+        corridor_poses(world, 0)
 
 
 def test_person_answers_with_the_planners_category_names():
@@ -243,6 +253,10 @@ def test_the_loop_reaches_a_find_goal(office_run):
     # the robot truly stands in the office (its true position, not the map's)
     assert world.room_at(res.true_trajectory[-1:])[0].code in ("1PO", "DW")
     assert kb.semantics.top_class(here) == "small_office"
+    # before ending, the robot looked around there and the goal still held
+    confirms = [e for e in res.events if e["event"] == "confirm"]
+    assert confirms and confirms[-1]["holds"] and confirms[-1]["after"] == "small_office"
+    assert res.events[-2] is confirms[-1] or res.events[-2]["event"] == "confirm"
     assert res.distance_m > 0.5 and res.steps >= 1 and len(res.planning_s) == res.replans + 1
     assert res.to_dict()["planning_s"]["max"] >= res.to_dict()["planning_s"]["mean"] > 0
 
@@ -257,6 +271,46 @@ def test_the_loop_writes_every_problem_and_a_log_line_per_event(office_run):
         text = (out / "pddl" / name).read_text()
         assert text.startswith("(define (problem") and "(:domain dash-places)" in text
     assert (out / "pddl" / "domain-places.pddl").is_file()
+
+
+class _ChangesItsMind(GeometryModel):
+    """GeometryModel until ``flipped``; then every small office it would see is a large office."""
+
+    flipped = False
+
+    def predict_proba(self, grids, mask=None, temperature=1.0):
+        out = super().predict_proba(grids, mask, temperature)
+        if self.flipped:
+            small = out[:, 2] > 0.5
+            out[small] = [0.1, 0.1, 0.1, 0.7]
+        return out
+
+
+def test_a_recognition_that_fails_the_look_around_is_not_a_success():
+    # the place's semantics are recomputed after the look around; this model then no longer sees
+    # a small office there: the run must not end, but replan (and here run into its step limit)
+    model = _ChangesItsMind()
+
+    class Loop(ExploreLoop):
+        def _confirm(self, rooms):
+            model.flipped = True
+            return super()._confirm(rooms)
+
+    world = tiny_world("office_corridor")
+    res = Loop(world, "find-room:small_office", model, start=(2.5, 1.0, 0.0), config=_config(max_steps=12),
+               rng=0).run()
+    confirms = [e for e in res.events if e["event"] == "confirm"]
+    assert len(confirms) == 1 and confirms[0]["before"] == "small_office" and not confirms[0]["holds"]
+    assert confirms[0]["after"] == "large_office"
+    plans = [e for e in res.events if e["event"] == "plan"]
+    assert any("after looking around" in w for p in plans for w in p["why"])
+    assert res.status != "succeeded"
+    # without the check the same model ends the run at its first recognition
+    quick = explore(world, "find-room:small_office", _ChangesItsMind(), start=(2.5, 1.0, 0.0),
+                    config=_config(max_steps=12, confirm_look_around=0.0), rng=0)
+    assert quick.status == "succeeded" and not [e for e in quick.events if e["event"] == "confirm"]
+    with pytest.raises(InvalidInputError):
+        ExploreConfig(confirm_look_around=-1.0)
 
 
 def test_a_replan_happens_when_the_true_world_blocks_the_path():

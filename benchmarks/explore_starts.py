@@ -1,0 +1,178 @@
+"""Benchmark: semantic expectations against the nearest frontier, from several start points.
+
+One run of ``dashkb explore --compare`` is one sample: which setting travels less depends on
+where the robot starts and on which doors it happens to pass first. This script runs a find
+goal (default ``find-room:small_office`` on COLD floor 5) from ``--starts`` poses spread along
+the corridor (:func:`dashkb.planning.explore.corridor_poses`: the far end, the issue's start,
+first), for each of ``--seeds``, with expectations on and off (same world, goal, model, start and
+seed), and reports for
+each run its status, distance, actions and the annotated room where it stopped, with
+``goal_true`` (:func:`dashkb.planning.explore.goal_true`): a run that "succeeds" in a room of
+another category (the DGSM took it for the goal's) counts as a false success, not as a find.
+
+The summary, per setting: true finds, false successes, other outcomes; over the (start, seed)
+pairs where both settings truly found the goal, the mean and median distance and the wins, ties and losses
+of expectations against the nearest frontier (ties: within 0.5 m).
+
+Usage::
+
+    .venv/bin/python benchmarks/explore_starts.py [--world cold:stockholm-5] [--goal find-room:small_office]
+                                                  [--starts 5] [--max-steps 400] [--seeds 0 1 ...] [--jobs 2]
+                                                  [--set NAME=VALUE ...] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TIE_M = 0.5  # [m] distances closer than this are a tie
+
+
+def _run(args: tuple) -> dict:
+    """One run (in a worker process): (world, goal, start (x, y, theta), expectations, max_steps, seed,
+    ExploreConfig overrides)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    world_name, goal, start, expectations, max_steps, seed, overrides = args
+    import numpy as np
+
+    from dashkb.perception.io import default_data_dir
+    from dashkb.perception.world import world_from_name
+    from dashkb.planning import explore as ex
+
+    world = world_from_name(world_name, data_dir=default_data_dir())
+    model, info = ex._load_model(world_name, None, default_data_dir(), None, False)
+    t0 = time.perf_counter()
+    loop = ex.ExploreLoop(world, goal, model, start=start,
+                          config=ex.ExploreConfig(expectations=expectations, max_steps=max_steps, **overrides), rng=seed,
+                          novelty_threshold=info.get("novelty_threshold"),
+                          temperature=float(info.get("temperature", 1.0)))
+    res = loop.run()
+    room = ex._true_room(world, np.asarray(res.true_trajectory[-1], dtype=float))
+    return {"start": [round(float(v), 3) for v in start], "seed": seed, "expectations": expectations, "status": res.status,
+            "reason": res.reason, "distance_m": round(float(res.distance_m), 3), "steps": res.steps,
+            "final_true_room": room, "goal_true": ex.goal_true(goal, res.status, room),
+            "wall_s": round(time.perf_counter() - t0, 1)}
+
+
+def summarise(runs: list[dict]) -> dict:
+    """The per-setting counts and the paired comparison (see the module docstring)."""
+    out: dict = {}
+    for on in (True, False):
+        rs = [r for r in runs if r["expectations"] is on]
+        out["expectations" if on else "nearest"] = {
+            "runs": len(rs),
+            "true_finds": sum(r["goal_true"] is True for r in rs),
+            "false_successes": sum(r["status"] == "succeeded" and r["goal_true"] is False for r in rs),
+            "other": sum(r["status"] != "succeeded" for r in rs),
+        }
+    pairs = []
+    for r in runs:
+        if r["expectations"]:
+            other = next(q for q in runs if not q["expectations"] and q["start"] == r["start"]
+                         and q["seed"] == r["seed"])
+            if r["goal_true"] and other["goal_true"]:
+                pairs.append((r["distance_m"], other["distance_m"]))
+    cmp: dict = {"both_found": len(pairs)}
+    if pairs:
+        e, n = zip(*pairs)
+        cmp.update(mean_expectations_m=statistics.fmean(e), mean_nearest_m=statistics.fmean(n),
+                   median_expectations_m=statistics.median(e), median_nearest_m=statistics.median(n),
+                   wins=sum(a < b - TIE_M for a, b in pairs), ties=sum(abs(a - b) <= TIE_M for a, b in pairs),
+                   losses=sum(a > b + TIE_M for a, b in pairs))
+    out["paired"] = cmp
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--world", default="cold:stockholm-5")
+    ap.add_argument("--goal", default="find-room:small_office")
+    ap.add_argument("--starts", type=int, default=5, help="start poses along the corridor (default 5)")
+    ap.add_argument("--max-steps", type=int, default=400)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="SEED",
+                    help="seeds of the simulator and the filter; every start runs with each (default 0)")
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="an ExploreConfig field for both settings, e.g. --set min_expectation=0.3 (repeatable)")
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set needs NAME=VALUE, got {item!r}")
+        try:
+            overrides[name] = json.loads(value)
+        except json.JSONDecodeError:
+            ap.error(f"--set {name}: {value!r} is not a JSON value (a number, true, false, null or a quoted string)")
+
+    from tqdm import tqdm
+
+    from dashkb.errors import InvalidInputError
+    from dashkb.perception.io import default_data_dir
+    from dashkb.perception.world import world_from_name
+    from dashkb.planning import explore as ex
+    from dashkb.planning.goals import parse_goal
+
+    goal = parse_goal(args.goal)
+    if goal.kind not in ("find-place", "find-room"):
+        ap.error(f"--goal must be find-place:C or find-room:C, got {args.goal!r}")
+    world = world_from_name(args.world, data_dir=default_data_dir())
+    ex._load_model(args.world, None, default_data_dir(), None, True)  # train / cache once, before the workers
+    # full precision: the first start is exactly the one `dashkb explore` uses (a run is chaotic in
+    # its start; a heading 1e-9 rad off can end many metres apart)
+    starts = [(p.x, p.y, p.theta) for p in ex.corridor_poses(world, args.starts)]
+    try:
+        ex.ExploreConfig(**overrides)
+    except (TypeError, InvalidInputError) as e:
+        ap.error(f"--set: {e}")
+    tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides)
+             for s in starts for seed in args.seeds for on in (True, False)]
+    t0 = time.perf_counter()
+    runs: list[dict] = []
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        for r in tqdm(pool.map(_run, tasks), total=len(tasks), desc="explore runs", unit="run"):
+            runs.append(r)
+    wall = time.perf_counter() - t0
+    summary = summarise(runs)
+
+    print(f"{args.world} {goal}, {len(starts)} starts along the corridor, seeds {args.seeds}, {wall:.0f} s wall"
+          + (f", ExploreConfig {overrides}" if overrides else ""))
+    print(f"{'start (x, y)':<16} {'seed':>4} {'setting':<13} {'status':<13} {'distance':>9} {'actions':>8}  stopped in")
+    for r in runs:
+        room = r["final_true_room"]
+        where = "(no annotated room)" if room is None else f"{room['id']} ({room['category']})"
+        flag = {True: "", False: "  FALSE SUCCESS", None: ""}[r["goal_true"]] if r["status"] == "succeeded" else ""
+        print(f"({r['start'][0]:6.2f}, {r['start'][1]:5.2f}) {r['seed']:>4} {'expectations' if r['expectations'] else 'nearest':<13} "
+              f"{r['status']:<13} {r['distance_m']:>7.1f} m {r['steps']:>8}  {where}{flag}")
+    for k in ("expectations", "nearest"):
+        s = summary[k]
+        print(f"{k:<13} true finds {s['true_finds']}/{s['runs']}, false successes {s['false_successes']}, "
+              f"other {s['other']}")
+    p = summary["paired"]
+    if p["both_found"]:
+        print(f"runs where both found the goal: {p['both_found']}; mean {p['mean_expectations_m']:.1f} m with "
+              f"expectations vs {p['mean_nearest_m']:.1f} m nearest (ratio {p['mean_expectations_m'] / p['mean_nearest_m']:.2f}); "
+              f"median {p['median_expectations_m']:.1f} vs {p['median_nearest_m']:.1f} m; "
+              f"expectations shorter {p['wins']}, tie {p['ties']}, longer {p['losses']}")
+    else:
+        print("no (start, seed) where both settings found the goal")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"world": args.world, "goal": str(goal), "seeds": args.seeds, "config": overrides,
+                                               "starts": starts, "wall_s": wall, "runs": runs, "summary": summary},
+                                              indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
