@@ -689,7 +689,8 @@ class KnowledgeBase:
         with self._tracking([("sem", place)], rooms=True):
             self.semantics.remove(place)
 
-    def update_semantics(self, model, places: Iterable[int] | None = None, *, class_names=None) -> list[int]:
+    def update_semantics(self, model, places: Iterable[int] | None = None, *, class_names=None,
+                         unknown: str = "value") -> list[int]:
         """Classify places from their grids with a DGSM-like model (duck-typed: ``classes_``,
         ``predict_proba``, ``score_samples``; see :func:`~dashkb.abox.semantic.semantics_from_model`).
 
@@ -698,6 +699,8 @@ class KnowledgeBase:
             places: the places (default: every place with a grid).
             class_names: the keys of integer class labels (default: the ontology's known
                 classes, the DGSM's convention).
+            unknown: how the posterior reads UNKNOWN cells: ``"value"`` (as trained),
+                ``"marginalise"`` or ``"both"`` (see :func:`~dashkb.abox.semantic.semantics_from_model`).
 
         Returns:
             The ids updated.
@@ -707,7 +710,8 @@ class KnowledgeBase:
         if missing:
             raise InvalidInputError(f"places {missing[:10]} have no peripersonal grid")
         with self._tracking([("sem", p) for p in ids], rooms=True):
-            self.semantics.update_from_model(model, {p: self._grids[p] for p in ids}, class_names=class_names)
+            self.semantics.update_from_model(model, {p: self._grids[p] for p in ids}, class_names=class_names,
+                                             unknown=unknown)
         return ids
 
     def set_novelty_threshold(self, threshold: float) -> None:

@@ -34,6 +34,7 @@ import numpy as np
 
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.abox.topological import TopologicalLayer, TopologyParams
+from dashkb.abox.semantic import UNKNOWN_READINGS
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OccupancyMap
 from dashkb.perception.sensors import LaserScan, Pose2D, SensorStream
@@ -70,18 +71,27 @@ class MappingConfig:
         flush_every: send the RDF view's changes to the store every this many updates (and at
             the end); queries always see the latest state, since the knowledge base flushes
             before any read.
+        semantic_unknown: how a new place's category posterior reads the UNKNOWN cells of its
+            grid (:func:`~dashkb.abox.semantic.semantics_from_model`): ``"both"`` (default: the
+            product of the posterior with UNKNOWN as a value, as the DGSM was trained, and the
+            one with UNKNOWN marginalised; in the robot's own map an unknown cell may be a wall
+            or space not yet seen), ``"value"`` or ``"marginalise"``.
     """
 
     slam: SlamConfig = field(default_factory=_mapping_slam_config)
     topology: TopologyParams = TopologyParams()
     window_size: float = 10.0
     flush_every: int = 20
+    semantic_unknown: str = "both"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.window_size) and self.window_size > 2 * self.topology.lattice_spacing):
             raise InvalidInputError(f"MappingConfig.window_size must exceed two lattice spacings, got {self.window_size!r}")
         if self.flush_every < 1:
             raise InvalidInputError(f"MappingConfig.flush_every must be >= 1, got {self.flush_every!r}")
+        if self.semantic_unknown not in UNKNOWN_READINGS:
+            raise InvalidInputError(f"MappingConfig.semantic_unknown must be one of {UNKNOWN_READINGS}, got "
+                                    f"{self.semantic_unknown!r}")
 
 
 @dataclass
@@ -238,7 +248,8 @@ class Mapper:
                 if timed:
                     clock["polar"] = clock.get("polar", 0.0) + time.perf_counter() - t
                 kb.set_grid(p, grid)
-            kb.update_semantics(_TimedModel(self.model, clock) if timed else self.model, rep.new_places)
+            kb.update_semantics(_TimedModel(self.model, clock) if timed else self.model, rep.new_places,
+                                unknown=cfg.semantic_unknown)
         kb.set_pose(pose)
         self.updates += 1
         if self.updates % cfg.flush_every == 0:

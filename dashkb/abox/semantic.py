@@ -65,6 +65,7 @@ __all__ = [
     "grids_array",
     "class_keys",
     "semantics_from_model",
+    "UNKNOWN_READINGS",
 ]
 
 
@@ -203,7 +204,12 @@ def class_keys(classes, class_names=None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def semantics_from_model(model, grids, *, class_names=None) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+#: How :func:`semantics_from_model` reads a grid's UNKNOWN cells (see there).
+UNKNOWN_READINGS = ("value", "marginalise", "both")
+
+
+def semantics_from_model(model, grids, *, class_names=None,
+                         unknown: str = "value") -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
     """Category posteriors and log-likelihoods of polar grids from a DGSM-like model.
 
     The model is duck-typed, shaped like a scikit-learn density estimator: ``classes_``
@@ -211,10 +217,29 @@ def semantics_from_model(model, grids, *, class_names=None) -> tuple[tuple[str, 
     :func:`class_keys`), ``predict_proba(X) -> (N, K)`` and ``score_samples(X) -> (N,)``
     (log p(x)), with ``X`` the (N, n_angles, n_rings) uint8 grids.
 
+    ``unknown`` says how the posterior reads the grid's UNKNOWN cells:
+
+    * ``"value"``: as a value like FREE and OCCUPIED, as the DGSM was trained (a cell not
+      visible from the place is UNKNOWN in its training grids; the COLD maps mark most walls
+      unknown): ``predict_proba(X)``;
+    * ``"marginalise"``: as missing, ``predict_proba(X, mask=X == UNKNOWN)``;
+    * ``"both"``: the product of the two posteriors, renormalised (a product of experts). In a
+      map the robot is still building, an UNKNOWN cell is either beyond a wall, as in
+      training, or not yet observed; neither reading alone is right. On the places of the
+      robot's own maps of COLD floor 7 (DGSM of floors 4-6) "value" gets 0.835 (explore run)
+      and 0.731 (``dashkb build``) of the places in rooms of known categories right,
+      "marginalise" 0.873 and 0.750, "both" 0.899 and 0.788; on floor 5's build all three
+      readings but "marginalise" (0.761) give 0.913. On the ground-truth grids of the COLD
+      dataset, whose UNKNOWN cells are all of the training kind, "value" is best (class-averaged
+      86.7 %, "both" 82.6 %, "marginalise" 72.9 %).
+
+    The log-likelihood is always ``score_samples(X)`` (the novelty threshold is chosen on it).
+
     Args:
         model: the fitted model.
         grids: see :func:`grids_array`.
         class_names: the keys of integer labels (default: the ontology's known classes).
+        unknown: ``"value"`` (default), ``"marginalise"`` or ``"both"`` (:data:`UNKNOWN_READINGS`).
 
     Returns:
         ``(classes, probabilities (N, K) float64, log_likelihood (N,) float64)``; rows of
@@ -228,19 +253,40 @@ def semantics_from_model(model, grids, *, class_names=None) -> tuple[tuple[str, 
         if not hasattr(model, name):
             raise InvalidInputError(f"the model must have {name!r} (a fitted DGSM-like estimator); "
                                     f"{type(model).__name__} has not")
+    if unknown not in UNKNOWN_READINGS:
+        raise InvalidInputError(f"unknown must be one of {UNKNOWN_READINGS}, got {unknown!r}")
     classes = class_keys(list(np.asarray(model.classes_).tolist()), class_names)
     x = grids_array(grids)
     n, k = x.shape[0], len(classes)
-    proba = np.asarray(model.predict_proba(x), dtype=float)
-    if proba.shape != (n, k):
-        raise InvalidInputError(f"model.predict_proba returned shape {proba.shape}; expected ({n}, {k})")
-    if not np.isfinite(proba).all() or (proba < 0).any():
-        raise InvalidInputError("model.predict_proba returned negative or non-finite probabilities")
-    sums = proba.sum(axis=1)
-    if n and np.abs(sums - 1.0).max() > 1e-4:
-        raise InvalidInputError(f"model.predict_proba rows must sum to 1; found sums up to "
-                                f"{float(np.abs(sums - 1).max()):.3g} away")
-    proba = proba / sums[:, None] if n else proba
+
+    def _posterior(**kw) -> np.ndarray:
+        proba = np.asarray(model.predict_proba(x, **kw), dtype=float)
+        if proba.shape != (n, k):
+            raise InvalidInputError(f"model.predict_proba returned shape {proba.shape}; expected ({n}, {k})")
+        if not np.isfinite(proba).all() or (proba < 0).any():
+            raise InvalidInputError("model.predict_proba returned negative or non-finite probabilities")
+        sums = proba.sum(axis=1)
+        if n and np.abs(sums - 1.0).max() > 1e-4:
+            raise InvalidInputError(f"model.predict_proba rows must sum to 1; found sums up to "
+                                    f"{float(np.abs(sums - 1).max()):.3g} away")
+        return proba / sums[:, None] if n else proba
+
+    if unknown == "value":
+        proba = _posterior()
+    else:
+        from dashkb.perception.maps import UNKNOWN
+
+        try:
+            proba = _posterior(mask=x == UNKNOWN)
+        except TypeError as e:
+            raise InvalidInputError(f"unknown={unknown!r} needs the model's predict_proba(X, mask=...) "
+                                    f"(UNKNOWN cells marginalised); {type(model).__name__}'s failed: {e}") from None
+        if unknown == "both" and n:
+            # in log space: the two posteriors of a place may each be (nearly) one-hot
+            log = np.log(np.maximum(_posterior(), 1e-300)) + np.log(np.maximum(proba, 1e-300))
+            log -= log.max(axis=1, keepdims=True)
+            proba = np.exp(log)
+            proba /= proba.sum(axis=1, keepdims=True)
     ll = np.asarray(model.score_samples(x), dtype=float).reshape(-1)
     if ll.shape != (n,):
         raise InvalidInputError(f"model.score_samples returned shape {ll.shape}; expected ({n},)")
@@ -346,7 +392,8 @@ class SemanticLayer:
             raise InvalidInputError(f"place {place} has no semantics")
         return self.classes[int(np.argmax(s.probabilities))]
 
-    def update_from_model(self, model, grids: Mapping[int, object], *, class_names=None) -> list[int]:
+    def update_from_model(self, model, grids: Mapping[int, object], *, class_names=None,
+                          unknown: str = "value") -> list[int]:
         """Set the semantics of places from their polar grids with a DGSM-like model.
 
         Args:
@@ -355,6 +402,7 @@ class SemanticLayer:
                 are indices into ``class_names``, by default the ontology's known classes).
             grids: place id -> its grid ((A, R) uint8 array or PolarGrid).
             class_names: see :func:`class_keys`.
+            unknown: how the posterior reads UNKNOWN cells (see :func:`semantics_from_model`).
 
         Returns:
             The ids updated, in the mapping's order.
@@ -366,7 +414,8 @@ class SemanticLayer:
         ids = [int(i) for i in grids]
         if not ids:
             return []
-        classes, proba, ll = semantics_from_model(model, [grids[i] for i in grids], class_names=class_names)
+        classes, proba, ll = semantics_from_model(model, [grids[i] for i in grids], class_names=class_names,
+                                                  unknown=unknown)
         if sorted(classes) != sorted(self.classes):
             raise InvalidInputError(f"the model's classes {classes} are not the layer's {self.classes}")
         cols = [classes.index(c) for c in self.classes]

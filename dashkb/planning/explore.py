@@ -1384,7 +1384,7 @@ class ExploreLoop:
             return
         x, y = kb.topology.graph.nodes[place]["xy"]
         kb.set_grid(place, polar_grid_from_occupancy_map(self.mapper.layer.window, Pose2D(x, y, 0.0)))
-        kb.update_semantics(self.model, [place])
+        kb.update_semantics(self.model, [place], unknown=self.mapper.config.semantic_unknown)
 
     def _settle(self) -> None:
         """At the end of a drive, make the mapping loop see where the robot stopped: the filter

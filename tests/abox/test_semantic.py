@@ -38,13 +38,15 @@ class CategoricalNB:
         self.log_prior_ = np.log(np.array([(y == c).mean() for c in self.classes_]))
         return self
 
-    def _joint(self, X):
+    def _joint(self, X, mask=None):
         X = np.asarray(X).reshape(len(X), -1).astype(int)
         d = np.arange(X.shape[1])
-        return np.stack([self.log_p_[k][d, X].sum(axis=1) for k in range(len(self.classes_))], axis=1) + self.log_prior_
+        keep = 1.0 if mask is None else ~np.asarray(mask).reshape(X.shape)   # a masked cell sums out: factor 1
+        return np.stack([(self.log_p_[k][d, X] * keep).sum(axis=1) for k in range(len(self.classes_))],
+                        axis=1) + self.log_prior_
 
-    def predict_proba(self, X):
-        j = self._joint(X)
+    def predict_proba(self, X, mask=None):
+        j = self._joint(X, mask)
         return np.exp(j - logsumexp(j, axis=1, keepdims=True))
 
     def score_samples(self, X):
@@ -245,6 +247,39 @@ class _BrokenNB(CategoricalNB):
 
     def predict_proba(self, X):
         return super().predict_proba(X)[:, :-1]
+
+
+def test_unknown_cells_read_as_a_value_as_missing_or_both(model_and_data):
+    model, X, y, _ = model_and_data
+    x = X[:6]
+    _, value, ll = semantics_from_model(model, x)
+    _, missing, ll_m = semantics_from_model(model, x, unknown="marginalise")
+    _, both, ll_b = semantics_from_model(model, x, unknown="both")
+    # brute force: naive Bayes without the UNKNOWN cells' factors, and the normalised product
+    u = x.reshape(len(x), -1) == 2
+    d = np.arange(u.shape[1])
+    flat = x.reshape(len(x), -1).astype(int)
+    joint = np.stack([np.where(u, 0.0, model.log_p_[k][d, flat]).sum(axis=1) for k in range(4)], axis=1)
+    joint += model.log_prior_
+    expected_missing = np.exp(joint - logsumexp(joint, axis=1, keepdims=True))
+    np.testing.assert_allclose(missing, expected_missing, rtol=1e-9, atol=1e-12)
+    prod = value * expected_missing
+    np.testing.assert_allclose(both, prod / prod.sum(axis=1, keepdims=True), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(np.log(missing[:, 1]), np.log(value[:, 1]))   # the readings differ
+    np.testing.assert_array_equal(ll_m, ll)                    # the log-likelihood is the model's own
+    np.testing.assert_array_equal(ll_b, ll)
+    layer = SemanticLayer(tuple(model.classes_))
+    layer.update_from_model(model, {i: g for i, g in enumerate(x)}, unknown="both")
+    np.testing.assert_allclose(layer.get(3).probabilities, both[3], rtol=1e-12)
+    with pytest.raises(InvalidInputError, match="unknown must be one of"):
+        semantics_from_model(model, x, unknown="ignore")
+
+    class NoMask(CategoricalNB):
+        def predict_proba(self, X):
+            return super().predict_proba(X)
+
+    with pytest.raises(InvalidInputError, match="mask"):
+        semantics_from_model(NoMask().fit(X, y), x, unknown="both")
 
 
 def test_semantics_from_model_checks_the_model(model_and_data):
