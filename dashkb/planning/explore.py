@@ -20,7 +20,9 @@ One run (:class:`ExploreLoop`, or :func:`explore`):
    planner's threshold), the robot explores the nearest reachable placeholder (plain frontier
    exploration, :func:`nearest_placeholder_steps`); with expectations on, that frontier is
    room-aware: the placeholders of rooms recognised as another room category or as novel
-   (:func:`closed_room_places`) come last. Expected categories below
+   (:func:`closed_room_places`) come last, and doors first: a placeholder expected to be a
+   doorway is taken instead of the nearest one when at most ``ExploreConfig.door_margin_m``
+   farther. Expected categories below
    ``ExploreConfig.min_expectation`` are not given to the planner. For a goal category the
    DGSM does not know (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any
    place no answer covers yet, and explores the placeholders of rooms a person named as
@@ -241,6 +243,13 @@ class ExploreConfig:
             classified from what the robot saw on its way in (the laser covers 180 degrees),
             while the DGSM was trained on complete views; on COLD floor 5 a place just inside
             the door of a large office was taken for a small office on that first view.
+        door_margin_m: [m] the doors-first frontier: for a find goal of a room or place
+            category the DGSM knows, with expectations on and no plan, the robot explores a
+            placeholder the DGSM expects to be a doorway (P >= ``min_expectation``) instead of
+            the nearest placeholder when it is at most this much farther (0: plain nearest).
+            Rooms are entered through doors; along a corridor the nearest placeholder is as
+            often the next corridor cell, which leads on past the doors. 5 m is half the
+            perceptual window, chosen before measuring.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -271,6 +280,7 @@ class ExploreConfig:
     explore_commit: bool = True
     explore_max_drops: int | None = 2
     confirm_look_around: float = 2 * math.pi
+    door_margin_m: float = 5.0
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
@@ -285,6 +295,9 @@ class ExploreConfig:
                                                        and self.explore_max_drops >= 1):
             raise InvalidInputError(f"ExploreConfig.explore_max_drops must be an int >= 1 or None, got "
                                     f"{self.explore_max_drops!r}")
+        if not (isinstance(self.door_margin_m, (int, float)) and math.isfinite(self.door_margin_m)
+                and self.door_margin_m >= 0):
+            raise InvalidInputError(f"ExploreConfig.door_margin_m must be finite and >= 0 [m], got {self.door_margin_m!r}")
         if not (isinstance(self.confirm_look_around, (int, float)) and math.isfinite(self.confirm_look_around)
                 and self.confirm_look_around >= 0):
             raise InvalidInputError(f"ExploreConfig.confirm_look_around must be finite and >= 0 [rad], got "
@@ -852,13 +865,16 @@ def goal_achievable(view: PlanningView, goal: str | Goal, costs: CostModel = Cos
 
 
 def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel(), *,
-                              avoid: Iterable[int] = ()) -> list[PlanStep]:
+                              avoid: Iterable[int] = (), prefer: Iterable[int] = (),
+                              prefer_margin_m: float = 0.0) -> list[PlanStep]:
     """Plain frontier exploration: the moves to the nearest reachable placeholder (shortest
     path length [m] over known paths, through places only), ending with its ``explore``; []
     when no placeholder is reachable.
 
     ``avoid``: places whose placeholders are explored only when no other placeholder is
-    reachable (the loop's room-aware frontier, :func:`closed_room_places`).
+    reachable (the loop's room-aware frontier, :func:`closed_room_places`). ``prefer``:
+    placeholders taken instead of the nearest one when at most ``prefer_margin_m`` [m] farther
+    (the loop's doors-first frontier); ties go to the smaller node id.
 
     Examples:
         >>> from dashkb.planning.view import planning_view
@@ -866,12 +882,17 @@ def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel()
         ...                   paths=[(0, 1, 1.0), (1, 2, 0.9), (0, 3, 0.9)], robot=0)
         >>> [str(s) for s in nearest_placeholder_steps(v)]
         ['(move n0 n1)', '(explore n1 n2)']
+        >>> [str(s) for s in nearest_placeholder_steps(v, prefer=[3], prefer_margin_m=1.0)]
+        ['(explore n0 n3)']
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
     if view.n_placeholders == 0 or view.n_paths == 0:
         return []
+    margin = float(prefer_margin_m)
+    if not (math.isfinite(margin) and margin >= 0):
+        raise InvalidInputError(f"prefer_margin_m must be finite and >= 0 [m], got {prefer_margin_m!r}")
     n = view.n_nodes
     ph = view.placeholder
     ei = np.searchsorted(view.nodes, view.edges[:, 0])
@@ -882,22 +903,34 @@ def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel()
     start = view.index(view.robot)
     dist, pred = dijkstra(adj, directed=False, indices=start, return_predecessors=True)
     avoid = {int(v) for v in avoid}
+    prefer = {int(v) for v in prefer}
+    # every reachable (distance, placeholder, through place), placeholder by placeholder its shortest
+    reach: dict[int, tuple[float, int]] = {}
+    for a, b, d in zip(ei.tolist(), ej.tolist(), length.tolist()):
+        if ph[a] == ph[b]:
+            continue
+        q, h = (b, a) if ph[a] else (a, b)
+        tot = float(dist[q] + d)
+        hid = int(view.nodes[h])
+        if np.isfinite(tot) and (hid not in reach or (tot, q) < reach[hid]):
+            reach[hid] = (tot, q)
+
+    def _best(ids):
+        return min(((reach[h][0], h) for h in ids), default=None)
+
+    best = None
     for skip in ((True, False) if avoid else (False,)):
-        best = (math.inf, -1, -1)
-        for a, b, d in zip(ei.tolist(), ej.tolist(), length.tolist()):
-            if ph[a] == ph[b]:
-                continue
-            q, h = (b, a) if ph[a] else (a, b)
-            if skip and int(view.nodes[q]) in avoid:
-                continue
-            tot = dist[q] + d
-            if np.isfinite(tot) and (tot, int(view.nodes[h])) < (best[0], best[2] if best[2] >= 0 else math.inf):
-                best = (tot, q, int(view.nodes[h]))
-        if best[1] >= 0:
+        cands = [h for h, (_, q) in reach.items() if not (skip and int(view.nodes[q]) in avoid)]
+        best = _best(cands)
+        if best is not None:
+            liked = _best([h for h in cands if h in prefer])
+            if liked is not None and liked[0] <= best[0] + margin:
+                best = liked
             break
-    if best[1] < 0:
+    if best is None:
         return []
-    _, q, h = best
+    h = best[1]
+    q = reach[h][1]
     chain = [q]
     while chain[-1] != start:
         chain.append(int(pred[chain[-1]]))
@@ -1295,7 +1328,10 @@ class ExploreLoop:
                      if a is not None and a != self.goal.category and a not in CONNECTOR_CATEGORIES]
             avoid |= answered_places(view, named, view.rooms, hops=c.answer_hops)
             ev["avoided_places"] = len(avoid)
-        steps = nearest_placeholder_steps(view, c.costs, avoid=avoid)
+        prefer = self._door_placeholders() if c.door_margin_m > 0 else set()
+        if prefer:
+            ev["door_placeholders"] = len(prefer)
+        steps = nearest_placeholder_steps(view, c.costs, avoid=avoid, prefer=prefer, prefer_margin_m=c.door_margin_m)
         ev["frontier"] = [str(s) for s in steps]
         ev["source"] = "frontier" if steps else "none"
         self.plan_steps = steps
@@ -1343,6 +1379,14 @@ class ExploreLoop:
                     continue
                 return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
         return None, stuck
+
+    def _door_placeholders(self) -> set[int]:
+        """For a find goal of a room or place category the DGSM knows, with expectations on: the
+        placeholders whose expected category is a doorway (the doors-first frontier)."""
+        if not (self.config.expectations and self.goal.kind in ("find-place", "find-room")
+                and not self._goal_unknown_to_model() and self.goal.category not in CONNECTOR_CATEGORIES):
+            return set()
+        return {int(n) for n, d in self.expectations.items() if d and max(d, key=d.get) == "doorway"}
 
     def _confirm_needed(self) -> bool:
         """Whether a find goal that holds here rests on a recognition not yet confirmed by a

@@ -450,3 +450,21 @@ def test_cli_explore_and_plan_write_their_files_and_keys(tmp_path, monkeypatch, 
     assert p["status"] == "solved" and p["actions"] and p["goal"] == "explore"
     assert (pd / "domain.pddl").read_text().startswith(";") and "(:goal" in (pd / "problem.pddl").read_text()
     assert math.isfinite(p["cost"])
+
+
+def test_the_doors_first_frontier_takes_a_door_within_the_margin_only():
+    # a corridor: the robot at place 0; placeholder 2 ahead (0.8 m), a door placeholder 5 at
+    # 2.4 m through place 1 and 4, and a far door placeholder 7 at 8 m
+    v = planning_view(places={0: (0, 0), 1: (0, 0.8), 4: (0, 1.6), 6: (4, 0)},
+                      placeholders={2: (0.8, 0), 5: (0, 2.4), 7: (8, 0)},
+                      paths=[(0, 1, 1.0), (1, 4, 1.0), (4, 5, 1.0), (0, 2, 1.0), (0, 6, 1.0), (6, 7, 1.0)], robot=0)
+    assert [s.target for s in nearest_placeholder_steps(v)] == [2]
+    assert [s.target for s in nearest_placeholder_steps(v, prefer=[5], prefer_margin_m=0.5)] == [2]   # 2.4 > 0.8 + 0.5
+    assert [s.target for s in nearest_placeholder_steps(v, prefer=[5], prefer_margin_m=2.0)] == [1, 4, 5]
+    assert [s.target for s in nearest_placeholder_steps(v, prefer=[7], prefer_margin_m=5.0)] == [2]   # 8 m: too far
+    # avoided places still come last, preferred or not
+    assert [s.target for s in nearest_placeholder_steps(v, avoid=[0, 1, 4], prefer=[5], prefer_margin_m=9.0)] == [6, 7]
+    with pytest.raises(InvalidInputError):
+        nearest_placeholder_steps(v, prefer=[5], prefer_margin_m=-1.0)
+    with pytest.raises(InvalidInputError):
+        ExploreConfig(door_margin_m=float("nan"))
