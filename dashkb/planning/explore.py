@@ -215,10 +215,10 @@ class ExploreConfig:
             its calibrated probability reaches this (default 0.5: a bet that holds more often
             than not). Weaker bets lead the robot into rooms it has little reason to expect
             the goal in, where plain frontier exploration follows the corridor: on COLD floor
-            5 (``find-room:small_office`` from the far end of the corridor) the robot travelled
-            110 m at 0.3 (139 m at the planner's own 0.05 without the room-aware frontier) and
-            55.7 m at 0.5 or 0.6, as the nearest frontier did: no bet reached 0.5 before the
-            frontier came to the office.
+            5 (``find-room:small_office`` from the far end of the corridor, measured before the
+            no-return fix of the loop's map) the robot travelled 110 m at 0.3 (139 m at the
+            planner's own 0.05 without the room-aware frontier) and 55.7 m at 0.5 or 0.6, as
+            the nearest frontier did: no bet reached 0.5 before the frontier came to the office.
         explore_search: the Fast Downward search for ``explore`` goals (None: the planner's
             default). Exploring every placeholder is a travelling-salesman problem: weighted
             A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
