@@ -24,6 +24,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -38,30 +39,35 @@ sys.path.insert(0, str(ROOT))
 TIE_M = 0.5  # [m] distances closer than this are a tie
 
 
-def _run(args: tuple) -> dict:
-    """One run (in a worker process): (world, goal, start (x, y, theta), expectations, max_steps, seed,
-    ExploreConfig overrides)."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    world_name, goal, start, expectations, max_steps, seed, overrides = args
-    import numpy as np
-
+@functools.lru_cache(maxsize=None)
+def _world_and_model(world_name: str):
+    """The world and its default DGSM, loaded once per worker process."""
     from dashkb.perception.io import default_data_dir
     from dashkb.perception.world import world_from_name
     from dashkb.planning import explore as ex
 
     world = world_from_name(world_name, data_dir=default_data_dir())
     model, info = ex._load_model(world_name, None, default_data_dir(), None, False)
+    return world, model, info
+
+
+def _run(args: tuple) -> dict:
+    """One run (in a worker process): (world, goal, start (x, y, theta), expectations, max_steps, seed,
+    ExploreConfig overrides)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    world_name, goal, start, expectations, max_steps, seed, overrides = args
+    from dashkb.planning import explore as ex
+
+    world, model, info = _world_and_model(world_name)
     t0 = time.perf_counter()
     loop = ex.ExploreLoop(world, goal, model, start=start,
                           config=ex.ExploreConfig(expectations=expectations, max_steps=max_steps, **overrides), rng=seed,
                           novelty_threshold=info.get("novelty_threshold"),
                           temperature=float(info.get("temperature", 1.0)))
     res = loop.run()
-    room = ex._true_room(world, np.asarray(res.true_trajectory[-1], dtype=float))
     return {"start": [round(float(v), 3) for v in start], "seed": seed, "expectations": expectations, "status": res.status,
             "reason": res.reason, "distance_m": round(float(res.distance_m), 3), "steps": res.steps,
-            "final_true_room": room, "goal_true": ex.goal_true(goal, res.status, room),
-            "wall_s": round(time.perf_counter() - t0, 1)}
+            **ex.true_outcome(world, goal, res), "wall_s": round(time.perf_counter() - t0, 1)}
 
 
 def summarise(runs: list[dict]) -> dict:

@@ -205,11 +205,35 @@ class Mapper:
         self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
         self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
 
+    def anchor_places(self, places, clock: dict | None = None) -> None:
+        """Give places their peripersonal grid from the current perceptual window and classify
+        them (``MappingConfig.semantic_unknown``): what every new place gets, and what a place
+        the robot looks around at again (the explore loop) gets anew. ``clock``: add the time of
+        the polar transforms and of the DGSM to ``clock["polar"]`` / ``clock["dgsm"]``.
+
+        Raises:
+            InvalidInputError: no scan processed yet (no window).
+        """
+        from dashkb.perception.polar import polar_grid_from_occupancy_map
+
+        if self.layer is None or self.kb is None:
+            raise InvalidInputError("anchor_places needs a processed scan (the perceptual window)")
+        places = [int(p) for p in places]
+        kb, window = self.kb, self.layer.window
+        for p in places:
+            x, y = kb.topology.graph.nodes[p]["xy"]
+            t = time.perf_counter()
+            grid = polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0))
+            if clock is not None:
+                clock["polar"] = clock.get("polar", 0.0) + time.perf_counter() - t
+            kb.set_grid(p, grid)
+        kb.update_semantics(_TimedModel(self.model, clock) if clock is not None else self.model, places,
+                            unknown=self.config.semantic_unknown)
+
     def feed(self, msg):
         """Feed one message (LaserScan or Odometry); a processed scan updates every layer."""
         from dashkb.abox.perceptual import perceptual_layer_from_slam
         from dashkb.abox.semantic import SemanticLayer
-        from dashkb.perception.polar import polar_grid_from_occupancy_map
 
         timed = self.timings is not None
         t_start = time.perf_counter() if timed else 0.0
@@ -240,16 +264,7 @@ class Mapper:
         kb = self.kb
         rep = kb.update_topology(window, (pose.x, pose.y))
         if rep.new_places:
-            for p in rep.new_places:
-                x, y = kb.topology.graph.nodes[p]["xy"]
-                if timed:
-                    t = time.perf_counter()
-                grid = polar_grid_from_occupancy_map(window, Pose2D(x, y, 0.0))
-                if timed:
-                    clock["polar"] = clock.get("polar", 0.0) + time.perf_counter() - t
-                kb.set_grid(p, grid)
-            kb.update_semantics(_TimedModel(self.model, clock) if timed else self.model, rep.new_places,
-                                unknown=cfg.semantic_unknown)
+            self.anchor_places(rep.new_places, clock if timed else None)
         kb.set_pose(pose)
         self.updates += 1
         if self.updates % cfg.flush_every == 0:

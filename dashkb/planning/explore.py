@@ -117,6 +117,7 @@ __all__ = [
     "answered_places",
     "goal_holds",
     "goal_true",
+    "true_outcome",
     "goal_achievable",
     "nearest_placeholder_steps",
     "closed_room_places",
@@ -1181,7 +1182,7 @@ class ExploreLoop:
         if not self.config.expectations or self.mapper.layer is None:
             return
         # the planner reads expectations for find goals of a category the DGSM knows only
-        if self.goal.kind not in ("find-place", "find-room") or self._goal_unknown_to_model():
+        if not self._known_find_goal():
             return
         new = self._window_expectations(holders)
         lo = self.config.min_expectation
@@ -1199,6 +1200,10 @@ class ExploreLoop:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},
                          blocked=self.blocked, asked=self.asked, ask_person=self.config.ask_person, rooms=rooms,
                          answer_hops=self.config.answer_hops, ask_all=self._ask_all())
+
+    def _known_find_goal(self) -> bool:
+        """Whether the goal is a find goal of a category the DGSM knows."""
+        return self.goal.kind in ("find-place", "find-room") and not self._goal_unknown_to_model()
 
     def _goal_unknown_to_model(self) -> bool:
         """Whether the goal is a find goal of a category the DGSM does not know."""
@@ -1316,7 +1321,7 @@ class ExploreLoop:
         # no plan: frontier exploration; room-aware (recognised rooms of other categories last)
         # when the goal's category is one the DGSM does not know and expectations are on
         avoid: set[int] = set()
-        if c.expectations and self.goal.kind in ("find-place", "find-room") and not self._goal_unknown_to_model():
+        if c.expectations and self._known_find_goal():
             avoid = closed_room_places(view, self.goal.category, novel_closed=True)
             ev["avoided_places"] = len(avoid)
         elif c.expectations and self._goal_unknown_to_model():
@@ -1381,10 +1386,10 @@ class ExploreLoop:
         return None, stuck
 
     def _door_placeholders(self) -> set[int]:
-        """For a find goal of a room or place category the DGSM knows, with expectations on: the
-        placeholders whose expected category is a doorway (the doors-first frontier)."""
-        if not (self.config.expectations and self.goal.kind in ("find-place", "find-room")
-                and not self._goal_unknown_to_model() and self.goal.category not in CONNECTOR_CATEGORIES):
+        """The placeholders whose expected category is a doorway (the doors-first frontier; the
+        loop holds expectations only for a find goal of a category the DGSM knows, with
+        expectations on), unless the goal is a connector itself."""
+        if self.goal.category in CONNECTOR_CATEGORIES:
             return set()
         return {int(n) for n, d in self.expectations.items() if d and max(d, key=d.get) == "doorway"}
 
@@ -1395,7 +1400,7 @@ class ExploreLoop:
         return (self.config.confirm_look_around > 0 and self.goal.kind in ("find-place", "find-room")
                 and here is not None and here not in self._confirmed and self.asked.get(here) != self.goal.category)
 
-    def _confirm(self, rooms) -> bool:
+    def _confirm(self) -> bool:
         """Look around at the current place (one turn of ``confirm_look_around``), recompute its
         grid and semantics from the window, and log a ``confirm`` event. Returns whether the
         goal still holds."""
@@ -1420,15 +1425,9 @@ class ExploreLoop:
         mapping loop computes them, :class:`~dashkb.abox.mapping.Mapper`). Used for the start
         place after the look-around: the mapping loop made it from the first scan, when half
         of the robot's surroundings were still unseen."""
-        from dashkb.perception.polar import polar_grid_from_occupancy_map
-        from dashkb.perception.sensors import Pose2D
-
-        kb = self.kb
-        if self.mapper.layer is None or place not in kb.topology.graph:
+        if self.mapper.layer is None or place not in self.kb.topology.graph:
             return
-        x, y = kb.topology.graph.nodes[place]["xy"]
-        kb.set_grid(place, polar_grid_from_occupancy_map(self.mapper.layer.window, Pose2D(x, y, 0.0)))
-        kb.update_semantics(self.model, [place], unknown=self.mapper.config.semantic_unknown)
+        self.mapper.anchor_places([place])
 
     def _settle(self) -> None:
         """At the end of a drive, make the mapping loop see where the robot stopped: the filter
@@ -1559,7 +1558,7 @@ class ExploreLoop:
             view = self._view(rooms)
             if goal_holds(self.kb, self.goal, view, asked=self.asked, rooms=rooms):
                 if self._confirm_needed():
-                    if not self._confirm(rooms):
+                    if not self._confirm():
                         need_plan, why = True, [f"{self.goal} did not hold at "
                                                 f"{node_name(self.kb.topology.current_place)} after looking around"]
                     continue
@@ -1722,10 +1721,17 @@ def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, star
         "pddl": str(out / "pddl"),
         "plans_log": str(out / "plans.jsonl"),
         "problems_written": loop.planner_calls,
-        "final_true_room": _true_room(world, res.true_trajectory[-1] if len(res.true_trajectory) else None),
     })
-    summary["goal_true"] = goal_true(goal, res.status, summary["final_true_room"])
+    summary.update(true_outcome(world, goal, res))
     return res, summary
+
+
+def true_outcome(world, goal: str | Goal, res: ExploreResult) -> dict:
+    """A run's end checked against the world's annotation: ``{"final_true_room": the annotated
+    room at the robot's last true position (id, code, category) or None, "goal_true":
+    :func:`goal_true`}``."""
+    room = _true_room(world, res.true_trajectory[-1] if len(res.true_trajectory) else None)
+    return {"final_true_room": room, "goal_true": goal_true(goal, res.status, room)}
 
 
 def goal_true(goal: str | Goal, status: str, true_room: dict | None) -> bool | None:

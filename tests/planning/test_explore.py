@@ -292,9 +292,9 @@ def test_a_recognition_that_fails_the_look_around_is_not_a_success():
     model = _ChangesItsMind()
 
     class Loop(ExploreLoop):
-        def _confirm(self, rooms):
+        def _confirm(self):
             model.flipped = True
-            return super()._confirm(rooms)
+            return super()._confirm()
 
     world = tiny_world("office_corridor")
     res = Loop(world, "find-room:small_office", model, start=(2.5, 1.0, 0.0), config=_config(max_steps=12),
