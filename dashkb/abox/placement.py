@@ -111,6 +111,14 @@ class PlacementParams:
             placeholder. phi_N is a *sum* over places, so a location right next to one place
             but at d_n from two others still scores well; this hard floor (an addition to the
             paper's model) keeps places from piling up at lattice-cell borders.
+        snap_m: [m] a path's start or goal point that falls in a cell below ``phi_floor`` is
+            moved to the nearest traversable cell at most this far away (None: the robot
+            radius; 0: never). A place stands for where the robot stood; a map refined after
+            the place was made can put its point a few centimetres into the clearance of a
+            wall or a door frame, which would cut the place off from every path (a doorway
+            place then links to no placeholder in the room beyond). No snap crosses a wall:
+            a traversable cell is at least the robot radius from every obstacle, so one on
+            the wall's other side is farther than the radius from the point.
     """
 
     potentials: PotentialParams = PotentialParams()
@@ -119,6 +127,7 @@ class PlacementParams:
     length_scale: float = 1.0
     max_path_factor: float = 2.5
     min_separation: float = 0.5
+    snap_m: float | None = None
 
     def __post_init__(self) -> None:
         if not (0 <= self.min_score <= 1):
@@ -129,6 +138,14 @@ class PlacementParams:
             raise InvalidInputError(f"PlacementParams.length_scale must be > 0, got {self.length_scale!r}")
         if not self.max_path_factor >= 1:
             raise InvalidInputError(f"PlacementParams.max_path_factor must be >= 1, got {self.max_path_factor!r}")
+        if self.snap_m is not None and not (math.isfinite(self.snap_m) and self.snap_m >= 0):
+            raise InvalidInputError(f"PlacementParams.snap_m must be None or a finite number >= 0 [m], "
+                                    f"got {self.snap_m!r}")
+
+    @property
+    def snap_radius_m(self) -> float:
+        """The snap distance [m] in effect (``snap_m``, or the robot radius when None)."""
+        return float(self.potentials.robot_radius if self.snap_m is None else self.snap_m)
 
 
 @dataclass(frozen=True)
@@ -264,6 +281,30 @@ def navigation_graph(grid: OccupancyMap, params: PlacementParams = PlacementPara
     return NavigationGraph(np.ascontiguousarray(cost, dtype=np.float64), float(grid.resolution))
 
 
+def _snap_offsets(radius_m: float, resolution: float) -> np.ndarray:
+    """Cell offsets (K, 2) within ``radius_m`` [m], nearest first (ties in row-major order)."""
+    k = int(math.floor(radius_m / resolution + 1e-9))
+    if k <= 0:
+        return np.zeros((1, 2), dtype=np.int64)
+    d = np.arange(-k, k + 1)
+    off = np.stack(np.meshgrid(d, d, indexing="ij"), axis=-1).reshape(-1, 2)
+    r2 = (off ** 2).sum(axis=1)
+    off = off[r2 * resolution ** 2 <= radius_m ** 2 + 1e-12]
+    return off[np.argsort((off ** 2).sum(axis=1), kind="stable")]
+
+
+def _snap_cell(cost: np.ndarray, r: int, c: int, offsets: np.ndarray) -> tuple[int, int]:
+    """The nearest traversable cell (finite cost) to (r, c) among ``offsets``; (r, c) itself
+    when it is traversable or none is."""
+    if np.isfinite(cost[r, c]) or len(offsets) <= 1:
+        return r, c
+    rr, cc = r + offsets[:, 0], c + offsets[:, 1]
+    ok = (rr >= 0) & (rr < cost.shape[0]) & (cc >= 0) & (cc < cost.shape[1])
+    rr, cc = rr[ok], cc[ok]
+    hit = np.flatnonzero(np.isfinite(cost[rr, cc]))
+    return (int(rr[hit[0]]), int(cc[hit[0]])) if len(hit) else (r, c)
+
+
 def navigability(
     grid: OccupancyMap,
     start_xy,
@@ -279,8 +320,9 @@ def navigability(
 
     Args:
         grid: the local grid.
-        start_xy: (2,) [m] the start (a place).
-        goals_xy: (N, 2) [m] the goals (placeholders or places).
+        start_xy: (2,) [m] the start (a place); in a cell that is not traversable, the nearest
+            traversable one within ``params.snap_radius_m`` is the search's start.
+        goals_xy: (N, 2) [m] the goals (placeholders or places), snapped the same way.
         params: placement parameters (``phi_floor``, ``length_scale``, ``max_path_factor``).
         phi: the suitability potential of ``grid`` if already computed.
         graph: the window's :func:`navigation_graph` if already built (it must be of this grid
@@ -296,11 +338,16 @@ def navigability(
     goals = np.asarray(goals_xy, dtype=float).reshape(-1, 2)
     start = np.asarray(start_xy, dtype=float).reshape(2)
     h, w = grid.shape
+    snap = _snap_offsets(params.snap_radius_m, float(grid.resolution))
     sr, sc = (int(v[0]) for v in grid.cell_from_world(start[None]))
+    if grid.contains(sr, sc):
+        sr, sc = _snap_cell(cost, sr, sc, snap)
     if not grid.contains(sr, sc) or not np.isfinite(cost[sr, sc]):
         return [NavigationResult(False, 0.0, math.inf, np.zeros((0, 2))) for _ in goals]
     gr, gc = grid.cell_from_world(goals)
     inside = grid.contains(gr, gc)
+    for k in np.flatnonzero(inside):
+        gr[k], gc[k] = _snap_cell(cost, int(gr[k]), int(gc[k]), snap)
     targets = np.where(inside, gr * w + gc, -1).astype(np.int64)
     dist = np.empty(h * w)
     pred = np.empty(h * w, dtype=np.int64)

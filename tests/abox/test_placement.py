@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from dashkb.abox.placement import Lattice, PlacementParams, mpe_placeholders, navigability
+from dashkb.abox.placement import Lattice, PlacementParams, mpe_placeholders, navigability, navigation_graph
 from dashkb.abox.potentials import PotentialParams, phi_suitability
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
@@ -135,3 +135,49 @@ def test_navigability_search_equals_full_dijkstra():
     # every settled distance is final
     done = np.isfinite(dist) & (dist <= max(dist[g] for g in goals if np.isfinite(dist[g])))
     assert np.allclose(dist[done], full[done])
+
+
+def test_a_point_in_a_door_frames_clearance_snaps_to_the_nearest_traversable_cell():
+    """A place whose point lies a few cm inside the robot-radius clearance of a door frame (the
+    map refined after it was made) still has paths; with ``snap_m=0`` it has none."""
+    cells = _room(6.0, 3.0)
+    cells[:, 60] = OCCUPIED
+    cells[21:39, 60] = FREE  # a 0.9 m door at x = 3.0 m, y in [1.05, 1.95)
+    g = OccupancyMap(cells, 0.05)
+    p = PlacementParams()
+    cost = navigation_graph(g, p).cost
+    # a point in the door, 0.10 m from the frame: inside the 0.25 m clearance
+    start = np.array([3.025, 1.15])
+    r, c = g.cell_from_world(start[None])
+    assert not np.isfinite(cost[r[0], c[0]])
+    goal = [4.5, 1.5]
+    off = navigability(g, start, [goal], PlacementParams(snap_m=0.0))[0]
+    assert not off.reachable
+    on = navigability(g, start, [goal], p)[0]
+    assert on.reachable and 0.0 < on.probability < 1.0
+    # the search started at the nearest traversable cell, at most the robot radius away
+    first = on.path_xy[0]
+    assert np.linalg.norm(first - start) <= p.potentials.robot_radius + 1e-9
+    rr, cc = g.cell_from_world(first[None])
+    assert np.isfinite(cost[rr[0], cc[0]])
+    # the goal snaps the same way: the reverse path exists too
+    back = navigability(g, goal, [start], p)[0]
+    assert back.reachable and back.probability == pytest.approx(on.probability, rel=0.05)
+
+
+def test_a_snap_never_crosses_a_wall():
+    """A point in a wall's clearance snaps to its own side: the other side's traversable cells
+    are farther than the robot radius."""
+    cells = _room(6.0, 3.0)
+    cells[:, 60] = OCCUPIED  # a 0.05 m wall at x = 3.0 m, no door
+    g = OccupancyMap(cells, 0.05)
+    r = navigability(g, [2.9, 1.5], [[4.5, 1.5]])[0]
+    assert not r.reachable
+    here = navigability(g, [2.9, 1.5], [[1.5, 1.5]])[0]
+    assert here.reachable
+    assert PlacementParams().snap_radius_m == PotentialParams().robot_radius
+
+
+def test_snap_m_is_validated():
+    with pytest.raises(InvalidInputError, match="snap_m"):
+        PlacementParams(snap_m=-0.1)

@@ -158,3 +158,25 @@ def test_a_cell_whose_placeholder_was_dropped_max_drops_times_gets_none_again():
     assert layer.graph.graph["dropped_cells"]
     with pytest.raises(InvalidInputError, match="max_drops"):
         TopologyParams(max_drops=0)
+
+
+@pytest.mark.parametrize("snap_m, linked", [(None, True), (0.0, False)])
+def test_a_place_in_a_door_frames_clearance_links_to_both_rooms(snap_m, linked):
+    """The robot stands in the door, 0.10 m from its frame (inside the robot radius' clearance):
+    its place still gets paths to placeholders in both rooms (the navigability search starts at
+    the nearest traversable cell); without the snap it gets none and is cut off."""
+    from dashkb.abox.placement import PlacementParams
+    from dashkb.abox.topological import TopologyParams
+
+    world = _two_rooms()
+    layer = TopologicalLayer(origin=(4.025, 1.15),
+                             params=TopologyParams(placement=PlacementParams(snap_m=snap_m)))
+    rep = _drive(layer, world, [(4.025, 1.15)])[0]
+    here = rep.current_place
+    g = layer.graph
+    sides = {bool(layer.xy(n)[0] > 4.0) for n in g.neighbors(here)}
+    if linked:
+        assert sides == {False, True}
+        assert all(g.nodes[n]["kind"] == "placeholder" for n in g.neighbors(here))
+    else:
+        assert g.degree(here) == 0
