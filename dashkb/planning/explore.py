@@ -1349,9 +1349,10 @@ class ExploreLoop:
         """A path in the robot's own map (the SLAM map around it, UNKNOWN blocked), from its
         estimated pose to the first of the points [m] it reaches, with the robot's radius,
         else with half of it. Returns ``(path, stuck)``: the path or None, and whether the
-        robot's own position lacked the clearance (then, when a traversable cell lies within
-        ``ESCAPE_M``, the path starts with the straight step to it; the true world still checks
-        that step).
+        robot is stuck: its own position lacks the clearance at both radii and no traversable
+        cell lies within ``ESCAPE_M`` (when one does, the path starts with the straight step to
+        it; the true world still checks that step). A robot that can get clear but finds no
+        way to the points is not stuck: the way, not its position, is the problem.
         """
         from dashkb.perception.occupancy import occupancy_map_from_log_odds
         from dashkb.perception.simulator import grid_path, path_grid_from_map
@@ -1362,12 +1363,11 @@ class ExploreLoop:
         lo = pts.min(axis=0) - 2.0
         hi = pts.max(axis=0) + 2.0
         own = occupancy_map_from_log_odds(self.mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
-        stuck = False
+        stuck = True
         for radius in (self.config.robot_radius, 0.5 * self.config.robot_radius):
             pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
             start, prefix = a, None
             if pg.node_at(a) < 0:
-                stuck = True
                 n = int(pg.cell_of_node.size)
                 if n == 0:
                     continue
@@ -1377,6 +1377,7 @@ class ExploreLoop:
                 if d[k] > ESCAPE_M:
                     continue
                 start, prefix = centres[k], a
+            stuck = False
             for goal_xy in aims:
                 try:
                     path = grid_path(pg, start, goal_xy)

@@ -468,3 +468,24 @@ def test_the_doors_first_frontier_takes_a_door_within_the_margin_only():
         nearest_placeholder_steps(v, prefer=[5], prefer_margin_m=-1.0)
     with pytest.raises(InvalidInputError):
         ExploreConfig(door_margin_m=float("nan"))
+
+
+def test_a_robot_that_can_get_clear_is_not_stuck_when_the_way_is_missing():
+    """``_grid_path``: a robot 0.1 m from a wall (inside its clearance) steps clear and drives on;
+    when no way leads to the aim it is ``no_path`` (the edge gets blocked after two tries), not
+    ``stuck``; stuck is a robot with no clear cell within ``ESCAPE_M``."""
+    from dashkb.perception.sensors import Pose2D
+
+    world = tiny_world("two_rooms")
+    loop = ExploreLoop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(), rng=0)
+    loop._feed(loop.robot.turn(2 * math.pi))
+    slam = loop.mapper.slam
+    slam.best_pose = lambda: Pose2D(0.32, 1.7, 0.0)   # room a's west wall ends at x = 0.2 m
+    path, stuck = loop._grid_path([np.array([2.0, 1.7])])
+    assert path is not None and not stuck
+    assert np.allclose(path[0], [0.32, 1.7]) and np.linalg.norm(path[1] - path[0]) <= 0.6 + 1e-9
+    path, stuck = loop._grid_path([np.array([2.0, 5.5])])   # beyond the north wall: never seen
+    assert path is None and not stuck
+    slam.best_pose = lambda: Pose2D(2.0, 5.0, 0.0)      # outside the rooms, nothing clear near
+    path, stuck = loop._grid_path([np.array([2.0, 1.7])])
+    assert path is None and stuck
