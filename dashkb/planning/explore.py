@@ -1352,7 +1352,11 @@ class ExploreLoop:
         robot is stuck: its own position lacks the clearance at both radii and no traversable
         cell lies within ``ESCAPE_M`` (when one does, the path starts with the straight step to
         it; the true world still checks that step). A robot that can get clear but finds no
-        way to the points is not stuck: the way, not its position, is the problem.
+        way to the points is not stuck: the way, not its position, is the problem. When no
+        point has the clearance itself, the path ends at the clear cell nearest to the first
+        point, at most the topological layer's snap distance from it
+        (:attr:`~dashkb.abox.placement.PlacementParams.snap_radius_m`), as the layer's
+        navigability reaches a node whose point lies in a wall's clearance.
         """
         from dashkb.perception.occupancy import occupancy_map_from_log_odds
         from dashkb.perception.simulator import grid_path, path_grid_from_map
@@ -1378,13 +1382,31 @@ class ExploreLoop:
                     continue
                 start, prefix = centres[k], a
             stuck = False
-            for goal_xy in aims:
+            goals = list(aims)
+            if all(pg.node_at(p) < 0 for p in aims):
+                near = self._nearest_clear(pg, start, np.asarray(aims[0], dtype=float))
+                goals = [near] if near is not None else []
+            for goal_xy in goals:
                 try:
                     path = grid_path(pg, start, goal_xy)
                 except NoPathError:
                     continue
                 return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
         return None, stuck
+
+    def _nearest_clear(self, pg, start: np.ndarray, point: np.ndarray) -> np.ndarray | None:
+        """The centre of the path grid's cell nearest to ``point`` [m] that is clear and joined
+        to the cell of ``start``, at most the topological layer's snap distance away; None."""
+        radius = self.mapper.config.topology.placement.snap_radius_m
+        s = pg.node_at(start)
+        n = int(pg.cell_of_node.size)
+        if s < 0 or n == 0 or radius <= 0:
+            return None
+        nodes = np.flatnonzero(pg.component == pg.component[s])
+        centres = pg.centres(nodes)
+        d = np.hypot(*(centres - point).T)
+        k = int(np.argmin(d))
+        return centres[k] if d[k] <= radius else None
 
     def _door_placeholders(self) -> set[int]:
         """The placeholders whose expected category is a doorway (the doors-first frontier; the
