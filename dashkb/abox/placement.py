@@ -25,6 +25,7 @@ Distances are [m]; grids are :class:`~dashkb.perception.maps.OccupancyMap`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -281,16 +282,21 @@ def navigation_graph(grid: OccupancyMap, params: PlacementParams = PlacementPara
     return NavigationGraph(np.ascontiguousarray(cost, dtype=np.float64), float(grid.resolution))
 
 
+@functools.lru_cache(maxsize=16)
 def _snap_offsets(radius_m: float, resolution: float) -> np.ndarray:
-    """Cell offsets (K, 2) within ``radius_m`` [m], nearest first (ties in row-major order)."""
+    """Cell offsets (K, 2) within ``radius_m`` [m], nearest first (ties in row-major order);
+    cached (navigability runs for every place at every scan), read-only."""
     k = int(math.floor(radius_m / resolution + 1e-9))
     if k <= 0:
-        return np.zeros((1, 2), dtype=np.int64)
-    d = np.arange(-k, k + 1)
-    off = np.stack(np.meshgrid(d, d, indexing="ij"), axis=-1).reshape(-1, 2)
-    r2 = (off ** 2).sum(axis=1)
-    off = off[r2 * resolution ** 2 <= radius_m ** 2 + 1e-12]
-    return off[np.argsort((off ** 2).sum(axis=1), kind="stable")]
+        off = np.zeros((1, 2), dtype=np.int64)
+    else:
+        d = np.arange(-k, k + 1)
+        off = np.stack(np.meshgrid(d, d, indexing="ij"), axis=-1).reshape(-1, 2)
+        r2 = (off ** 2).sum(axis=1)
+        keep = r2 * resolution ** 2 <= radius_m ** 2 + 1e-12
+        off = off[keep][np.argsort(r2[keep], kind="stable")]
+    off.setflags(write=False)
+    return off
 
 
 def _snap_cell(cost: np.ndarray, r: int, c: int, offsets: np.ndarray) -> tuple[int, int]:

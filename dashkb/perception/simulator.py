@@ -285,6 +285,18 @@ class PathGrid:
         ox, oy = self.origin
         return np.stack([ox + (cols + 0.5) * self.resolution, oy + (rows + 0.5) * self.resolution], axis=1)
 
+    def nearest_node(self, xy, max_m: float, *, component: int | None = None) -> int:
+        """The graph node whose cell centre is nearest to a point [m], at most ``max_m`` from it
+        (and in ``component`` when given), or -1."""
+        nodes = np.arange(self.cell_of_node.size)
+        if component is not None:
+            nodes = nodes[self.component == component]
+        if nodes.size == 0:
+            return -1
+        d = np.hypot(*(self.centres(nodes) - np.asarray(xy, dtype=float).reshape(2)).T)
+        k = int(np.argmin(d))
+        return int(nodes[k]) if d[k] <= max_m else -1
+
     def node_at(self, xy) -> int:
         """Graph node of the cell holding a point [m], or -1 (blocked or off the grid)."""
         x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))

@@ -1367,25 +1367,23 @@ class ExploreLoop:
         lo = pts.min(axis=0) - 2.0
         hi = pts.max(axis=0) + 2.0
         own = occupancy_map_from_log_odds(self.mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+        snap = self.mapper.config.topology.placement.snap_radius_m
         stuck = True
         for radius in (self.config.robot_radius, 0.5 * self.config.robot_radius):
             pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
             start, prefix = a, None
-            if pg.node_at(a) < 0:
-                n = int(pg.cell_of_node.size)
-                if n == 0:
+            s = pg.node_at(a)
+            if s < 0:
+                s = pg.nearest_node(a, ESCAPE_M)
+                if s < 0:
                     continue
-                centres = pg.centres(np.arange(n))
-                d = np.hypot(*(centres - a).T)
-                k = int(np.argmin(d))
-                if d[k] > ESCAPE_M:
-                    continue
-                start, prefix = centres[k], a
+                start, prefix = pg.centres([s])[0], a
             stuck = False
             goals = list(aims)
             if all(pg.node_at(p) < 0 for p in aims):
-                near = self._nearest_clear(pg, start, np.asarray(aims[0], dtype=float))
-                goals = [near] if near is not None else []
+                # the clear cell nearest to the node, as the layer's navigability snaps to it
+                near = pg.nearest_node(aims[0], snap, component=int(pg.component[s])) if snap > 0 else -1
+                goals = [pg.centres([near])[0]] if near >= 0 else []
             for goal_xy in goals:
                 try:
                     path = grid_path(pg, start, goal_xy)
@@ -1393,20 +1391,6 @@ class ExploreLoop:
                     continue
                 return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
         return None, stuck
-
-    def _nearest_clear(self, pg, start: np.ndarray, point: np.ndarray) -> np.ndarray | None:
-        """The centre of the path grid's cell nearest to ``point`` [m] that is clear and joined
-        to the cell of ``start``, at most the topological layer's snap distance away; None."""
-        radius = self.mapper.config.topology.placement.snap_radius_m
-        s = pg.node_at(start)
-        n = int(pg.cell_of_node.size)
-        if s < 0 or n == 0 or radius <= 0:
-            return None
-        nodes = np.flatnonzero(pg.component == pg.component[s])
-        centres = pg.centres(nodes)
-        d = np.hypot(*(centres - point).T)
-        k = int(np.argmin(d))
-        return centres[k] if d[k] <= radius else None
 
     def _door_placeholders(self) -> set[int]:
         """The placeholders whose expected category is a doorway (the doors-first frontier; the
