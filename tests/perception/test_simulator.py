@@ -388,3 +388,24 @@ def test_simulate_world_drive_writes_the_png(tmp_path):
     bare = save_map_yaml(w.map, tmp_path / "bare" / "map.yaml")
     s2 = simulate_world_drive(str(bare), out, seed=2, max_scans=5)
     assert s2["rooms"] == 0 and s2["scans"] == 5
+
+
+def test_path_grid_nearest_node_is_the_nearest_clear_cell_within_reach():
+    """Two 1 m free squares 0.5 m apart: from a point in the wall between them, the nearest
+    clear cell is in the left square; limited to the right square's component, it is farther."""
+    from dashkb.perception.simulator import path_grid_from_map
+
+    cells = np.full((20, 50), OCCUPIED, np.uint8)
+    cells[:, :20] = FREE       # x in [0, 1) m
+    cells[:, 30:] = FREE       # x in [1.5, 2.5) m
+    pg = path_grid_from_map(OccupancyMap(cells, 0.05), robot_radius=0.1, resolution=0.1)
+    point = np.array([1.1, 0.5])
+    assert pg.node_at(point) < 0
+    n = pg.nearest_node(point, 1.0)
+    c = pg.centres([n])[0]
+    every = np.linalg.norm(pg.centres(np.arange(pg.cell_of_node.size)) - point, axis=1)
+    assert c[0] < 1.0 and np.linalg.norm(c - point) == pytest.approx(every.min())  # brute force
+    right = pg.component[pg.node_at([2.0, 0.5])]
+    m = pg.nearest_node(point, 1.0, component=int(right))
+    assert pg.component[m] == right and pg.centres([m])[0][0] > 1.5
+    assert pg.nearest_node(point, 0.05) == -1
