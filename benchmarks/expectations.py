@@ -3,9 +3,9 @@ behind them, in a plan-and-explore run.
 
 It runs the loop (``find-room:CATEGORY`` on a world, the default model for that world, the
 default start) and records every calibrated expectation the loop computes
-(:func:`dashkb.planning.explore.expectations_from_window`, before ``min_expectation``). Each
+(:func:`dashkb.planning.frontier.expectations_from_window`, before ``min_expectation``). Each
 placeholder is then labelled with the true category of the room at its position (the world's
-annotation, as a person would name it, :func:`dashkb.planning.explore.person_answer`). It prints,
+annotation, as a person would name it, :func:`dashkb.simulation.person_answer`). It prints,
 per true category: the placeholders, the mean and largest P(goal category) (each placeholder's
 last expectation, the most informed one), how many reach ``min_expectation`` (bets the
 planner would make) and the categories expected most; and the ROC AUC of P(goal) for "the room there is of the goal category",
@@ -48,29 +48,33 @@ def main(argv=None) -> int:
 
     from dashkb.perception.io import default_data_dir
     from dashkb.perception.world import world_from_name
-    from dashkb.planning import explore as ex
+    from dashkb import jobs, simulation
+    from dashkb.planning.frontier import CONNECTOR_CATEGORIES
     from dashkb.planning.goals import parse_goal
+    from dashkb.planning.loop_config import ExploreConfig
 
     goal = parse_goal(args.goal)
     if goal.kind not in ("find-place", "find-room"):
         ap.error(f"--goal must be find-place:C or find-room:C, got {args.goal!r}")
     world = world_from_name(args.world, data_dir=default_data_dir())
-    model, info = ex._load_model(args.world, None, default_data_dir(), None, True)
+    model, info = jobs.load_model(args.world, None, default_data_dir(), None, True)
     records: list[tuple[int, int, tuple, dict]] = []  # (call, node, xy, expectation)
 
-    class RecordingLoop(ex.ExploreLoop):
-        def _window_expectations(self, holders):
-            out = super()._window_expectations(holders)
-            call = len({r[0] for r in records})
-            records.extend((call, int(n), tuple(holders[n]), d) for n, d in out.items())
-            return out
-
-    config = ex.ExploreConfig(max_steps=args.max_steps)
+    config = ExploreConfig(max_steps=args.max_steps)
     t0 = time.perf_counter()
-    loop = RecordingLoop(world, goal, model, start=ex.default_start_pose(world), config=config, rng=args.seed,
-                         novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)),
-                         progress=True)
-    res = loop.run()
+    loop, robot, person = simulation.simulated_loop(
+        world, goal, model, start=simulation.default_start_pose(world), config=config, rng=args.seed,
+        novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)), progress=True)
+    window_expectations = loop._window_expectations
+
+    def recording(holders):
+        out = window_expectations(holders)
+        call = len({r[0] for r in records})
+        records.extend((call, int(n), tuple(holders[n]), d) for n, d in out.items())
+        return out
+
+    loop._window_expectations = recording
+    res = loop.run(robot, person)
     wall = time.perf_counter() - t0
 
     last: dict[int, tuple] = {}
@@ -80,7 +84,7 @@ def main(argv=None) -> int:
     tops: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     labels, scores = [], []
     for n, (xy, d) in last.items():
-        truth = ex.person_answer(world, xy) or "(no room)"
+        truth = simulation.person_answer(world, xy) or "(no room)"
         p = float(d.get(goal.category, 0.0))
         by_cat[truth].append(p)
         if d:
@@ -98,9 +102,9 @@ def main(argv=None) -> int:
         p = [sc for sc, k in zip(scores, keep) if k]
         return float(roc_auc_score(y, p)) if 0 < sum(y) < len(y) else None
 
-    truths = [ex.person_answer(world, xy) for xy, _ in last.values()]
+    truths = [simulation.person_answer(world, xy) for xy, _ in last.values()]
     auc = _auc([True] * len(labels))
-    auc_rooms = _auc([t is not None and t not in ex.CONNECTOR_CATEGORIES for t in truths])
+    auc_rooms = _auc([t is not None and t not in CONNECTOR_CATEGORIES for t in truths])
     summary = {"world": args.world, "goal": str(goal), "status": res.status, "distance_m": res.distance_m,
                "steps": res.steps, "wall_s": wall, "expectation_calls": len({r[0] for r in records}),
                "placeholders": len(last), "min_expectation": lo, "auc": auc, "auc_rooms": auc_rooms,

@@ -3,11 +3,13 @@
 One run of ``dashkb explore --compare`` is one sample: which setting travels less depends on
 where the robot starts and on which doors it happens to pass first. This script runs a find
 goal (default ``find-room:small_office`` on COLD floor 5) from ``--starts`` poses spread along
-the corridor (:func:`dashkb.planning.explore.corridor_poses`: the far end, the issue's start,
+the corridor (:func:`dashkb.simulation.corridor_poses`: the far end, the issue's start,
 first), for each of ``--seeds``, with expectations on and off (same world, goal, model, start and
 seed), and reports for
-each run its status, distance, actions and the annotated room where it stopped, with
-``goal_true`` (:func:`dashkb.planning.explore.goal_true`): a run that "succeeds" in a room of
+each run its status, distance, actions and the annotated room where it stopped (the JSON's
+``runs[].actions`` hold every action as ``[action, outcome, true pose]``, to compare two
+commits event for event), with
+``goal_true`` (:func:`dashkb.simulation.goal_true`): a run that "succeeds" in a room of
 another category (the DGSM took it for the goal's) counts as a false success, not as a find.
 
 The summary, per setting: true finds, false successes, other outcomes; over the (start, seed)
@@ -44,10 +46,10 @@ def _world_and_model(world_name: str):
     """The world and its default DGSM, loaded once per worker process."""
     from dashkb.perception.io import default_data_dir
     from dashkb.perception.world import world_from_name
-    from dashkb.planning import explore as ex
+    from dashkb.jobs import load_model
 
     world = world_from_name(world_name, data_dir=default_data_dir())
-    model, info = ex._load_model(world_name, None, default_data_dir(), None, False)
+    model, info = load_model(world_name, None, default_data_dir(), None, False)
     return world, model, info
 
 
@@ -56,18 +58,18 @@ def _run(args: tuple) -> dict:
     ExploreConfig overrides)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     world_name, goal, start, expectations, max_steps, seed, overrides = args
-    from dashkb.planning import explore as ex
+    from dashkb.planning.loop_config import ExploreConfig
+    from dashkb.simulation import explore, true_outcome
 
     world, model, info = _world_and_model(world_name)
     t0 = time.perf_counter()
-    loop = ex.ExploreLoop(world, goal, model, start=start,
-                          config=ex.ExploreConfig(expectations=expectations, max_steps=max_steps, **overrides), rng=seed,
-                          novelty_threshold=info.get("novelty_threshold"),
-                          temperature=float(info.get("temperature", 1.0)))
-    res = loop.run()
+    res = explore(world, goal, model, start=start,
+                  config=ExploreConfig(expectations=expectations, max_steps=max_steps, **overrides), rng=seed,
+                  novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)))
     return {"start": [round(float(v), 3) for v in start], "seed": seed, "expectations": expectations, "status": res.status,
             "reason": res.reason, "distance_m": round(float(res.distance_m), 3), "steps": res.steps,
-            **ex.true_outcome(world, goal, res), "wall_s": round(time.perf_counter() - t0, 1)}
+            **true_outcome(world, goal, res), "wall_s": round(time.perf_counter() - t0, 1),
+            "actions": [[e["action"], e["outcome"], e["true_pose"]] for e in res.events if e["event"] == "action"]}
 
 
 def summarise(runs: list[dict]) -> dict:
@@ -127,19 +129,21 @@ def main(argv=None) -> int:
     from dashkb.errors import InvalidInputError
     from dashkb.perception.io import default_data_dir
     from dashkb.perception.world import world_from_name
-    from dashkb.planning import explore as ex
+    from dashkb.jobs import load_model
     from dashkb.planning.goals import parse_goal
+    from dashkb.planning.loop_config import ExploreConfig
+    from dashkb.simulation import corridor_poses
 
     goal = parse_goal(args.goal)
     if goal.kind not in ("find-place", "find-room"):
         ap.error(f"--goal must be find-place:C or find-room:C, got {args.goal!r}")
     world = world_from_name(args.world, data_dir=default_data_dir())
-    ex._load_model(args.world, None, default_data_dir(), None, True)  # train / cache once, before the workers
+    load_model(args.world, None, default_data_dir(), None, True)  # train / cache once, before the workers
     # full precision: the first start is exactly the one `dashkb explore` uses (a run is chaotic in
     # its start; a heading 1e-9 rad off can end many metres apart)
-    starts = [(p.x, p.y, p.theta) for p in ex.corridor_poses(world, args.starts)]
+    starts = [(p.x, p.y, p.theta) for p in corridor_poses(world, args.starts)]
     try:
-        ex.ExploreConfig(**overrides)
+        ExploreConfig(**overrides)
     except (TypeError, InvalidInputError) as e:
         ap.error(f"--set: {e}")
     tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides)

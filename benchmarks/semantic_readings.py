@@ -37,17 +37,17 @@ def main(argv=None) -> int:
     from dashkb.abox.semantic import UNKNOWN_READINGS, semantics_from_model
     from dashkb.perception.io import default_data_dir
     from dashkb.perception.world import world_from_name
-    from dashkb.planning import explore as ex
+    from dashkb import jobs, simulation
     from dashkb.planning.view import category_key
 
     world = world_from_name(args.world, data_dir=default_data_dir())
-    model, _ = ex._load_model(args.world, None, default_data_dir(), None, True)
+    model, _ = jobs.load_model(args.world, None, default_data_dir(), None, True)
     out = []
     for path in args.kb:
         kb = KnowledgeBase.load(path)
         g = kb.topology.graph
         ids = sorted(p for p in kb.grids if g.nodes[p]["kind"] == "place")
-        truth = [ex.person_answer(world, g.nodes[p]["xy"]) for p in ids]
+        truth = [simulation.person_answer(world, g.nodes[p]["xy"]) for p in ids]
         grids = [kb.grids[p] for p in ids]
         row = {"kb": str(path), "places": len(ids)}
         for reading in UNKNOWN_READINGS:

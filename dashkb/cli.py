@@ -161,7 +161,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from dashkb.planning.explore import run_demo
+    from dashkb.jobs import run_demo
 
     summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed)
     _print_explore(summary)
@@ -464,8 +464,15 @@ def _print_explore(summary: dict) -> None:
     if summary["novel_places"]:
         n_aff = sum(1 for a in summary["ask_affordances"] if a["affordance"])
         print(f"  novel places {summary['novel_places']} ({n_aff} with a human-interaction affordance)")
+    model = summary.get("model") or {}
+    what = model.get("path") or model.get("source") or "the default model"
+    if model.get("description"):
+        what += f" ({model['description']})"
+    thr = summary.get("novelty_threshold")
+    print(f"  model: {what}; novelty threshold: {'none' if thr is None else f'{thr:.2f}'} (log-likelihood)")
     for a in summary.get("asked", []):
-        print(f"  asked a person at n{a['place']}: {a['answer']}")
+        who = f" ({a['who']})" if a.get("who") else ""
+        print(f"  asked a person at n{a['place']}{who}: {a['answer'] if a['answer'] is not None else 'did not know'}")
     if "compare" in summary:
         c = summary["compare"]
         e, n = c["expectations"], c["nearest_placeholder"]
@@ -482,19 +489,19 @@ def _print_explore(summary: dict) -> None:
 
 
 def _cmd_explore(args: argparse.Namespace) -> int:
-    from dashkb.planning.explore import run_explore
+    from dashkb.jobs import run_explore
 
     summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
                           expectations=not args.no_expectations, start=args.start, model_path=args.model,
                           data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
-                          particles=args.particles, novelty_threshold=args.novelty_threshold)
+                          particles=args.particles, novelty_threshold=args.novelty_threshold, ask=args.ask)
     _print_explore(summary)
     _write_json(args.json, summary)
     return 0
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    from dashkb.planning.explore import run_plan
+    from dashkb.jobs import run_plan
 
     res, summary = run_plan(args.kb, args.goal, planner=args.planner, pddl_out=args.pddl_out, robot=args.robot,
                             method=args.method, expectations=not args.no_expectations, timeout=args.timeout)
@@ -699,6 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
     p.add_argument("--novelty-threshold", type=float, default=None,
                    help="log-likelihood below which a place is novel (default: the model's)")
+    p.add_argument("--ask", choices=("simulated", "terminal", "none"), default="simulated",
+                   help="who answers the robot's questions: the world's annotation (default), a person at the "
+                   "terminal, or nobody (no questions)")
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_explore)

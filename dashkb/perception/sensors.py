@@ -39,7 +39,11 @@ __all__ = [
     "Message",
     "SensorStream",
     "beam_angles_carmen",
+    "ROBOT_RADIUS_M",
 ]
+
+#: [m] the radius of the robot's disc: the one robot radius of the whole package.
+ROBOT_RADIUS_M = 0.2
 
 
 def wrap_angle(theta: float | np.ndarray) -> float | np.ndarray:

@@ -52,7 +52,15 @@ from dashkb.perception.raycast import (
     cast_rays_batch,
     distance_field_from_map,
 )
-from dashkb.perception.sensors import LaserScan, Message, Odometry, Pose2D, SensorStream, beam_angles_carmen
+from dashkb.perception.sensors import (
+    ROBOT_RADIUS_M,
+    LaserScan,
+    Message,
+    Odometry,
+    Pose2D,
+    SensorStream,
+    beam_angles_carmen,
+)
 
 __all__ = [
     "LaserConfig",
@@ -311,7 +319,7 @@ class PathGrid:
 def path_grid_from_map(
     grid: OccupancyMap,
     *,
-    robot_radius: float = 0.2,
+    robot_radius: float = ROBOT_RADIUS_M,
     resolution: float = 0.1,
     field: DistanceField | None = None,
 ) -> PathGrid:
@@ -480,7 +488,7 @@ def grid_path(
     start_xy,
     goal_xy,
     *,
-    robot_radius: float = 0.2,
+    robot_radius: float = ROBOT_RADIUS_M,
     resolution: float = 0.1,
     smooth: bool = True,
 ) -> np.ndarray:
@@ -531,7 +539,7 @@ def _sample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
     return np.vstack(out)
 
 
-def route_through_points(grid: OccupancyMap | PathGrid, points, *, robot_radius: float = 0.2,
+def route_through_points(grid: OccupancyMap | PathGrid, points, *, robot_radius: float = ROBOT_RADIUS_M,
                          resolution: float = 0.1) -> np.ndarray:
     """A route (K, 2) [m] through points in the order given, each leg a :func:`grid_path`.
 
@@ -560,7 +568,7 @@ def route_through_rooms(
     start_xy=None,
     rng: np.random.Generator | int | None = None,
     *,
-    robot_radius: float = 0.2,
+    robot_radius: float = ROBOT_RADIUS_M,
     resolution: float = 0.1,
     path_grid: PathGrid | None = None,
     pass_radius: float = 0.5,

@@ -14,121 +14,32 @@ import pytest
 
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.errors import InvalidInputError
-from dashkb.abox.mapping import MappingConfig
 from dashkb.perception.generated import tiny_world
-from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
-from dashkb.perception.polar import ring_edges
-from dashkb.perception.simulator import LaserConfig
-from dashkb.perception.slam import SlamConfig
-from dashkb.perception.world import Room, World
-from dashkb.planning.explore import (
-    ExploreConfig,
-    ExploreLoop,
-    corridor_end_pose,
-    corridor_poses,
-    expectations_from_window,
-    explore,
-    free_prefix,
-    goal_achievable,
-    goal_holds,
-    loop_view,
-    closed_room_places,
-    nearest_placeholder_steps,
-    person_answer,
-)
+from dashkb.perception.maps import FREE, UNKNOWN, OccupancyMap
+from dashkb.planning.frontier import closed_room_places, expectations_from_window, nearest_placeholder_steps
+from dashkb.planning.goal_tests import goal_achievable, goal_holds, loop_view
+from dashkb.planning.loop_config import ExploreConfig
+from dashkb.planning.motion import path_in_own_map
 from dashkb.planning.view import planning_view
-
-
-class GeometryModel:
-    """A stand-in for a fitted DGSM over the ontology's classes (indices 0..3: corridor, doorway,
-    small office, large office). A grid's category follows from how far free space reaches from
-    its centre along the map's axes (column 0 = +x, 14 = +y, 28 = -x, 42 = -y): less than 1.2 m
-    across x is a doorway, 3 m or more a corridor, else 2.5 m or more along y a small office.
-    A partial grid (with a mask) that sees 3 m or more along y looks into a room. With
-    ``novel``, small-office grids have log-likelihood -100 (novel below a threshold of -50)."""
-
-    classes_ = np.array([0, 1, 2, 3])
-
-    def __init__(self, novel: bool = False):
-        self.novel = novel
-        self.calls = []
-
-    @staticmethod
-    def _reach(grids, mask):
-        g = np.asarray(grids).reshape(-1, 56, 21)
-        stop = g != FREE
-        if mask is not None:
-            stop = stop | np.asarray(mask).reshape(g.shape)
-        first = np.where(stop.any(axis=2), stop.argmax(axis=2), 21)
-        return ring_edges()[first]
-
-    def predict_proba(self, grids, mask=None, temperature=1.0):   # (the DGSM's signature; no tempering here)
-        self.calls.append((np.asarray(grids).copy(), None if mask is None else np.asarray(mask).copy()))
-        r = self._reach(grids, mask)
-        across, along = r[:, 0] + r[:, 28], r[:, 14] + r[:, 42]
-        out = np.tile([0.45, 0.35, 0.1, 0.1], (len(r), 1))
-        out[(across < 3.0) & (along >= 2.5)] = [0.1, 0.1, 0.7, 0.1]
-        out[across >= 3.0] = [0.7, 0.1, 0.15, 0.05]
-        out[across < 1.2] = [0.1, 0.7, 0.15, 0.05]
-        if mask is not None:
-            out[np.maximum(r[:, 14], r[:, 42]) >= 3.0] = [0.2, 0.1, 0.6, 0.1]
-        return out
-
-    def score_samples(self, grids, mask=None):
-        if not self.novel:
-            return np.zeros(len(np.asarray(grids)))
-        return np.where(self.predict_proba(grids)[:, 2] > 0.5, -100.0, 0.0)
+from dashkb.simulation import simulated_loop
+from tests.planning.stand_in import MAPPING, SIMULATOR, GeometryModel
 
 
 def _config(**kw) -> ExploreConfig:
-    return ExploreConfig(mapping=MappingConfig(slam=SlamConfig(particles=5, linear_update=0.25, angular_update=0.25)),
-                         laser=LaserConfig(n_beams=181, max_range=8.0), **kw)
+    return ExploreConfig(**kw)
+
+
+def _loop(world, goal, model, **kw):
+    """The loop, robot and person of a simulated run with the fast settings."""
+    return simulated_loop(world, goal, model, mapping=MAPPING, simulator=SIMULATOR, **kw)
+
+
+def explore(world, goal, model, **kw):
+    loop, robot, person = _loop(world, goal, model, **kw)
+    return loop.run(robot, person)
 
 
 # -- pieces with known answers -------------------------------------------------------------------
-
-def test_free_prefix_stops_short_of_the_first_blocked_cell():
-    cells = np.zeros((20, 60), np.uint8)
-    cells[:, 40:] = OCCUPIED                       # a wall from x = 2.0 m (0.05 m cells)
-    m = OccupancyMap(cells, 0.05)
-    path = np.array([[0.5, 0.5], [1.5, 0.5], [2.5, 0.5]])
-    pre, blocked = free_prefix(path, m, margin_m=0.2)
-    assert blocked and np.allclose(pre[-1], [1.8, 0.5], atol=0.026) and np.allclose(pre[:2], path[:2])
-    pre, blocked = free_prefix(path[:2], m)
-    assert not blocked and np.array_equal(pre, path[:2])
-    pre, blocked = free_prefix(np.array([[1.9, 0.5], [2.5, 0.5]]), m, margin_m=0.2)
-    assert blocked and np.allclose(pre, [[1.9, 0.5], [1.9, 0.5]])   # it does not move at all
-
-
-def test_corridor_end_pose_is_the_end_farther_from_the_centroid():
-    # a corridor 10 m long that widens at its east end: its centroid lies east of the middle,
-    # so the far end is the west one, and the robot faces east, back into the corridor
-    cells = np.full((60, 210), OCCUPIED, np.uint8)
-    cells[4:40, 4:204] = FREE                      # x 0.2..10.2, y 0.2..2.0
-    cells[40:56, 160:204] = FREE                   # a bay x 8.0..10.2, y 2.0..2.8
-    poly = np.array([[0.2, 0.2], [10.2, 0.2], [10.2, 2.8], [8.0, 2.8], [8.0, 2.0], [0.2, 2.0]])
-    world = World("test:corridor", OccupancyMap(cells, 0.05), (Room("1-CR-1", "CR", poly),), {})
-    p = corridor_end_pose(world)
-    assert 0.5 <= p.x <= 1.6 and abs(p.y - 1.1) < 0.15 and abs(p.theta) < 0.2
-    assert world.map.state_at(np.array([[p.x, p.y]]))[0] == FREE
-    assert corridor_end_pose(world).as_tuple() == p.as_tuple()    # deterministic
-    # spread along the corridor: the far end first, then eastwards, all facing east
-    poses = corridor_poses(world, 4)
-    assert poses[0].as_tuple() == p.as_tuple()
-    xs = [q.x for q in poses]
-    assert len(poses) == 4 and xs == sorted(xs) and xs[-1] > 8.5
-    assert np.diff(xs).min() > 2.0 and all(abs(q.theta) < 0.2 for q in poses)
-    assert (world.map.state_at(np.array([[q.x, q.y] for q in poses])) == FREE).all()
-    with pytest.raises(InvalidInputError):
-        corridor_poses(world, 0)
-
-
-def test_person_answers_with_the_planners_category_names():
-    w = tiny_world("office_corridor")
-    assert person_answer(w, (3.3, 4.0)) == "small_office"           # 1PO: the DGSM's class key
-    assert person_answer(w, (6.0, 1.0)) == "corridor"
-    assert person_answer(w, (-5.0, -5.0)) is None
-
 
 def test_nearest_placeholder_goes_through_places_only():
     # placeholder 3 is nearest as the crow flies but only through placeholder 2
@@ -230,9 +141,9 @@ def office_run(tmp_path_factory):
     """find-room:small_office in the tiny office world, from the corridor in front of the office."""
     out = tmp_path_factory.mktemp("office")
     world = tiny_world("office_corridor")
-    loop = ExploreLoop(world, "find-room:small_office", GeometryModel(), start=(2.5, 1.0, 0.0),
-                       config=_config(max_steps=12), rng=0, pddl_dir=out / "pddl", log_path=out / "plans.jsonl")
-    return world, loop, loop.run(), out
+    loop, robot, person = _loop(world, "find-room:small_office", GeometryModel(), start=(2.5, 1.0, 0.0),
+                                config=_config(max_steps=12), rng=0, pddl_dir=out / "pddl", log_path=out / "plans.jsonl")
+    return world, loop, loop.run(robot, person), out
 
 
 def test_an_assumptive_plan_is_chosen_when_no_known_place_satisfies_the_goal(office_run):
@@ -291,14 +202,17 @@ def test_a_recognition_that_fails_the_look_around_is_not_a_success():
     # a small office there: the run must not end, but replan (and here run into its step limit)
     model = _ChangesItsMind()
 
-    class Loop(ExploreLoop):
-        def _confirm(self):
-            model.flipped = True
-            return super()._confirm()
-
     world = tiny_world("office_corridor")
-    res = Loop(world, "find-room:small_office", model, start=(2.5, 1.0, 0.0), config=_config(max_steps=12),
-               rng=0).run()
+    loop, robot, person = _loop(world, "find-room:small_office", model, start=(2.5, 1.0, 0.0),
+                                config=_config(max_steps=12), rng=0)
+    confirm = loop._confirm
+
+    def flip_then_confirm():
+        model.flipped = True
+        return confirm()
+
+    loop._confirm = flip_then_confirm
+    res = loop.run(robot, person)
     confirms = [e for e in res.events if e["event"] == "confirm"]
     assert len(confirms) == 1 and confirms[0]["before"] == "small_office" and not confirms[0]["holds"]
     assert confirms[0]["after"] == "large_office"
@@ -319,16 +233,20 @@ def test_a_replan_happens_when_the_true_world_blocks_the_path():
     world = tiny_world("two_rooms")
     closed = tiny_world("blocked_door").map
     swapped = []
+    robots = []
 
     def close_the_door(loop, step):
         if not swapped and loop.kb.topology.graph.nodes[step.target]["xy"][0] > 4.35:
-            loop.set_true_map(closed)
+            robots[0].set_map(closed)
             swapped.append(str(step))
 
     # the planner's default search (weighted A*) plans through the door first; the loop's greedy
     # search for explore goals may take the near placeholders first
-    res = explore(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(max_steps=3,
-                  expectations=False, explore_search=None), rng=0, before_action=close_the_door)
+    loop, robot, person = _loop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(
+                                max_steps=3, expectations=False, explore_search=None), rng=0,
+                                before_action=close_the_door)
+    robots.append(robot)
+    res = loop.run(robot, person)
     assert swapped, "no plan went through the door"
     actions = [e for e in res.events if e["event"] == "action"]
     hit = next(i for i, e in enumerate(actions) if e["action"] == swapped[0])
@@ -361,7 +279,7 @@ def test_an_explore_goal_commits_to_the_first_placeholder_of_each_plan():
             assert done[-1].startswith("(explore")
     # explore goals close lattice cells whose placeholder was dropped twice; find goals do not
     assert res.kb.topology.params.max_drops == 2
-    find = ExploreLoop(tiny_world("two_rooms"), "find-room:small_office", GeometryModel(), start=(1.0, 1.5, 0.0),
+    find, _, _ = _loop(tiny_world("two_rooms"), "find-room:small_office", GeometryModel(), start=(1.0, 1.5, 0.0),
                        config=_config(max_steps=1), rng=0)
     assert find.mapper.config.topology.max_drops is None
     with pytest.raises(InvalidInputError, match="explore_max_drops"):
@@ -373,7 +291,7 @@ def test_an_explore_goal_commits_to_the_first_placeholder_of_each_plan():
 
 
 def test_goal_true_checks_a_find_goal_against_the_annotation():
-    from dashkb.planning.explore import goal_true
+    from dashkb.simulation import goal_true
 
     office = {"id": "1-1PO-1", "code": "1PO", "category": "small_office"}
     workshop = {"id": "7-WS-1", "code": "WS", "category": "workshop"}
@@ -420,10 +338,10 @@ def test_a_novel_place_carries_the_ask_affordance_and_a_person_is_asked():
 # -- the CLI -------------------------------------------------------------------------------------
 
 def test_cli_explore_and_plan_write_their_files_and_keys(tmp_path, monkeypatch, capsys):
-    import dashkb.planning.explore as ex
+    import dashkb.jobs as jobs
     from dashkb.cli import main
 
-    monkeypatch.setattr(ex, "_load_model", lambda *a, **k: (GeometryModel(), {"source": "test stand-in"}))
+    monkeypatch.setattr(jobs, "load_model", lambda *a, **k: (GeometryModel(), {"source": "test stand-in"}))
     out, js = tmp_path / "run", tmp_path / "run.json"
     assert main(["explore", "--world", "tiny:office_corridor", "--goal", "find-room:small_office", "--start", "2.5",
                  "1.0", "--out", str(out), "--json", str(js), "--max-steps", "2", "--particles", "5",
@@ -471,23 +389,24 @@ def test_the_doors_first_frontier_takes_a_door_within_the_margin_only():
 
 
 def test_a_robot_that_can_get_clear_is_not_stuck_when_the_way_is_missing():
-    """``_grid_path``: a robot 0.1 m from a wall (inside its clearance) steps clear and drives on;
+    """``path_in_own_map``: a robot 0.1 m from a wall (inside its clearance) steps clear and drives on;
     when no way leads to the aim it is ``no_path`` (the edge gets blocked after two tries), not
     ``stuck``; stuck is a robot with no clear cell within ``ESCAPE_M``."""
     from dashkb.perception.sensors import Pose2D
 
     world = tiny_world("two_rooms")
-    loop = ExploreLoop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(), rng=0)
-    loop._feed(loop.robot.turn(2 * math.pi))
+    loop, robot, _ = _loop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(), rng=0)
+    robot.turn(2 * math.pi)
+    loop._take(robot.observe())
     slam = loop.mapper.slam
     slam.best_pose = lambda: Pose2D(0.32, 1.7, 0.0)   # room a's west wall ends at x = 0.2 m
-    path, stuck = loop._grid_path([np.array([2.0, 1.7])])
+    path, stuck = path_in_own_map(loop.mapper, [np.array([2.0, 1.7])], loop.config.robot_radius)
     assert path is not None and not stuck
     assert np.allclose(path[0], [0.32, 1.7]) and np.linalg.norm(path[1] - path[0]) <= 0.6 + 1e-9
-    path, stuck = loop._grid_path([np.array([2.0, 5.5])])   # beyond the north wall: never seen
+    path, stuck = path_in_own_map(loop.mapper, [np.array([2.0, 5.5])], loop.config.robot_radius)   # beyond the north wall: never seen
     assert path is None and not stuck
     slam.best_pose = lambda: Pose2D(2.0, 5.0, 0.0)      # outside the rooms, nothing clear near
-    path, stuck = loop._grid_path([np.array([2.0, 1.7])])
+    path, stuck = path_in_own_map(loop.mapper, [np.array([2.0, 1.7])], loop.config.robot_radius)
     assert path is None and stuck
 
 
@@ -497,14 +416,15 @@ def test_an_aim_in_a_walls_clearance_is_reached_at_the_nearest_clear_cell():
     from dashkb.perception.sensors import Pose2D
 
     world = tiny_world("two_rooms")
-    loop = ExploreLoop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(), rng=0)
-    loop._feed(loop.robot.turn(2 * math.pi))
+    loop, robot, _ = _loop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(), rng=0)
+    robot.turn(2 * math.pi)
+    loop._take(robot.observe())
     loop.mapper.slam.best_pose = lambda: Pose2D(2.0, 1.7, 0.0)
     aim = np.array([0.25, 1.7])                        # room a's west wall ends at x = 0.2 m
-    path, stuck = loop._grid_path([aim])
+    path, stuck = path_in_own_map(loop.mapper, [aim], loop.config.robot_radius)
     snap = loop.mapper.config.topology.placement.snap_radius_m
     assert path is not None and not stuck
     assert 0.0 < np.linalg.norm(path[-1] - aim) <= snap + 1e-9
     assert path[-1][0] > aim[0]                         # the room's side of the point
-    path, stuck = loop._grid_path([np.array([0.25, 5.5])])   # nothing clear within the snap
+    path, stuck = path_in_own_map(loop.mapper, [np.array([0.25, 5.5])], loop.config.robot_radius)   # nothing clear within the snap
     assert path is None and not stuck

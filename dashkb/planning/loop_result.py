@@ -1,0 +1,131 @@
+"""The result of a plan-and-explore run (:class:`ExploreResult`) and its report of novel places.
+
+Examples:
+    >>> STATUSES
+    ('succeeded', 'explored_all', 'failed')
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dashkb.abox.kb import KnowledgeBase
+from dashkb.errors import InvalidInputError
+from dashkb.planning.goals import Goal
+from dashkb.planning.view import planning_view_from_kb
+
+__all__ = ["ExploreResult", "STATUSES", "novel_places_and_affordances"]
+
+#: The statuses of a run.
+STATUSES = ("succeeded", "explored_all", "failed")
+
+
+@dataclass(frozen=True)
+class ExploreResult:
+    """The outcome of a plan-and-explore run.
+
+    Attributes:
+        status: ``"succeeded"``, ``"explored_all"`` or ``"failed"`` (:data:`STATUSES`).
+        reason: why the run ended, in words.
+        goal: the goal.
+        distance_m: [m] the distance the robot travelled (true poses).
+        steps: move / explore actions executed.
+        replans: plans made after the first, one per trigger (by the planner, or the frontier
+            choice when there is no plan).
+        planning_s: [s] the time of each planning call (the relaxed test, the problem and the
+            planner; not the writing of the problem file), in order.
+        planner_calls: planning calls that ran the planner (the others were proved unsolvable
+            by :func:`goal_achievable`).
+        places, placeholders: counts in the final knowledge base.
+        novel_places: ids of the novel places.
+        ask_affordances: per novel place, ``{"place", "affordance"}`` (the IRI of its
+            human-interaction affordance in the RDF view, or None) and ``"in_view"`` (the
+            planning view offers ``ask-person`` there).
+        asked: ``(place, answer)`` of the questions asked (answer None: the person did not know).
+        answers: per question ``{"place", "answer", "who", "step"}`` (also in the knowledge base's
+            metadata ``answers``).
+        failed_actions: actions that failed (the true world blocked the path, no path in the
+            robot's map, the node not reached).
+        trajectory: (K, 3) the SLAM poses [m, m, rad] of the processed scans.
+        true_trajectory: (M, 2) the robot's true positions [m] (one per message that moved it;
+            from the messages' ``reference_pose``: empty for a robot that gives none).
+        events: the log of plans, actions and answers (dicts, as written to ``plans.jsonl``).
+        wall_s: [s] wall time of the run.
+        kb: the final knowledge base.
+        expectations: placeholder id -> category -> P, the last expectations computed.
+    """
+
+    status: str
+    reason: str
+    goal: Goal
+    distance_m: float
+    steps: int
+    replans: int
+    planning_s: tuple[float, ...]
+    planner_calls: int
+    places: int
+    placeholders: int
+    novel_places: tuple[int, ...]
+    ask_affordances: tuple[dict, ...]
+    asked: tuple[tuple[int, str | None], ...]
+    failed_actions: int
+    trajectory: np.ndarray
+    true_trajectory: np.ndarray
+    events: tuple[dict, ...]
+    wall_s: float
+    kb: KnowledgeBase | None = None
+    expectations: Mapping = field(default_factory=dict)
+    answers: tuple[dict, ...] = ()
+
+    @property
+    def succeeded(self) -> bool:
+        return self.status == "succeeded"
+
+    def to_dict(self) -> dict:
+        """The JSON summary (the keys ``dashkb explore --json`` writes, without the run's paths)."""
+        ps = list(self.planning_s)
+        who = {int(a["place"]): a["who"] for a in self.answers}
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "goal": str(self.goal),
+            "distance_m": round(float(self.distance_m), 3),
+            "replans": int(self.replans),
+            "planning_s": {"mean": float(np.mean(ps)) if ps else None, "max": float(np.max(ps)) if ps else None,
+                           "n": len(ps), "total": float(np.sum(ps)) if ps else 0.0},
+            "planner_calls": int(self.planner_calls),
+            "places": int(self.places),
+            "placeholders": int(self.placeholders),
+            "novel_places": [int(v) for v in self.novel_places],
+            "ask_affordances": [dict(a) for a in self.ask_affordances],
+            "asked": [{"place": int(p), "answer": a, "who": who.get(int(p))} for p, a in self.asked],
+            "steps": int(self.steps),
+            "failed_actions": int(self.failed_actions),
+            "wall_s": round(float(self.wall_s), 3),
+        }
+
+
+def novel_places_and_affordances(kb: KnowledgeBase) -> tuple[list[int], tuple[dict, ...]]:
+    """The novel places of a knowledge base (sorted ids) and, per novel place, ``{"place",
+    "affordance"}`` (the IRI of its human-interaction affordance in the RDF view, or None) and
+    ``"in_view"`` (the planning view offers ``ask-person`` there)."""
+    novel = sorted(int(p) for p in kb.semantics.places() if kb.semantics.get(p).novel
+                   and kb.topology.graph.nodes[p]["kind"] == "place")
+    aff = {}
+    try:
+        for row in kb.novel_places().to_dicts():
+            aff[int(row["place"])] = row.get("affordance")
+    except Exception:  # noqa: BLE001 - the report must not fail on a query
+        aff = {}
+    view = None
+    try:
+        view = planning_view_from_kb(kb)
+    except InvalidInputError:
+        pass
+    affordances = tuple({"place": p, "affordance": (str(aff[p]) if aff.get(p) is not None else None),
+                         "in_view": bool(view is not None and p in view.novel and view.novel_answers)}
+                        for p in novel)
+    return novel, affordances

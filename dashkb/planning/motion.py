@@ -1,0 +1,65 @@
+"""Paths in the robot's own map: how the loop turns a move to a node into a path to drive.
+
+The path is planned in the robot's SLAM map around it (UNKNOWN blocked) with the robot's
+radius, from where the robot believes it is (:func:`path_in_own_map`); the loop gives it to
+the robot in the robot's body frame (:class:`~dashkb.planning.protocols.FollowPath`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dashkb.errors import NoPathError
+from dashkb.perception.occupancy import occupancy_map_from_log_odds
+from dashkb.perception.simulator import grid_path, path_grid_from_map
+
+__all__ = ["path_in_own_map", "ESCAPE_M"]
+
+#: [m] how far the robot may step straight to the nearest cell with clearance in its own map
+#: when its estimated position has none (the true world still checks the step).
+ESCAPE_M = 0.6
+
+
+def path_in_own_map(mapper, aims: list[np.ndarray], robot_radius: float) -> tuple[np.ndarray | None, bool]:
+    """A path in the robot's own map (the SLAM map around it of ``mapper``, a
+    :class:`~dashkb.abox.mapping.Mapper`; UNKNOWN blocked), from its estimated pose to the first of the points [m] it reaches, with the robot's radius,
+    else with half of it. Returns ``(path, stuck)``: the path or None, and whether the
+    robot is stuck: its own position lacks the clearance at both radii and no traversable
+    cell lies within ``ESCAPE_M`` (when one does, the path starts with the straight step to
+    it; the true world still checks that step). A robot that can get clear but finds no
+    way to the points is not stuck: the way, not its position, is the problem. When no
+    point has the clearance itself, the path ends at the clear cell nearest to the first
+    point, at most the topological layer's snap distance from it
+    (:attr:`~dashkb.abox.placement.PlacementParams.snap_radius_m`), as the layer's
+    navigability reaches a node whose point lies in a wall's clearance.
+    """
+    pose = mapper.slam.best_pose()
+    a = np.array([pose.x, pose.y])
+    pts = np.vstack([a[None]] + [np.asarray(p, dtype=float)[None] for p in aims])
+    lo = pts.min(axis=0) - 2.0
+    hi = pts.max(axis=0) + 2.0
+    own = occupancy_map_from_log_odds(mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+    snap = mapper.config.topology.placement.snap_radius_m
+    stuck = True
+    for radius in (robot_radius, 0.5 * robot_radius):
+        pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
+        start, prefix = a, None
+        s = pg.node_at(a)
+        if s < 0:
+            s = pg.nearest_node(a, ESCAPE_M)
+            if s < 0:
+                continue
+            start, prefix = pg.centres([s])[0], a
+        stuck = False
+        goals = list(aims)
+        if all(pg.node_at(p) < 0 for p in aims):
+            # the clear cell nearest to the node, as the layer's navigability snaps to it
+            near = pg.nearest_node(aims[0], snap, component=int(pg.component[s])) if snap > 0 else -1
+            goals = [pg.centres([near])[0]] if near >= 0 else []
+        for goal_xy in goals:
+            try:
+                path = grid_path(pg, start, goal_xy)
+            except NoPathError:
+                continue
+            return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
+    return None, stuck
