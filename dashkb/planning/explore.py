@@ -200,11 +200,11 @@ class ExploreLoop:
         Raises:
             InvalidInputError: ``observations`` is not an :class:`~dashkb.planning.protocols.Observations`.
         """
-        if self.result is not None:
-            return self.result
         obs = Observations() if observations is None else observations
         if not isinstance(obs, Observations):
             raise InvalidInputError(f"step takes Observations, got {type(obs).__name__}")
+        if self.result is not None:
+            return self.result
         self._take(obs.messages)
         pending = self._pending
         if pending is not None:

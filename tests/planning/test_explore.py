@@ -428,3 +428,45 @@ def test_an_aim_in_a_walls_clearance_is_reached_at_the_nearest_clear_cell():
     assert path[-1][0] > aim[0]                         # the room's side of the point
     path, stuck = path_in_own_map(loop.mapper, [np.array([0.25, 5.5])], loop.config.robot_radius)   # nothing clear within the snap
     assert path is None and not stuck
+
+
+def test_step_returns_the_command_under_way_until_its_outcome_comes():
+    """The step API: a command without an outcome is still under way (the same command comes
+    back, its messages are fed); with the outcome the loop moves on; the simulated run's
+    events are the same whether it is stepped by hand or by ``run``."""
+    from dashkb.planning.protocols import FollowPath, Observations, Turn
+
+    world = tiny_world("office_corridor")
+    kw = dict(start=(2.5, 1.0, 0.0), config=_config(max_steps=2, ask_person=False), rng=0)
+    loop, robot, _ = _loop(world, "find-room:small_office", GeometryModel(), **kw)
+    first = loop.step()
+    assert isinstance(first, Turn) and first.angle == pytest.approx(2 * math.pi)
+    robot.turn(first.angle)
+    msgs = robot.observe()
+    half = len(msgs) // 2
+    assert loop.step(Observations(msgs[:half])) is first and loop.mapper.kb is not None   # still turning
+    n_events = len(loop.events)
+    nxt = loop.step(Observations(msgs[half:], ("reached", "")))
+    assert isinstance(nxt, (FollowPath, Turn)) and len(loop.events) > n_events
+    by_hand = [nxt]
+    while True:
+        if isinstance(nxt, FollowPath):
+            out = robot.follow_path(nxt.poses)
+        else:
+            out = robot.turn(nxt.angle)
+        nxt = loop.step(Observations(robot.observe(), out))
+        if not isinstance(nxt, (FollowPath, Turn)):
+            break
+        by_hand.append(nxt)
+    res = nxt
+    assert res.status in ("succeeded", "failed") and loop.step() is res      # over: the result again
+    loop2, robot2, person2 = _loop(world, "find-room:small_office", GeometryModel(), **kw)
+    res2 = loop2.run(robot2, person2)
+    strip = [{k: v for k, v in e.items() if k not in ("t", "seconds", "planning_s", "timings")} for e in res.events]
+    strip2 = [{k: v for k, v in e.items() if k not in ("t", "seconds", "planning_s", "timings")} for e in res2.events]
+    assert strip == strip2
+    with pytest.raises(InvalidInputError, match="Observations"):
+        loop2.step("scans")
+    loop3, robot3, _ = _loop(world, "find-room:small_office", GeometryModel(), start=(2.5, 1.0, 0.0), rng=0)
+    with pytest.raises(InvalidInputError, match="no person"):
+        loop3.run(robot3)
