@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         n, seed, goal = args.writer_child
         return _writer_child(int(n), int(seed), goal)
 
-    from dashkb.planning.hierarchy import room_graph_from_view, solve_hierarchical
+    from dashkb.planning.hierarchy import solve_hierarchical
+    from dashkb.planning.rooms import room_graph_from_view
     from dashkb.planning.problems import pddl_from_facts, place_facts
     from dashkb.planning.solve import solve_flat
     from dashkb.planning.synthetic import office_view

@@ -12,21 +12,13 @@ same ``step``. One run:
    place and the placeholders around it; the first place's grid and semantics are then
    recomputed from the window (the mapping loop made them from the first scan).
 2. **Plan** with the current knowledge base (:func:`~dashkb.planning.goal_tests.loop_view`,
-   then :func:`~dashkb.planning.solve.solve_flat`, or
-   :func:`~dashkb.planning.hierarchy.solve_hierarchical` refining only the first room-level
-   segment from :data:`~dashkb.planning.hierarchy.HIERARCHY_MIN_NODES` nodes on). With semantic
-   expectations on, each placeholder carries the categories the DGSM expects there
-   (:func:`~dashkb.planning.frontier.expectations_from_window`, at least
-   ``ExploreConfig.min_expectation``), which the planner uses as assumptive actions (cost
-   ``-log P``). When no plan exists but placeholders remain reachable, the robot explores the
-   nearest reachable placeholder (:func:`~dashkb.planning.frontier.nearest_placeholder_steps`):
-   room-aware with expectations on (the placeholders of rooms recognised as another room
-   category or as novel come last, :func:`~dashkb.planning.frontier.closed_room_places`) and
-   doors first (a placeholder expected to be a doorway when at most
-   ``ExploreConfig.door_margin_m`` farther). For a goal category the DGSM does not know
-   (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any place no answer
-   covers yet. A relaxed test (:func:`~dashkb.planning.goal_tests.goal_achievable`) proves most
-   unsolvable cases so without calling the planner.
+   :func:`~dashkb.planning.policy.choose_steps`): the planner, flat or hierarchical, with the
+   DGSM's expected categories at placeholders as assumptive actions (cost ``-log P``; at least
+   ``ExploreConfig.min_expectation``, :func:`~dashkb.planning.frontier.expectations_from_window`);
+   when there is no plan but placeholders remain reachable, the nearest reachable placeholder
+   (room-aware and doors first with expectations on). For a goal category the DGSM does not
+   know (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any place no
+   answer covers yet.
 3. **Act.** The plan's steps are executed one at a time. A ``move`` / ``explore`` becomes a
    :class:`~dashkb.planning.protocols.FollowPath` along a grid path in the robot's *own* map
    (:func:`~dashkb.planning.motion.path_in_own_map`), given in the robot's body frame; the
@@ -46,12 +38,10 @@ reachable placeholder is left), ``"explored_all"`` (nothing left to explore and 
 not hold), ``"failed"`` with a reason (step, distance or time limit, planner not installed or
 crashed, the goal names a node that does not exist). None of these raise.
 
-When a find goal first holds at a place on the robot's own recognition, the robot looks
-around there (``ExploreConfig.confirm_look_around``), the place's grid and semantics are
-recomputed, and the run ends only if the goal still holds (a ``confirm`` event in the log).
-Novel places carry the knowledge base's human-interaction affordance and the planning view's
-``ask-person`` action; a place a person was asked about is not asked again, nor are the novel
-places of the same room.
+When a find goal first holds on the robot's own recognition, the robot looks around there
+(``ExploreConfig.confirm_look_around``) and the run ends only if the goal still holds (a
+``confirm`` event). A place a person was asked about is not asked again, nor are the novel
+places its answer covers.
 
 Every event (``start``, ``plan``, ``action``, ``confirm``, ``ask``, ``bet_failed``, ``end``)
 goes through one sink, :meth:`ExploreLoop._event`: the result's ``events`` and the JSON-lines
@@ -75,19 +65,19 @@ from dashkb.abox.kb import KnowledgeBase
 from dashkb.abox.mapping import Mapper, MappingConfig, draw_knowledge
 from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default
-from dashkb.perception.sensors import Odometry, Pose2D
+from dashkb.perception.sensors import Pose2D
 from dashkb.planning.changes import kb_changes, kb_snapshot
 from dashkb.planning.frontier import expectations_from_window
 from dashkb.planning.goal_tests import goal_holds, loop_view
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
 from dashkb.planning.motion import path_in_own_map
-from dashkb.planning.person import answer_choices
-from dashkb.planning.loop_result import STATUSES, ExploreResult, novel_places_and_affordances
+from dashkb.planning.person import question_about
+from dashkb.planning.loop_result import STATUSES, ExploreResult, Travel, novel_places_and_affordances
 from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, known_find_goal
-from dashkb.planning.protocols import Answer, AskPerson, Command, FollowPath, Observations, Outcome, Question, Turn
+from dashkb.planning.protocols import Answer, AskPerson, Command, FollowPath, Observations, Question, Turn, execute
 from dashkb.planning.solve import PlanResult, PlanStep
-from dashkb.planning.view import PlanningView, category_key, node_name
+from dashkb.planning.view import PlanningView, node_name
 
 __all__ = ["ExploreLoop", "ExploreResult", "STATUSES"]
 
@@ -169,12 +159,7 @@ class ExploreLoop:
         self.plan_steps: list[PlanStep] = []
         self.plan_source = ""
         self.result: ExploreResult | None = None
-        # the true pose and travel (from the messages' reference poses, when the robot gives them)
-        self._truth: Pose2D | None = start
-        self.true_positions: list[tuple[float, float]] = [(start.x, start.y)] if start is not None else []
-        self._true_m = 0.0
-        self._odom: Pose2D | None = None
-        self._odom_m = 0.0
+        self.travel = Travel(start)
         self._t0 = time.perf_counter()
         self._stuck = 0
         self._recent: list[int] = []
@@ -254,14 +239,9 @@ class ExploreLoop:
                     return out
                 if isinstance(out, AskPerson):
                     obs = Observations(answer=Answer(person.ask(out.question), str(person.name)))
-                    continue
-                if isinstance(out, FollowPath):
-                    res = robot.follow_path(out.poses)
-                elif isinstance(out, Turn):
-                    res = robot.turn(out.angle)
                 else:
-                    res = robot.stop()
-                obs = Observations(tuple(robot.observe()), Outcome.of(res))
+                    outcome = execute(robot, out)
+                    obs = Observations(tuple(robot.observe()), outcome)
         finally:
             self._close()
 
@@ -271,30 +251,15 @@ class ExploreLoop:
         return obs
 
     def _take(self, messages) -> None:
-        """Feed messages to the mapping loop; follow the true pose (``reference_pose``) and the
-        odometry for the distance travelled."""
+        """Feed messages to the mapping loop; keep the travel (true poses, odometry)."""
         for msg in messages:
             self.mapper.feed(msg)
-            ref = msg.reference_pose
-            if ref is not None:
-                if self._truth is None:
-                    self.true_positions.append((ref.x, ref.y))
-                else:
-                    step = math.hypot(ref.x - self._truth.x, ref.y - self._truth.y)
-                    if step > 0:
-                        self._true_m += step
-                        self.true_positions.append((ref.x, ref.y))
-                self._truth = ref
-            if isinstance(msg, Odometry):
-                if self._odom is not None:
-                    self._odom_m += math.hypot(msg.pose.x - self._odom.x, msg.pose.y - self._odom.y)
-                self._odom = msg.pose
+            self.travel.add(msg)
 
     @property
     def distance_m(self) -> float:
-        """[m] the distance travelled: by the true poses when the robot gives them (a
-        simulator's ``reference_pose``), else by its odometry."""
-        return self._true_m if self._truth is not None else self._odom_m
+        """[m] the distance travelled (:attr:`~dashkb.planning.loop_result.Travel.distance_m`)."""
+        return self.travel.distance_m
 
     def _close(self) -> None:
         if self._bar is not None:
@@ -471,23 +436,13 @@ class ExploreLoop:
         return "ok" if here == step.target else "not_reached"
 
     def _question(self, place: int, step: PlanStep) -> Question:
-        """The question about a place: where, its most likely categories, the figure."""
-        kb = self.kb
-        g = kb.topology.graph
-        xy = tuple(float(v) for v in g.nodes[place]["xy"]) if place in g else (float("nan"), float("nan"))
-        cats: tuple = ()
-        s = kb.semantics.get(place) if place in g else None
-        if s is not None:
-            keys = [category_key(str(c)) for c in self._classes()]
-            p = np.asarray(s.probabilities, dtype=float)
-            cats = tuple((keys[i], round(float(p[i]), 3)) for i in np.argsort(-p, kind="stable")[:3])
+        """The question about a place, with a figure of the knowledge base when ``figure_dir`` is set."""
         figure = None
         if self.figure_dir is not None:
-            figure = str(draw_knowledge(kb, self.figure_dir / f"ask-{len(self.answers):03d}.png",
-                                        background=self.mapper.global_map(),
-                                        trajectory=np.array(self.mapper.trajectory).reshape(-1, 3),
-                                        title=f"what is n{place}?"))
-        return Question(int(place), xy, cats, answer_choices(), step.category, figure)
+            figure = draw_knowledge(self.kb, self.figure_dir / f"ask-{len(self.answers):03d}.png",
+                                    background=self.mapper.global_map(),
+                                    trajectory=np.array(self.mapper.trajectory).reshape(-1, 3), title=f"what is n{place}?")
+        return question_about(self.kb, place, self._classes(), hoping_for=step.category, figure=figure)
 
     def _ask(self, step: PlanStep) -> Generator[Command, Observations, str | None]:
         place = self.kb.topology.current_place
@@ -522,7 +477,7 @@ class ExploreLoop:
             places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
             novel_places=tuple(novel), ask_affordances=affordances, asked=tuple(self.asked.items()),
             failed_actions=self.failed_actions, trajectory=traj,
-            true_trajectory=np.array(self.true_positions, dtype=float).reshape(-1, 2), events=tuple(self.events),
+            true_trajectory=np.array(self.travel.true_positions, dtype=float).reshape(-1, 2), events=tuple(self.events),
             wall_s=time.perf_counter() - self._t0, kb=kb, expectations=dict(self.expectations),
             answers=tuple(self.answers))
 
@@ -641,7 +596,7 @@ class ExploreLoop:
                     self.blocked.add(edge)
         ev = {"event": "action", "step": self.steps, "action": str(step), "from": here, "outcome": outcome,
               "at": kb.topology.current_place, "distance_m": round(self.distance_m - d0, 3),
-              "true_pose": [round(v, 3) for v in self._truth.as_tuple()] if self._truth is not None else None,
+              "true_pose": [round(v, 3) for v in self.travel.truth.as_tuple()] if self.travel.truth is not None else None,
               "seconds": round(time.perf_counter() - t0, 3)}
         if self._last_reason:
             ev["reason"] = self._last_reason

@@ -1,4 +1,5 @@
-"""The result of a plan-and-explore run (:class:`ExploreResult`) and its report of novel places.
+"""The result of a plan-and-explore run (:class:`ExploreResult`), the robot's travel
+(:class:`Travel`) and the report of novel places.
 
 Examples:
     >>> STATUSES
@@ -10,14 +11,17 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.errors import InvalidInputError
+from dashkb.perception.sensors import LaserScan, Odometry, Pose2D
 from dashkb.planning.goals import Goal
 from dashkb.planning.view import planning_view_from_kb
 
-__all__ = ["ExploreResult", "STATUSES", "novel_places_and_affordances"]
+__all__ = ["ExploreResult", "STATUSES", "Travel", "novel_places_and_affordances"]
 
 #: The statuses of a run.
 STATUSES = ("succeeded", "explored_all", "failed")
@@ -129,3 +133,43 @@ def novel_places_and_affordances(kb: KnowledgeBase) -> tuple[list[int], tuple[di
                          "in_view": bool(view is not None and p in view.novel and view.novel_answers)}
                         for p in novel)
     return novel, affordances
+
+
+class Travel:
+    """The distance a robot travelled and its true trajectory, from the messages it sends.
+
+    The true pose is a message's ``reference_pose`` (a simulator's ground truth; never given to
+    the mapping); the distance is along the true poses when the robot gives them, else along
+    its odometry.
+
+    Args:
+        start: the true start pose, when known.
+    """
+
+    def __init__(self, start: Pose2D | None = None):
+        self.truth: Pose2D | None = start
+        self.true_positions: list[tuple[float, float]] = [(start.x, start.y)] if start is not None else []
+        self.true_m = 0.0
+        self.odometry_m = 0.0
+        self._odom: Pose2D | None = None
+
+    def add(self, msg: LaserScan | Odometry) -> None:
+        ref = msg.reference_pose
+        if ref is not None:
+            if self.truth is None:
+                self.true_positions.append((ref.x, ref.y))
+            else:
+                step = math.hypot(ref.x - self.truth.x, ref.y - self.truth.y)
+                if step > 0:
+                    self.true_m += step
+                    self.true_positions.append((ref.x, ref.y))
+            self.truth = ref
+        if isinstance(msg, Odometry):
+            if self._odom is not None:
+                self.odometry_m += math.hypot(msg.pose.x - self._odom.x, msg.pose.y - self._odom.y)
+            self._odom = msg.pose
+
+    @property
+    def distance_m(self) -> float:
+        """[m] along the true poses when known, else along the odometry."""
+        return self.true_m if self.truth is not None else self.odometry_m

@@ -15,14 +15,18 @@ from __future__ import annotations
 
 import functools
 import getpass
+import os
 import sys
+from collections.abc import Sequence
 from typing import TextIO
+
+import numpy as np
 
 from dashkb.planning.protocols import Question
 from dashkb.planning.view import category_key
 from dashkb.tbox.ontology import categories
 
-__all__ = ["answer_choices", "answer_key", "DONT_KNOW", "TerminalPerson"]
+__all__ = ["answer_choices", "answer_key", "question_about", "DONT_KNOW", "TerminalPerson"]
 
 #: What a person types for "don't know" (case and surrounding spaces ignored).
 DONT_KNOW = ("don't know", "dont know", "do not know", "?")
@@ -59,6 +63,22 @@ def answer_key(text: str) -> str | None:
         return al.get(category_key(t))
     except Exception:  # noqa: BLE001 - words that make no key name no category
         return None
+
+
+def question_about(kb, place: int, classes: Sequence, *, hoping_for: str | None = None,
+                   figure: str | os.PathLike | None = None) -> Question:
+    """The question about a place of a knowledge base: its position, its three most likely
+    categories (``classes``: the DGSM's, in the order of the semantic layer's probabilities),
+    the answers a person may give, what the plan hopes for, the figure's path."""
+    g = kb.topology.graph
+    xy = tuple(float(v) for v in g.nodes[place]["xy"]) if place in g else (float("nan"), float("nan"))
+    cats: tuple = ()
+    s = kb.semantics.get(place) if place in g else None
+    if s is not None:
+        keys = [category_key(str(c)) for c in classes]
+        p = np.asarray(s.probabilities, dtype=float)
+        cats = tuple((keys[i], round(float(p[i]), 3)) for i in np.argsort(-p, kind="stable")[:3])
+    return Question(int(place), xy, cats, answer_choices(), hoping_for, None if figure is None else str(figure))
 
 
 class TerminalPerson:

@@ -23,7 +23,8 @@ from dashkb.perception.io import atomic_write_text
 from dashkb.planning.frontier import CONNECTOR_CATEGORIES, closed_room_places, nearest_placeholder_steps
 from dashkb.planning.goal_tests import answered_places, goal_achievable
 from dashkb.planning.goals import Goal
-from dashkb.planning.hierarchy import HIERARCHY_MIN_NODES, room_facts, room_graph_from_view, solve_hierarchical
+from dashkb.planning.hierarchy import HIERARCHY_MIN_NODES, solve_hierarchical
+from dashkb.planning.rooms import room_facts, room_graph_from_view
 from dashkb.planning.loop_config import ExploreConfig
 from dashkb.planning.problems import domain_path, pddl_from_facts, pddl_problem_text
 from dashkb.planning.solve import PlanResult, PlanStatus, PlanStep, solve_flat

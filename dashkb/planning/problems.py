@@ -276,6 +276,8 @@ def pddl_problem_text(view: PlanningView, goal: str | Goal, costs: CostModel = C
 def _template(path: str, domain_name: str, mtime: float):
     """The domain parsed by unified-planning with a stub problem that minimises total-cost
     (so that the reader turns the total-cost increases into the action-cost metric)."""
+    # unified-planning is imported where a Problem is asked for, never at import: it is heavy
+    # (seconds), and the Fast Downward route of the planning package needs none of it
     from unified_planning.io import PDDLReader
 
     stub = (f"(define (problem stub) (:domain {domain_name}) (:init (= (total-cost) 0)) (:goal (and)) "

@@ -58,6 +58,7 @@ __all__ = [
     "Question",
     "Answer",
     "Observations",
+    "execute",
 ]
 
 #: The statuses of a robot command's outcome.
@@ -210,3 +211,19 @@ class Person(Protocol):
     def ask(self, question: Question) -> str | None:
         ...
 
+
+
+def execute(robot: Robot, command: Command) -> Outcome:
+    """Carry a robot command out (FollowPath, Turn, Stop) and return its outcome.
+
+    Raises:
+        InvalidInputError: not a robot command (an AskPerson goes to a person), or the robot
+            returned no ``(status, reason)`` pair.
+    """
+    if isinstance(command, FollowPath):
+        return Outcome.of(robot.follow_path(command.poses))
+    if isinstance(command, Turn):
+        return Outcome.of(robot.turn(command.angle))
+    if isinstance(command, Stop):
+        return Outcome.of(robot.stop())
+    raise InvalidInputError(f"not a robot command: {type(command).__name__}")

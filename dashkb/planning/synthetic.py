@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from dashkb.errors import InvalidInputError
 from dashkb.planning.view import PlanningView, RoomFacts, planning_view
 
 __all__ = ["office_view", "two_room_view", "KNOWN", "SPACING"]
@@ -54,8 +55,6 @@ def office_view(n_places: int, *, side: int | None = None, unexplored: float = 0
         novel_share: the share of rooms of a novel category (meeting room or kitchen).
         rng: randomness (``np.random.Generator``, a seed, or None).
     """
-    from dashkb.errors import InvalidInputError
-
     if int(n_places) < 30:
         raise InvalidInputError(f"n_places must be >= 30, got {n_places!r}")
     rng = np.random.default_rng(rng)

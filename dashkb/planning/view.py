@@ -34,11 +34,16 @@ import functools
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import MappingProxyType
 
+import networkx as nx
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order
 
 from dashkb.errors import InvalidInputError
+from dashkb.tbox.ontology import categories
 
 __all__ = [
     "RoomFacts",
@@ -97,8 +102,6 @@ def category_key(text: str) -> str:
 def _reserved() -> frozenset:
     """Every name the domain files use (types, predicates, functions, actions, PDDL words): a
     category object may not share one (unified-planning keeps one namespace per problem)."""
-    from pathlib import Path
-
     names: set[str] = {"object", "either", "number", "and", "or", "not", "define", "domain", "problem"}
     for f in (Path(__file__).resolve().parents[2] / "domains").glob("*.pddl"):
         text = re.sub(r";[^\n]*", "", f.read_text())
@@ -328,8 +331,6 @@ class PlanningView:
 
     def graph(self):
         """The view's paths as an undirected networkx graph (edge attributes probability, length_m)."""
-        import networkx as nx
-
         g = nx.Graph()
         g.add_nodes_from(int(v) for v in self.nodes)
         for (a, b), p, length in zip(self.edges.tolist(), self.probability.tolist(), self.length_m.tolist()):
@@ -338,9 +339,6 @@ class PlanningView:
 
     def reachable(self, start: int | None = None) -> set[int]:
         """Ids of the nodes connected to ``start`` (default: the robot) by paths."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import breadth_first_order
-
         n = self.n_nodes
         s = self.index(self.robot if start is None else start)
         if self.n_paths == 0:
@@ -412,8 +410,6 @@ def default_novel_answers() -> dict[str, float]:
     """What a person may name at a novel place, by default: the ontology's room categories
     that the DGSM does not know (``ontology/categories.ttl``), keyed by their labels
     (``meeting_room``, ``kitchen``, ...), each equally likely."""
-    from dashkb.tbox.ontology import categories
-
     keys = sorted({category_key(c.label) for c in categories().values() if c.is_novel})
     return {k: 1.0 / len(keys) for k in keys} if keys else {}
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from dashkb.planning.hierarchy import plan, room_graph_from_view, solve_hierarchical
+from dashkb.planning.hierarchy import plan, solve_hierarchical
+from dashkb.planning.rooms import room_graph_from_view
 from dashkb.planning.solve import PlanStatus, solve_flat
 from dashkb.planning.synthetic import office_view, two_room_view
 

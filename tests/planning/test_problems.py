@@ -5,7 +5,7 @@ import warnings
 import pytest
 
 from dashkb.planning.costs import CostModel
-from dashkb.planning.hierarchy import room_facts, room_graph_from_view
+from dashkb.planning.rooms import room_facts, room_graph_from_view
 from dashkb.planning.problems import (domain_path, pddl_from_facts, pddl_problem_signature, place_facts,
                                       problem_from_facts)
 from dashkb.planning.solve import run_planner
