@@ -39,3 +39,19 @@ def test_planning_imports_at_the_top_and_from_perception_only_sensor_and_map_typ
                         assert {a.name for a in node.names} <= PATH_GRIDS, (path.name, node.lineno)
                     else:
                         assert n in PERCEPTION_OK, (path.name, node.lineno, n)
+
+
+def _depth(obj) -> int:
+    import dataclasses
+
+    if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+        return 0
+    return 1 + max((_depth(getattr(obj, f.name)) for f in dataclasses.fields(obj)), default=0)
+
+
+def test_the_loops_configs_nest_at_most_three_deep():
+    from dashkb.perception.simulated_robot import SimulatorConfig
+    from dashkb.planning.loop_config import ExploreConfig
+
+    assert _depth(ExploreConfig()) <= 3 and _depth(SimulatorConfig()) <= 3
+    assert _depth(ExploreConfig()) >= 2          # it holds the cost model: the measure sees nesting
