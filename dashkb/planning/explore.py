@@ -75,7 +75,8 @@ from dashkb.planning.motion import path_in_own_map
 from dashkb.planning.person import question_about
 from dashkb.planning.loop_result import STATUSES, ExploreResult, Travel, novel_places_and_affordances
 from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, known_find_goal
-from dashkb.planning.protocols import Answer, AskPerson, Command, FollowPath, Observations, Question, Turn, execute
+from dashkb.planning.protocols import (Answer, AskPerson, Command, FollowPath, Observations, Person, Question, Robot,
+                                       Turn, execute)
 from dashkb.planning.solve import PlanResult, PlanStep
 from dashkb.planning.view import PlanningView, node_name
 
@@ -222,14 +223,19 @@ class ExploreLoop:
         through :meth:`step`; the robot is stopped at the end.
 
         Raises:
-            InvalidInputError: the loop has already started, or ``config.ask_person`` is on
-                and no person is given.
+            InvalidInputError: the loop has already started, the robot or the person does not
+                fit its protocol, or ``config.ask_person`` is on and no person is given.
         """
         if self._gen is not None or self.result is not None:
             raise InvalidInputError("run: this loop has already started (a loop runs once)")
+        if not isinstance(robot, Robot):
+            raise InvalidInputError(f"run: robot must have observe(), follow_path(poses), turn(angle) and stop(); "
+                                    f"{type(robot).__name__} has not")
         if person is None and self.config.ask_person:
             raise InvalidInputError("run: ExploreConfig.ask_person is on but no person was given (pass a person, "
                                     "or ExploreConfig(ask_person=False))")
+        if person is not None and not isinstance(person, Person):
+            raise InvalidInputError(f"run: person must have a name and ask(question); {type(person).__name__} has not")
         obs = Observations(tuple(robot.observe()))
         try:
             while True:
