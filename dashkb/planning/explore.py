@@ -33,19 +33,11 @@ same ``step``. One run:
    triggering replans until the plan runs out. For an ``explore`` goal the robot commits to the
    plan's first placeholder (``ExploreConfig.explore_commit``).
 
-Statuses (:class:`ExploreResult`): ``"succeeded"`` (the goal holds; for ``explore``: no
-reachable placeholder is left), ``"explored_all"`` (nothing left to explore and the goal does
-not hold), ``"failed"`` with a reason (step, distance or time limit, planner not installed or
-crashed, the goal names a node that does not exist). None of these raise.
-
-When a find goal first holds on the robot's own recognition, the robot looks around there
-(``ExploreConfig.confirm_look_around``) and the run ends only if the goal still holds (a
-``confirm`` event). A place a person was asked about is not asked again, nor are the novel
-places its answer covers.
-
-Every event (``start``, ``plan``, ``action``, ``confirm``, ``ask``, ``bet_failed``, ``end``)
-goes through one sink, :meth:`ExploreLoop._event`: the result's ``events`` and the JSON-lines
-log.
+Statuses (:class:`ExploreResult`): ``"succeeded"``, ``"explored_all"`` (nothing left to
+explore, the goal does not hold), ``"failed"`` with a reason (a limit, the planner, a goal
+node that does not exist); none raise. A find goal that holds on the robot's own recognition
+is confirmed by a look around (``ExploreConfig.confirm_look_around``, a ``confirm`` event).
+Every event goes through one sink, :meth:`ExploreLoop._event`: ``events`` and the log.
 """
 
 from __future__ import annotations
@@ -398,10 +390,9 @@ class ExploreLoop:
         self.mapper.anchor_places([place])
 
     def _settle(self) -> Iterator[Command]:
-        """At the end of a drive, make the mapping loop see where the robot stopped: the filter
-        processes a scan only after ``linear_update`` of travel or ``angular_update`` of
-        turning, so when the last processed pose is more than 5 cm behind, the robot turns in
-        place by ``angular_update`` + 0.15 rad (it looks about on arrival)."""
+        """At the end of a drive, when the filter's last processed pose is more than 5 cm behind,
+        turn in place by ``angular_update`` + 0.15 rad, so that the mapping loop sees where the
+        robot stopped."""
         slam = self.mapper.slam
         if not self.mapper.trajectory:
             return
