@@ -307,7 +307,7 @@ FUSED = SMALL + [
 
 
 def _kernel_kinds(spn):
-    from dashkb.tbox.engine import _CART, _TABLE
+    from dashkb.tbox.engine.layout import CART as _CART, TABLE as _TABLE
 
     kinds = {bk.kind for bk in spn._buckets}
     two = any(bk.kind == _CART and len(bk.blocks) == 1 and len(bk.blocks[0].factors) == 2
@@ -412,7 +412,7 @@ def test_fused_products_have_no_row():
 
 
 def test_table_and_cartesian_blocks_detection():
-    from dashkb.tbox.engine import _cartesian_blocks
+    from dashkb.tbox.engine.layout import cartesian_blocks as _cartesian_blocks
 
     kids = [np.array([a, b]) for a in (5, 6, 7) for b in (1, 2)] + [np.array([9, 3]), np.array([9, 4])]
     blocks = _cartesian_blocks(kids)
