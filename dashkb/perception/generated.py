@@ -1,5 +1,4 @@
-"""Generated worlds: seeded office floors shaped like the COLD-Stockholm floors, and a catalogue
-of tiny named worlds with known answers.
+"""Generated worlds: seeded office floors shaped like the COLD-Stockholm floors.
 
 :func:`generated_office_floor` builds one office floor per seed: a corridor spine (straight, or
 with an L or T branch), rooms on both sides of it (small offices ``1PO``, large offices ``2PO`` /
@@ -13,17 +12,7 @@ elevator). Proportions follow COLD-Stockholm floor 5 (rooms about 5 m deep, a co
 1.1 m deep); the floor (everything inside the outer walls) covers 300-450 m^2, cells outside
 the building are UNKNOWN.
 
-The tiny worlds (:data:`TINY_WORLDS`, :func:`tiny_world`) are a few metres across, with walls on
-cell boundaries, and carry their known answers in ``World.meta["known"]`` (wall distances along
-headings from the start, points visible or hidden from the start, door centre and width,
-whether a path exists) for tests of every layer.
-
-Examples:
-    >>> w = tiny_world("empty_room")
-    >>> w.meta["known"]["ranges_from_start"][0]
-    (0.0, 2.0)
-    >>> w.map.state_at(np.array([[2.2, 1.7], [4.25, 1.7]])).tolist()  # free centre, east wall
-    [0, 1]
+The tiny named worlds with known answers are in :mod:`dashkb.perception.tiny_worlds`.
 """
 
 from __future__ import annotations
@@ -33,17 +22,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dashkb.errors import InvalidInputError, WorldNotFoundError
+from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from dashkb.perception.sensors import Pose2D
+from dashkb.perception.raster import Raster, Rect, rect_polygon, rects_overlap, union_area
 from dashkb.perception.world import Room, World
 
 __all__ = [
     "LARGE_OFFICE_CODES",
     "FLOOR_AREA_RANGE",
     "generated_office_floor",
-    "TINY_WORLDS",
-    "tiny_world",
 ]
 
 #: Codes of the large offices a generated floor uses (by area: 2PO < 20 m^2 <= MPO < 25 m^2 <= LO).
@@ -75,7 +63,6 @@ def _snap(v: float) -> float:
 # --------------------------------------------------------------------------------------------
 # layout types (internal)
 # --------------------------------------------------------------------------------------------
-Rect = tuple[float, float, float, float]  # (x0, y0, x1, y1) [m], x0 < x1, y0 < y1
 
 
 @dataclass
@@ -159,75 +146,6 @@ class _Space:
         return (0.0, float(self.sign)) if self.axis == "x" else (float(self.sign), 0.0)
 
 
-def _rect_poly(r: Rect) -> np.ndarray:
-    x0, y0, x1, y1 = r
-    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
-
-
-def _union_area(rects: list[Rect]) -> float:
-    """Exact area [m^2] of a union of axis-aligned rectangles (coordinate compression)."""
-    xs = np.unique([c for r in rects for c in (r[0], r[2])])
-    ys = np.unique([c for r in rects for c in (r[1], r[3])])
-    cover = np.zeros((len(ys) - 1, len(xs) - 1), dtype=bool)
-    for x0, y0, x1, y1 in rects:
-        i0, i1 = np.searchsorted(ys, [y0, y1])
-        j0, j1 = np.searchsorted(xs, [x0, x1])
-        cover[i0:i1, j0:j1] = True
-    cell = np.outer(np.diff(ys), np.diff(xs))
-    return float(cell[cover].sum())
-
-
-# --------------------------------------------------------------------------------------------
-# rasterisation
-# --------------------------------------------------------------------------------------------
-class _Raster:
-    """Cells of a map under construction; shapes are drawn by cell centre (a cell belongs to a
-    shape when its centre lies inside it)."""
-
-    def __init__(self, bounds: Rect, resolution: float, margin: float):
-        res = resolution
-        self.res = res
-        ox = math.floor((bounds[0] - margin) / res + _EPS) * res
-        oy = math.floor((bounds[1] - margin) / res + _EPS) * res
-        w = int(math.ceil((bounds[2] + margin - ox) / res - _EPS))
-        h = int(math.ceil((bounds[3] + margin - oy) / res - _EPS))
-        self.origin = (round(ox, 9), round(oy, 9))
-        self.cells = np.full((h, w), UNKNOWN, dtype=np.uint8)
-
-    def slices(self, r: Rect) -> tuple[slice, slice]:
-        ox, oy = self.origin
-        res = self.res
-        h, w = self.cells.shape
-        c0 = max(0, int(math.ceil((r[0] - ox) / res - 0.5 - _EPS)))
-        c1 = min(w, int(math.ceil((r[2] - ox) / res - 0.5 - _EPS)))
-        r0 = max(0, int(math.ceil((r[1] - oy) / res - 0.5 - _EPS)))
-        r1 = min(h, int(math.ceil((r[3] - oy) / res - 0.5 - _EPS)))
-        return slice(r0, max(r0, r1)), slice(c0, max(c0, c1))
-
-    def rect(self, r: Rect, state: int) -> None:
-        self.cells[self.slices(r)] = state
-
-    def disc(self, cx: float, cy: float, radius: float, state: int) -> None:
-        rs, cs = self.slices((cx - radius, cy - radius, cx + radius, cy + radius))
-        if rs.stop <= rs.start or cs.stop <= cs.start:
-            return
-        ox, oy = self.origin
-        yc = oy + (np.arange(rs.start, rs.stop) + 0.5) * self.res
-        xc = ox + (np.arange(cs.start, cs.stop) + 0.5) * self.res
-        inside = (yc[:, None] - cy) ** 2 + (xc[None, :] - cx) ** 2 <= radius * radius
-        block = self.cells[rs, cs]
-        block[inside] = state
-
-    def item(self, it: tuple, state: int = OCCUPIED) -> None:
-        if it[0] == "rect":
-            self.rect(it[1], state)
-        else:
-            self.disc(it[1], it[2], it[3], state)
-
-
-def _overlaps(a: Rect, b: Rect, gap: float = 0.0) -> bool:
-    return a[0] < b[2] + gap and b[0] < a[2] + gap and a[1] < b[3] + gap and b[1] < a[3] + gap
-
 
 # --------------------------------------------------------------------------------------------
 # furniture (local room frame: u along the door wall, v from it into the room)
@@ -258,7 +176,7 @@ class _Furnisher:
         if u1 - u0 < 0.1 or v1 - v0 < 0.1:
             return False
         r = (u0, v0, u1, v1)
-        if any(_overlaps(r, k) for k in self.keep_clear) or any(_overlaps(r, p, gap) for p in self.placed):
+        if any(rects_overlap(r, k) for k in self.keep_clear) or any(rects_overlap(r, p, gap) for p in self.placed):
             return False
         self.placed.append(r)
         self.items.append(("rect", self.sp.world_rect(u0, v0, u1, v1)))
@@ -269,7 +187,7 @@ class _Furnisher:
         if u - r < 0.05 or u + r > self.U - 0.05 or v - r < 0.05 or v + r > self.V - 0.05:
             return False
         bb = (u - r, v - r, u + r, v + r)
-        if any(_overlaps(bb, k) for k in self.keep_clear) or any(_overlaps(bb, p, 0.03) for p in self.placed):
+        if any(rects_overlap(bb, k) for k in self.keep_clear) or any(rects_overlap(bb, p, 0.03) for p in self.placed):
             return False
         self.placed.append(bb)
         x, y = self.sp.world_xy(u, v)
@@ -452,7 +370,7 @@ def _fits(free: np.ndarray, radius_cells: float) -> np.ndarray:
     return ndimage.distance_transform_edt(free) > radius_cells
 
 
-def _room_reachable(raster: _Raster, sp: _Space, radius: float, min_fraction: float) -> bool:
+def _room_reachable(raster: Raster, sp: _Space, radius: float, min_fraction: float) -> bool:
     """Whether, in a window around the room, a robot entering through its door reaches the
     room side of the door and at least ``min_fraction`` of the room's cells where it fits."""
     from scipy import ndimage
@@ -588,7 +506,7 @@ def _layout(rng: np.random.Generator) -> _Layout:
         la = _snap((target - end_area) / w_a - 2 * t_out)
         corridors.append((0.0, 0.0, la, wc))
         rows.append(_Row("N", "x", 0.0, la, wc + t_c, +1, d_n, t_c))
-        poly = _rect_poly(corridors[0])
+        poly = rect_polygon(corridors[0])
     else:
         d_w = _snap(rng.uniform(4.0, 5.6))
         d_e = _snap(rng.uniform(4.0, 5.6))
@@ -683,7 +601,7 @@ def _layout(rng: np.random.Generator) -> _Layout:
     footprint += [
         (r[0] - t_out, r[1] - t_out, r[2] + t_out, r[3] + t_out) for r in (sp.interior for sp in spaces)
     ]
-    area = _union_area(footprint)
+    area = union_area(footprint)
     x_start = _snap(rng.uniform(1.0, max(1.0, min(4.0, la / 3))))
     return _Layout(kind, corridors, poly, spaces, footprint, (x_start, _snap(wc / 2), 0.0), wc, area)
 
@@ -708,12 +626,12 @@ def _corridor_cabinets(lay: _Layout, rng: np.random.Generator) -> list[tuple]:
             p0, p1 = sorted((face, face + sign * depth))
             r = (s, p0, s + length, p1) if axis == "x" else (p0, s, p1, s + length)
             gap_r = (r[0] - 0.4, r[1] - 0.4, r[2] + 0.4, r[3] + 0.4)
-            if any(_overlaps(gap_r, d) for d in doors) or any(_overlaps(r, b) for b in blocked):
+            if any(rects_overlap(gap_r, d) for d in doors) or any(rects_overlap(r, b) for b in blocked):
                 continue
             # at most one cabinet across the corridor at any place, with room to pass
             across = (r[0] - 1.0, r[1] - 3.0, r[2] + 1.0, r[3] + 3.0) if axis == "x" else (
                 r[0] - 3.0, r[1] - 1.0, r[2] + 3.0, r[3] + 1.0)
-            if any(_overlaps(across, o) for o in out):
+            if any(rects_overlap(across, o) for o in out):
                 continue
             out.append(r)
     return [("rect", r) for r in out]
@@ -801,7 +719,7 @@ def generated_office_floor(
 
     xs = [r[0] for r in lay.footprint] + [r[2] for r in lay.footprint]
     ys = [r[1] for r in lay.footprint] + [r[3] for r in lay.footprint]
-    raster = _Raster((min(xs), min(ys), max(xs), max(ys)), res, margin=0.5)
+    raster = Raster((min(xs), min(ys), max(xs), max(ys)), res, margin=0.5)
     for r in lay.footprint:
         raster.rect(r, OCCUPIED)
     for r in lay.corridors:
@@ -827,11 +745,11 @@ def generated_office_floor(
 
     grid = OccupancyMap(raster.cells, res, raster.origin, name=name or f"generated:{seed}")
     rooms: list[Room] = [Room(cr_id, "CR", lay.corridor_poly)]
-    rooms += [Room(sp.id, sp.code, _rect_poly(sp.interior)) for sp in lay.spaces]
+    rooms += [Room(sp.id, sp.code, rect_polygon(sp.interior)) for sp in lay.spaces]
     doorways = []
     for sp in lay.spaces:
         dw_id = new_id("DW")
-        rooms.append(Room(dw_id, "DW", _rect_poly(sp.dw_rect)))
+        rooms.append(Room(dw_id, "DW", rect_polygon(sp.dw_rect)))
         doorways.append(
             {
                 "id": dw_id,
@@ -881,281 +799,11 @@ def generated_office_floor(
     return World(name or f"generated:{seed}", grid, tuple(rooms), meta)
 
 
-# --------------------------------------------------------------------------------------------
-# tiny worlds with known answers
-# --------------------------------------------------------------------------------------------
-#: The tiny named worlds: name -> one-line description. Build one with :func:`tiny_world`.
-TINY_WORLDS: dict[str, str] = {
-    "empty_room": "a 4 x 3 m room, 0.1 m walls all round, start at the centre; known wall distances",
-    "corridor": "a straight corridor 10 m long and 1.8 m wide, closed at both ends",
-    "two_rooms": "a 4 x 3 m room and a 3 x 3 m room joined by one 0.9 m doorway (labelled DW)",
-    "pillar": "a 6 x 4 m room with a 0.6 m square pillar; a point behind it is in its shadow",
-    "wall_behind": "two rooms side by side with no opening; the other room is invisible from the start",
-    "blocked_door": "two_rooms with a box closing the doorway on the far side: no path",
-    "l_corridor": "an L-shaped corridor 1.6 m wide; the far end is hidden behind the corner",
-    "office_corridor": "a corridor with one small office (1PO) and its doorway, with a desk",
-}
+def __getattr__(name: str):
+    """The tiny worlds' old import path (``dashkb.planning.explore``'s doctest still uses it);
+    they live in :mod:`dashkb.perception.tiny_worlds`."""
+    if name in ("TINY_WORLDS", "tiny_world"):
+        from dashkb.perception import tiny_worlds
 
-_TINY_RES = 0.05
-_TINY_WALL = 0.1
-_TINY_MARGIN = 0.1
-
-
-def _tiny_build(
-    name: str,
-    size: tuple[float, float],
-    spaces: list[Rect],
-    *,
-    openings: list[Rect] = (),
-    obstacles: list[Rect] = (),
-    rooms: list[Room] = (),
-    start: tuple[float, float, float],
-    known: dict,
-    doorways: list[dict] = (),
-) -> World:
-    """A tiny world: walls (0.1 m) around each free space, openings carved, obstacles added."""
-    raster = _Raster((0.0, 0.0, size[0], size[1]), _TINY_RES, margin=0.0)
-    w = _TINY_WALL
-    for x0, y0, x1, y1 in spaces:
-        raster.rect((x0 - w, y0 - w, x1 + w, y1 + w), OCCUPIED)
-    for r in spaces:
-        raster.rect(r, FREE)
-    for r in openings:
-        raster.rect(r, FREE)
-    for r in obstacles:
-        raster.rect(r, OCCUPIED)
-    grid = OccupancyMap(raster.cells, _TINY_RES, raster.origin, name=f"tiny:{name}")
-    meta = {
-        "description": TINY_WORLDS[name],
-        "resolution": _TINY_RES,
-        "start_pose": Pose2D(*start),
-        "known": known,
-        "doorways": list(doorways),
-    }
-    return World(f"tiny:{name}", grid, tuple(rooms), meta)
-
-
-def _tiny_empty_room() -> World:
-    interior = (0.2, 0.2, 4.2, 3.2)
-    known = {
-        "interior": interior,
-        "n_rooms": 1,
-        "ranges_from_start": (
-            (0.0, 2.0),
-            (math.pi / 2, 1.5),
-            (math.pi, 2.0),
-            (-math.pi / 2, 1.5),
-            (math.atan2(1.5, 2.0), 2.5),  # to the north-east corner
-        ),
-        "free_cells": 80 * 60,
-        "area_m2": 12.0,
-        "visible_from_start": ((0.3, 0.3), (4.1, 3.1), (0.3, 3.1), (4.1, 0.3)),
-        "hidden_from_start": (),
-        "all_free_cells_visible_from_start": True,
-    }
-    return _tiny_build(
-        "empty_room", (4.4, 3.4), [interior], rooms=[Room("1-1PO-1", "1PO", _rect_poly(interior))],
-        start=(2.2, 1.7, 0.0), known=known,
-    )
-
-
-def _tiny_corridor() -> World:
-    interior = (0.2, 0.2, 10.2, 2.0)
-    known = {
-        "interior": interior,
-        "width": 1.8,
-        "length": 10.0,
-        "n_rooms": 1,
-        "ranges_from_start": ((0.0, 9.5), (math.pi / 2, 0.9), (math.pi, 0.5), (-math.pi / 2, 0.9)),
-        "visible_from_start": ((10.1, 1.1), (10.1, 0.3), (10.1, 1.9)),
-        "hidden_from_start": (),
-    }
-    return _tiny_build(
-        "corridor", (10.4, 2.2), [interior], rooms=[Room("1-CR-1", "CR", _rect_poly(interior))],
-        start=(0.7, 1.1, 0.0), known=known,
-    )
-
-
-def _two_rooms_parts():
-    a = (0.2, 0.2, 4.2, 3.2)
-    b = (4.3, 0.2, 7.3, 3.2)
-    opening = (4.2, 1.25, 4.3, 2.15)
-    dw = (3.85, 1.25, 4.65, 2.15)
-    rooms = [
-        Room("1-1PO-1", "1PO", _rect_poly(a)),
-        Room("1-2PO-1", "2PO", _rect_poly(b)),
-        Room("1-DW-1", "DW", _rect_poly(dw)),
-    ]
-    doorway = {
-        "id": "1-DW-1", "room": "1-2PO-1", "centre": (4.25, 1.7), "width": 0.9,
-        "wall_thickness": 0.1, "normal": (1.0, 0.0),
-    }
-    return a, b, opening, rooms, doorway
-
-
-def _tiny_two_rooms() -> World:
-    a, b, opening, rooms, doorway = _two_rooms_parts()
-    known = {
-        "n_rooms": 2,
-        "door_centre": (4.25, 1.7),
-        "door_width": 0.9,
-        "wall_thickness": 0.1,
-        "ranges_from_start": ((0.0, 5.1), (math.pi / 2, 1.5), (math.pi, 2.0), (-math.pi / 2, 1.5)),
-        "goal": (5.8, 1.7),
-        "path_exists": True,
-        "shortest_path_length": 3.6,  # straight through the doorway
-        "visible_from_start": ((6.8, 1.7), (5.8, 2.0)),
-        "hidden_from_start": ((5.0, 0.4), (5.0, 3.0)),
-    }
-    return _tiny_build(
-        "two_rooms", (7.5, 3.4), [a, b], openings=[opening], rooms=rooms,
-        start=(2.2, 1.7, 0.0), known=known, doorways=[doorway],
-    )
-
-
-def _tiny_pillar() -> World:
-    interior = (0.2, 0.2, 6.2, 4.2)
-    pillar = (2.9, 1.9, 3.5, 2.5)
-    known = {
-        "interior": interior,
-        "pillar": pillar,
-        "n_rooms": 1,
-        "ranges_from_start": ((0.0, 1.7), (math.pi / 2, 2.0), (math.pi, 1.0), (-math.pi / 2, 2.0)),
-        "shadow_half_angle": math.atan2(0.3, 1.7),  # seen from the start, about its heading 0
-        "visible_from_start": ((5.2, 3.8), (5.2, 0.6), (2.0, 2.2)),
-        "hidden_from_start": ((5.2, 2.2), (4.0, 2.2), (6.1, 2.5)),
-    }
-    return _tiny_build(
-        "pillar", (6.4, 4.4), [interior], obstacles=[pillar],
-        rooms=[Room("1-LO-1", "LO", _rect_poly(interior))], start=(1.2, 2.2, 0.0), known=known,
-    )
-
-
-def _tiny_wall_behind() -> World:
-    a = (0.2, 0.2, 4.2, 3.2)
-    b = (4.4, 0.2, 7.4, 3.2)  # a 0.2 m wall between them, x in [4.2, 4.4]
-    known = {
-        "n_rooms": 2,
-        "wall_thickness": 0.2,
-        "ranges_from_start": ((0.0, 2.0), (math.pi / 2, 1.5), (math.pi, 2.0), (-math.pi / 2, 1.5)),
-        "hidden_room": "1-1PO-2",
-        "goal": (5.9, 1.7),
-        "path_exists": False,
-        "visible_from_start": ((4.1, 1.7), (0.3, 0.3)),
-        "hidden_from_start": ((5.9, 1.7), (4.5, 0.3), (7.3, 3.1)),
-    }
-    rooms = [Room("1-1PO-1", "1PO", _rect_poly(a)), Room("1-1PO-2", "1PO", _rect_poly(b))]
-    return _tiny_build("wall_behind", (7.6, 3.4), [a, b], rooms=rooms, start=(2.2, 1.7, 0.0), known=known)
-
-
-def _tiny_blocked_door() -> World:
-    a, b, opening, rooms, doorway = _two_rooms_parts()
-    box = (4.3, 1.05, 4.8, 2.35)  # against the wall on room B's side, 0.2 m past each jamb
-    known = {
-        "n_rooms": 2,
-        "door_centre": (4.25, 1.7),
-        "door_width": 0.9,
-        "obstacle": box,
-        "ranges_from_start": ((0.0, 2.1), (math.pi / 2, 1.5), (math.pi, 2.0), (-math.pi / 2, 1.5)),
-        "goal": (5.8, 1.7),
-        "path_exists": False,
-        "visible_from_start": ((4.25, 1.7),),
-        "hidden_from_start": ((5.8, 1.7), (6.8, 1.7)),
-    }
-    return _tiny_build(
-        "blocked_door", (7.5, 3.4), [a, b], openings=[opening], obstacles=[box], rooms=rooms,
-        start=(2.2, 1.7, 0.0), known=known, doorways=[doorway],
-    )
-
-
-def _tiny_l_corridor() -> World:
-    h = (0.2, 0.2, 6.2, 1.8)
-    v = (4.6, 0.2, 6.2, 6.2)
-    poly = np.array([[0.2, 0.2], [6.2, 0.2], [6.2, 6.2], [4.6, 6.2], [4.6, 1.8], [0.2, 1.8]])
-    known = {
-        "width": 1.6,
-        "n_rooms": 1,
-        "ranges_from_start": ((0.0, 5.2), (math.pi / 2, 0.8), (math.pi, 0.8), (-math.pi / 2, 0.8)),
-        "goal": (5.4, 5.4),
-        "inner_corner": (4.6, 1.8),
-        "path_exists": True,
-        # a point robot's shortest path: start -> inner corner -> goal
-        "shortest_path_length": 2 * math.hypot(3.6, 0.8),
-        "visible_from_start": ((6.1, 1.0), (5.4, 1.7)),
-        "hidden_from_start": ((5.4, 5.4), (4.7, 6.1)),
-    }
-    return _tiny_build(
-        "l_corridor", (6.4, 6.4), [h, v], rooms=[Room("1-CR-1", "CR", poly)], start=(1.0, 1.0, 0.0), known=known,
-    )
-
-
-def _tiny_office_corridor() -> World:
-    cr = (0.2, 0.2, 8.2, 2.0)
-    office = (2.0, 2.1, 4.6, 6.6)  # 2.6 x 4.5 m = 11.7 m^2, a 0.1 m wall at y in [2.0, 2.1]
-    opening = (2.2, 2.0, 3.1, 2.1)
-    dw = (2.2, 1.65, 3.1, 2.45)
-    desk = (3.0, 5.85, 4.6, 6.6)
-    rooms = [
-        Room("1-CR-1", "CR", _rect_poly(cr)),
-        Room("1-1PO-1", "1PO", _rect_poly(office)),
-        Room("1-DW-1", "DW", _rect_poly(dw)),
-    ]
-    doorway = {
-        "id": "1-DW-1", "room": "1-1PO-1", "centre": (2.65, 2.05), "width": 0.9,
-        "wall_thickness": 0.1, "normal": (0.0, 1.0),
-    }
-    known = {
-        "n_rooms": 2,
-        "codes": ("CR", "1PO", "DW"),
-        "door_centre": (2.65, 2.05),
-        "door_width": 0.9,
-        "office_area_m2": 11.7,
-        "desk": desk,
-        "ranges_from_start": ((0.0, 6.7), (math.pi / 2, 0.9), (math.pi, 1.3), (-math.pi / 2, 0.9)),
-        "goal": (2.65, 4.0),
-        "path_exists": True,
-        "visible_from_start": ((7.0, 1.1), (4.0, 4.0)),
-        "hidden_from_start": ((2.1, 6.0), (4.5, 2.3)),
-    }
-    return _tiny_build(
-        "office_corridor", (8.4, 6.8), [cr, office], openings=[opening], obstacles=[desk], rooms=rooms,
-        start=(1.5, 1.1, 0.0), known=known, doorways=[doorway],
-    )
-
-
-_TINY_BUILDERS = {
-    "empty_room": _tiny_empty_room,
-    "corridor": _tiny_corridor,
-    "two_rooms": _tiny_two_rooms,
-    "pillar": _tiny_pillar,
-    "wall_behind": _tiny_wall_behind,
-    "blocked_door": _tiny_blocked_door,
-    "l_corridor": _tiny_l_corridor,
-    "office_corridor": _tiny_office_corridor,
-}
-
-
-def tiny_world(name: str) -> World:
-    """One of the tiny named worlds of :data:`TINY_WORLDS`, built fresh.
-
-    Every tiny world has 0.05 m cells, 0.1 m walls on cell boundaries (unless its facts say
-    otherwise), UNKNOWN outside, a ``meta["start_pose"]`` and its known answers in
-    ``meta["known"]``: ``ranges_from_start`` ((heading [rad], distance [m]) pairs from the
-    start position to the first obstacle face; headings are absolute), ``visible_from_start``
-    and ``hidden_from_start`` (points (x, y) [m] in free cells whose straight line from the
-    start is clear or blocked), ``n_rooms`` (rooms, not counting doorways), and per world
-    ``door_centre`` / ``door_width`` [m], ``goal``, ``path_exists``, ``shortest_path_length``
-    [m] (a point robot's), ``width`` [m] of corridors, ``pillar`` / ``obstacle`` rectangles
-    (x0, y0, x1, y1) [m].
-
-    Raises:
-        WorldNotFoundError: an unknown name (the message lists the known names).
-
-    Examples:
-        >>> tiny_world("corridor").meta["known"]["width"]
-        1.8
-    """
-    builder = _TINY_BUILDERS.get(name) if isinstance(name, str) else None
-    if builder is None:
-        raise WorldNotFoundError(f"unknown tiny world {name!r}; known: {', '.join(sorted(TINY_WORLDS))}")
-    return builder()
+        return getattr(tiny_worlds, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

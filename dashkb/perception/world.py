@@ -142,7 +142,7 @@ def world_from_name(name: str, data_dir: str | os.PathLike | None = None) -> Wor
             raise WorldNotFoundError(f"world {name!r}: the seed after 'generated:' must be an integer") from None
         return generated_office_floor(seed)
     if name.startswith("tiny:"):
-        from dashkb.perception.generated import TINY_WORLDS, tiny_world
+        from dashkb.perception.tiny_worlds import TINY_WORLDS, tiny_world
 
         key = name.partition(":")[2]
         if key not in TINY_WORLDS:

@@ -762,7 +762,7 @@ def build_world_place_dataset(
         InvalidInputError: no worlds, a non-World, repeated names, or a bad spacing/clearance.
 
     Examples:
-        >>> from dashkb.perception.generated import tiny_world
+        >>> from dashkb.perception.tiny_worlds import tiny_world
         >>> ds = build_world_place_dataset([tiny_world("office_corridor")], spacing=1.0)
         >>> len(ds) > 0, sorted(set(ds.classes.tolist())) <= ["corridor", "doorway", "small_office"]
         (True, True)

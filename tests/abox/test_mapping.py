@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dashkb.abox.mapping import MappingConfig, build_knowledge_base, draw_knowledge, evaluate_against_world, place_match_rate
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import FREE
 from dashkb.perception.polar import polar_grid_from_occupancy_map
 from dashkb.perception.sensors import Pose2D

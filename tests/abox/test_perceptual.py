@@ -132,7 +132,7 @@ def test_window_agreement_hand_computed():
 
 
 def test_perceptual_layer_from_slam_and_agreement_on_a_tiny_world():
-    from dashkb.perception.generated import tiny_world
+    from dashkb.perception.tiny_worlds import tiny_world
     from dashkb.perception.simulator import OdometryNoise, grid_path, simulate_drive
     from dashkb.perception.slam import RbpfSlam, SlamConfig
 

@@ -1,4 +1,5 @@
-"""Generated office floors and the tiny named worlds, checked against their map cells."""
+"""Generated office floors (dashkb.perception.generated) and the tiny named worlds
+(dashkb.perception.tiny_worlds), checked against their map cells."""
 
 from __future__ import annotations
 
@@ -10,14 +11,9 @@ import pytest
 from scipy import ndimage
 
 from dashkb.errors import InvalidInputError, WorldNotFoundError
-from dashkb.perception.generated import (
-    FLOOR_AREA_RANGE,
-    LARGE_OFFICE_CODES,
-    TINY_WORLDS,
-    generated_office_floor,
-    tiny_world,
-)
+from dashkb.perception.generated import FLOOR_AREA_RANGE, LARGE_OFFICE_CODES, generated_office_floor
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN
+from dashkb.perception.tiny_worlds import TINY_WORLDS, tiny_world
 from dashkb.perception.world import room_code_from_id, world_from_name
 
 SEEDS = range(20)

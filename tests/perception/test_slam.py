@@ -122,7 +122,7 @@ def _grid_from_world_map(m):
 
 
 def test_scan_matching_recovers_a_known_offset():
-    from dashkb.perception.generated import tiny_world
+    from dashkb.perception.tiny_worlds import tiny_world
     from dashkb.perception.occupancy import empty_log_odds_grid, integrate_scan
     from dashkb.perception.raycast import cast_rays
 
@@ -159,7 +159,7 @@ def test_scan_matching_recovers_a_known_offset():
 # -- the filter -------------------------------------------------------------------------------
 
 def _synthetic_stream(n=12):
-    from dashkb.perception.generated import tiny_world
+    from dashkb.perception.tiny_worlds import tiny_world
     from dashkb.perception.raycast import cast_rays
 
     world = tiny_world("pillar")

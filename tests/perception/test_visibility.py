@@ -5,6 +5,7 @@ import pytest
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.visibility import (
     VisibilityParams,
     small_obstacle_mask,
@@ -14,8 +15,7 @@ from dashkb.perception.visibility import (
 
 
 def _tiny(name):
-    generated = pytest.importorskip("dashkb.perception.generated")
-    return generated.tiny_world(name)
+    return tiny_world(name)
 
 
 def _visible_at(grid, mask, points):

@@ -15,7 +15,7 @@ import pytest
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.errors import InvalidInputError
 from dashkb.abox.mapping import MappingConfig
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from dashkb.perception.polar import ring_edges
 from dashkb.perception.simulator import LaserConfig

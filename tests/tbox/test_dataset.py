@@ -8,6 +8,7 @@ from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError
 from dashkb.perception.io import default_data_dir
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, save_map_yaml
 from dashkb.perception.polar import polar_grid_from_occupancy_map, ring_edges
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.tbox.dataset import (
     FORMAT_VERSION,
     PlaceDataset,
@@ -134,8 +135,7 @@ def test_leave_one_floor_out():
 
 def _mini_building(tmp_path):
     """A COLD-style building 'Mini' with one floor (the tiny world wall_behind) and one sequence."""
-    generated = pytest.importorskip("dashkb.perception.generated")
-    world = generated.tiny_world("wall_behind")
+    world = tiny_world("wall_behind")
     root = tmp_path / "cold"
     fdir = root / "groundtruth" / "Mini" / "floor1"
     fdir.mkdir(parents=True)

@@ -8,7 +8,8 @@ import pytest
 from scipy import ndimage
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
-from dashkb.perception.generated import generated_office_floor, tiny_world
+from dashkb.perception.generated import generated_office_floor
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.io import default_data_dir
 from dashkb.perception.maps import FREE
 from dashkb.perception.polar import polar_grid_from_occupancy_map
