@@ -22,6 +22,7 @@ demo: $(STAMP)
 	$(BIN)/dashkb demo --out demo-out
 
 test: $(STAMP)
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
 
 clean:

@@ -257,7 +257,7 @@ class KnowledgeBase:
         self.semantics = semantics if semantics is not None else SemanticLayer()
         if not isinstance(self.semantics, SemanticLayer):
             raise InvalidInputError(f"semantics must be a SemanticLayer, got {type(self.semantics).__name__}")
-        self._class_iris = rdf._class_iris(self.semantics.classes)  # every class must be in the ontology
+        self._class_iris = rdf.class_iris_from_keys(self.semantics.classes)  # every class must be in the ontology
         for p in self.semantics.places():
             self._require_place(p, "semantics")
         self._grids: dict[int, np.ndarray] = {}

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.abox.kb import KnowledgeBase
+from dashkb.abox.rdf import kb_id_from_name
 from dashkb.abox.topological import TopologicalLayer, TopologyParams
 from dashkb.abox.semantic import UNKNOWN_READINGS
 from dashkb.errors import InvalidInputError
@@ -701,7 +702,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     if particles is not None:
         config = replace(config, slam=replace(config.slam, particles=int(particles)))
     name = (world or Path(log).name).replace(":", "-").replace("/", "-")
-    res = build_knowledge_base(stream, model, config=config, kb_id=_kb_id(name), rng=seed,
+    res = build_knowledge_base(stream, model, config=config, kb_id=kb_id_from_name(name), rng=seed,
                                progress=progress, max_scans=max_scans, novelty_threshold=threshold)
     kb = res.kb
     kb.set_metadata("source", world or str(log))
@@ -735,9 +736,3 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     if authors:
         summary["authors_places"] = authors
     return summary
-
-
-def _kb_id(name: str) -> str:
-    import re
-
-    return re.sub(r"[^A-Za-z0-9._-]", "-", name) or "kb"

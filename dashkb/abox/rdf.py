@@ -48,6 +48,7 @@ __all__ = [
     "KB_ID_PATTERN",
     "Minter",
     "check_kb_id",
+    "kb_id_from_name",
     "lit_double",
     "lit_int",
     "lit_bool",
@@ -86,6 +87,17 @@ def check_kb_id(kb_id: str) -> str:
         raise InvalidInputError(f"kb_id must be 1-64 characters of letters, digits, '.', '_', '-' "
                                 f"(not starting with '.'), got {kb_id!r}")
     return kb_id
+
+
+def kb_id_from_name(name: str) -> str:
+    """A knowledge base id made of a world's or run's name: every character not allowed in an
+    id becomes ``-`` ("kb" for an empty name).
+
+    Examples:
+        >>> kb_id_from_name("tiny:two_rooms explore")
+        'tiny-two_rooms-explore'
+    """
+    return re.sub(r"[^A-Za-z0-9._-]", "-", name) or "kb"
 
 
 class Minter:
@@ -178,7 +190,7 @@ def _t(s: str, p: str, o: str) -> str:
     return f"<{s}> <{p}> {o} ."
 
 
-def _class_iris(classes: Iterable[str]) -> dict[str, str]:
+def class_iris_from_keys(classes: Iterable[str]) -> dict[str, str]:
     from dashkb.tbox.ontology import known_class
 
     out = {}
@@ -267,7 +279,7 @@ def semantic_lines(m: Minter, semantics, n: int, class_iris: Mapping[str, str] |
     ps = semantics.get(n)
     if ps is None:
         return []
-    iris = class_iris if class_iris is not None else _class_iris(semantics.classes)
+    iris = class_iris if class_iris is not None else class_iris_from_keys(semantics.classes)
     s = m.node(n)
     out = []
     belief_t, has, cat, prob = f"<{D.CategoryBelief}>", D.hasCategoryBelief, D.category, D.probability
@@ -345,7 +357,7 @@ def grid_lines(m: Minter, n: int, cells: np.ndarray) -> list[str]:
 
 def room_lines(m: Minter, room, classes: tuple[str, ...], class_iris: Mapping[str, str] | None = None) -> list[str]:
     """A room (:class:`~dashkb.abox.semantic.Room`)."""
-    iris = class_iris if class_iris is not None else _class_iris(classes)
+    iris = class_iris if class_iris is not None else class_iris_from_keys(classes)
     r = m.room(room.id)
     out = [
         _t(r, RDF_TYPE, f"<{D.Room}>"),
@@ -407,7 +419,7 @@ def abox_lines(kb_id: str, topology, semantics, grids: Mapping[int, np.ndarray],
     g = topology.graph
     if rooms is None:
         rooms = semantics.rooms(g)
-    iris = _class_iris(semantics.classes)
+    iris = class_iris_from_keys(semantics.classes)
     out = kb_lines(m, semantics.novelty_threshold) + robot_lines(m, pose, topology.current_place)
     for n in g.nodes:
         out += node_lines(m, g, n)

@@ -9,17 +9,8 @@ classes (column order :attr:`SemanticLayer.classes`), ``log_likelihood`` = log p
 log sum_c p(grid | c) p(c) (the DGSM's ``score_samples``: the authors' novelty score), and
 ``novel`` = ``log_likelihood < novelty_threshold``.
 
-**The novelty threshold** (:func:`novelty_threshold_from_training`) is a low quantile (5 % by
-default) of the log-likelihoods of known-class places: the places of novel categories are, by
-definition, not available when the model is trained, so the rule may only use known-class
-data, and a quantile ``q`` fixes the share of known places wrongly flagged novel at about
-``q`` (the false-novelty rate), whatever the scale of the log-likelihoods (they are hundreds
-below zero and shift with the grid's content). A rule that needs novel examples, such as the
-threshold maximising Youden's J (TPR - FPR) on a split with novel places, would tune on the very
-categories it must later discover, and its novel categories need not be the test's. Training
-samples score higher than unseen known places (the model has fitted them); pass the
-log-likelihoods of *held-out* known-class places (for COLD, the floor left out of training, or
-a cross-validation over floors) when they are available.
+**The novelty threshold** is :func:`dashkb.tbox.novelty.novelty_threshold_from_training`: a low
+quantile of the log-likelihoods of known-class places (the rule and why are there).
 
 **Rooms** (:meth:`SemanticLayer.rooms`): the connected components, over the topological
 layer's paths between places, of places with the same most likely category, split at doorway
@@ -43,8 +34,6 @@ Examples:
     >>> layer.set(4, [0.1, 0.1, 0.2, 0.6], log_likelihood=-650.0)
     >>> layer.top_class(3), layer.get(3).novel, layer.get(4).novel
     ('corridor', False, True)
-    >>> round(novelty_threshold_from_training(np.arange(1.0, 101.0)), 2)
-    5.95
 """
 
 from __future__ import annotations
@@ -56,23 +45,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from dashkb.errors import InvalidInputError
+from dashkb.perception.sensors import readonly_array
 
 __all__ = [
     "PlaceSemantics",
     "Room",
     "SemanticLayer",
-    "novelty_threshold_from_training",
     "grids_array",
     "class_keys",
     "semantics_from_model",
     "UNKNOWN_READINGS",
 ]
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True)
@@ -109,44 +92,6 @@ class Room:
     category: str
     novel_share: float
     novel: bool
-
-
-def novelty_threshold_from_training(train_loglik, *, quantile: float = 0.05) -> float:
-    """The novelty threshold: the ``quantile`` of known-class log-likelihoods.
-
-    A place is novel when its log-likelihood is *below* the threshold, so about a share
-    ``quantile`` of places like the ones given is flagged novel (with linear interpolation
-    between order statistics, ``numpy.quantile``'s default). Why a quantile of known-class
-    data and not, say, Youden's J on novel examples: see the module docstring. Prefer
-    held-out known-class places (a floor left out of training) to the training places
-    themselves, which the model scores optimistically.
-
-    Args:
-        train_loglik: (N,) log-likelihoods (``score_samples``) of known-class places, N >= 2,
-            all finite.
-        quantile: the target false-novelty rate, in (0, 1).
-
-    Returns:
-        The threshold (a log-likelihood).
-
-    Raises:
-        InvalidInputError: ``train_loglik`` is not 1-D with at least 2 finite values, or
-            ``quantile`` is outside (0, 1).
-
-    Examples:
-        >>> novelty_threshold_from_training([-10.0, -20.0, -30.0, -40.0, -50.0], quantile=0.25)
-        -40.0
-    """
-    q = float(quantile)
-    if not (0.0 < q < 1.0):
-        raise InvalidInputError(f"quantile must be in (0, 1), got {quantile!r}")
-    x = np.asarray(train_loglik, dtype=float)
-    if x.ndim != 1 or x.size < 2:
-        raise InvalidInputError(f"train_loglik must be 1-D with at least 2 values, got shape {x.shape}")
-    if not np.isfinite(x).all():
-        bad = int((~np.isfinite(x)).sum())
-        raise InvalidInputError(f"train_loglik must be finite; {bad} of its {x.size} values are not")
-    return float(np.quantile(x, q))
 
 
 def grids_array(grids) -> np.ndarray:
@@ -360,8 +305,11 @@ class SemanticLayer:
         """The semantics of a place, or None."""
         return self._items.get(place)
 
-    def set(self, place: int, probabilities, log_likelihood: float) -> None:
+    def set(self, place: int, probabilities, log_likelihood: float, *, normalise: bool = True) -> None:
         """Set a place's category distribution (in :attr:`classes` order) and log-likelihood.
+
+        ``normalise`` False keeps the distribution exactly as given (it must still sum to 1
+        within 1e-4), as :meth:`from_arrays` restores what :meth:`arrays` gave.
 
         Raises:
             InvalidInputError: the distribution has the wrong length, a negative or non-finite
@@ -379,7 +327,8 @@ class SemanticLayer:
         ll = float(log_likelihood)
         if math.isnan(ll) or ll == math.inf:
             raise InvalidInputError(f"log_likelihood of place {place} must be a number or -inf, got {ll!r}")
-        self._items[int(place)] = PlaceSemantics(_readonly(p / p.sum()), ll, ll < self._threshold)
+        probs = readonly_array(p / p.sum() if normalise else p, copy=True)
+        self._items[int(place)] = PlaceSemantics(probs, ll, ll < self._threshold)
 
     def remove(self, place: int) -> None:
         """Forget a place's semantics (no error if it has none)."""
@@ -445,9 +394,7 @@ class SemanticLayer:
         if len(set(ids.tolist())) != ids.size:
             raise InvalidInputError("from_arrays: ids repeat")
         for i, place in enumerate(ids.tolist()):
-            layer.set(int(place), probs[i], ll[i])  # validates
-            layer._items[int(place)] = PlaceSemantics(_readonly(probs[i]), float(ll[i]),
-                                                      float(ll[i]) < layer._threshold)
+            layer.set(int(place), probs[i], ll[i], normalise=False)
         return layer
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -499,7 +446,7 @@ class SemanticLayer:
             places = sorted(places)
             probs = np.mean([self._items[p].probabilities for p in places], axis=0)
             share = sum(self._items[p].novel for p in places) / len(places)
-            rooms.append(Room(id=places[0], places=tuple(places), probabilities=_readonly(probs),
+            rooms.append(Room(id=places[0], places=tuple(places), probabilities=readonly_array(probs, copy=True),
                               category=self.classes[int(np.argmax(probs))], novel_share=float(share),
                               novel=bool(share > self.room_novel_share)))
         rooms.sort(key=lambda r: r.id)

@@ -27,6 +27,7 @@ import numpy as np
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
 from dashkb.perception.maps import load_map_yaml
+from dashkb.perception.sensors import readonly_array
 from dashkb.perception.world import Room, World, room_code_from_id
 
 __all__ = [
@@ -254,12 +255,6 @@ def floor_from_sequence_name(seq_name: str) -> str | None:
     return m.group(1) if m else None
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
-
-
 @dataclass(frozen=True, eq=False)
 class TopoMap:
     """One COLD topological map sequence: places (nodes) with poses, categories and edges.
@@ -315,10 +310,10 @@ class TopoMap:
             arr = np.asarray(getattr(self, key), dtype=dtypes[key])
             if arr.shape != shape:
                 raise InvalidInputError(f"TopoMap.{key} must have shape {shape} (N = {n} nodes), got {arr.shape}")
-            object.__setattr__(self, key, _readonly(arr))
+            object.__setattr__(self, key, readonly_array(arr))
         if len(np.unique(ids)) != n:
             raise InvalidInputError("TopoMap.node_ids must be unique")
-        object.__setattr__(self, "node_ids", _readonly(ids))
+        object.__setattr__(self, "node_ids", readonly_array(ids))
 
     def __len__(self) -> int:
         return len(self.node_ids)

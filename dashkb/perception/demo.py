@@ -21,7 +21,7 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.perception.sensors import LaserScan, Odometry
 
-__all__ = ["simulate_world_drive", "png_name_from_world", "run_demo"]
+__all__ = ["simulate_world_drive", "png_name_from_world"]
 
 #: At most this many scan end points are drawn (every k-th scan, every j-th beam).
 _MAX_POINTS = 60_000
@@ -191,31 +191,3 @@ def _draw(world, out: Path, true_xy: np.ndarray, odo_xy: np.ndarray, points: np.
     from dashkb.perception.io import atomic_write
 
     atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=120))
-
-
-def run_demo(out_dir: str | os.PathLike = "demo-out", *, data_dir: str | os.PathLike | None = None,
-             world: str | None = None) -> dict:
-    """The demo of the sensor layer: drive through a generated floor and, when the COLD data is
-    present, through COLD-Stockholm floor 5, writing one figure per world and a summary.
-
-    Returns:
-        ``{"worlds": [summary per world]}`` (see :func:`simulate_world_drive`).
-    """
-    from dashkb.perception.io import default_data_dir
-
-    out = Path(out_dir)
-    names = [world] if world else ["generated:0"]
-    if world is None:
-        root = Path(data_dir) if data_dir is not None else default_data_dir()
-        if (root / "cold-graphspn" / "groundtruth").is_dir():
-            names.append("cold:stockholm-5")
-        else:
-            print(f"COLD data not found under {root}; skipping cold:stockholm-5", file=sys.stderr)
-    summaries = [simulate_world_drive(n, out, data_dir=data_dir) for n in names]
-    payload = {"worlds": summaries}
-    from dashkb.perception.io import atomic_write_text
-    import json
-
-    atomic_write_text(out / "summary.json", json.dumps(payload, indent=2, default=str) + "\n")
-    print(f"wrote {out / 'summary.json'}")
-    return payload

@@ -316,7 +316,7 @@ def beam_segments(pose: Pose2D, scan: LaserScan, model: InverseSensorModel
 
 
 @njit(cache=True, nogil=True)
-def _trace(x0, y0, x1, y1, rows, cols):
+def trace_cells(x0, y0, x1, y1, rows, cols):
     """Cells (rows, cols) entered by the segment (x0, y0)-(x1, y1), given in cell units
     (cell (r, c) covers [c, c+1) x [r, r+1)), start and end cell included. Returns the count."""
     c = int(math.floor(x0))
@@ -350,8 +350,8 @@ def _trace(x0, y0, x1, y1, rows, cols):
 
 
 @njit(cache=True, nogil=True)
-def _trace_buffers(sx, sy, ex, ey):
-    """Row and column buffers long enough for :func:`_trace` of every beam (sx, sy)-(ex[k], ey[k])."""
+def trace_buffers(sx, sy, ex, ey):
+    """Row and column buffers long enough for :func:`trace_cells` of every beam (sx, sy)-(ex[k], ey[k])."""
     maxlen = 4
     for k in range(ex.shape[0]):
         m = int(abs(ex[k] - sx) + abs(ey[k] - sy)) + 4
@@ -376,9 +376,9 @@ def _integrate_dense(log_odds, observed, sx, sy, ex, ey, is_hit, l_hit, l_miss, 
                 v = log_odds[r, c] + l_hit
                 log_odds[r, c] = l_max if v > l_max else v
                 observed[r, c] = True
-    rows, cols = _trace_buffers(sx, sy, ex, ey)
+    rows, cols = trace_buffers(sx, sy, ex, ey)
     for k in range(n):
-        cnt = _trace(sx, sy, ex[k], ey[k], rows, cols)
+        cnt = trace_cells(sx, sy, ex[k], ey[k], rows, cols)
         last = cnt - 1 if is_hit[k] else cnt
         for i in range(last):
             r = rows[i]
@@ -410,7 +410,7 @@ def ray_cells(start: np.ndarray, end: np.ndarray, resolution: float,
     m = int(abs(x1 - x0) + abs(y1 - y0)) + 4
     rows = np.empty(m, np.int64)
     cols = np.empty(m, np.int64)
-    n = _trace(x0, y0, x1, y1, rows, cols)
+    n = trace_cells(x0, y0, x1, y1, rows, cols)
     return rows[:n].copy(), cols[:n].copy()
 
 

@@ -33,7 +33,9 @@ import math
 import numpy as np
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, _trace, _trace_buffers, crop_cell_range, njit
+from dashkb.perception.occupancy import (
+    InverseSensorModel, LogOddsGrid, crop_cell_range, njit, trace_buffers, trace_cells,
+)
 
 __all__ = ["ParticleMaps"]
 
@@ -94,14 +96,14 @@ def _integrate_tiled(table, pool, bits, refcount, free, nfree, stamp, stamp_val,
                 else:
                     bits[t, lr] &= ~(np.uint32(1) << np.uint32(lc))
         k += 1
-    rows, cols = _trace_buffers(sx, sy, ex, ey)
+    rows, cols = trace_buffers(sx, sy, ex, ey)
     while k < 2 * n:
         j = k - n
         # a ray can need at most one new tile per tile it crosses
         need = (abs(int(ex[j]) - int(sx)) >> shift) + (abs(int(ey[j]) - int(sy)) >> shift) + 3
         if nfree[0] < need:
             return k
-        cnt = _trace(sx, sy, ex[j], ey[j], rows, cols)
+        cnt = trace_cells(sx, sy, ex[j], ey[j], rows, cols)
         last = cnt - 1 if is_hit[j] else cnt
         cur_t = -1
         cur_ty = -1
@@ -353,6 +355,32 @@ class ParticleMaps:
             raise InvalidInputError(f"resample indices must have shape ({self.n},) with values in [0, {self.n}), "
                                     f"got shape {idx.shape}")
         self.tables = np.ascontiguousarray(self.tables[idx])
+        self._recount()
+
+    def load_grid(self, grid: LogOddsGrid) -> None:
+        """Copy a dense grid into particle 0 of (fresh) maps: its tables are replaced."""
+        h, w = grid.shape
+        if h == 0 or w == 0:
+            return
+        ox, oy = grid.origin
+        res = grid.resolution
+        t = self.tile
+        r0 = c0 = t  # one tile of margin, the grid's cells on the lattice of the maps
+        th, tw = -(-(h + 2 * t) // t), -(-(w + 2 * t) // t)
+        self.origin = (ox - c0 * res, oy - r0 * res)
+        self.tables = np.full((self.n, th, tw), -1, np.int32)
+        self._new_stamp()
+        big = np.full((th * t, tw * t), np.nan, np.float32)
+        vals = np.where(grid.observed, grid.log_odds, np.nan).astype(np.float32)
+        big[r0:r0 + h, c0:c0 + w] = vals
+        tiles = big.reshape(th, t, tw, t).transpose(0, 2, 1, 3)
+        need = th * tw
+        while self.pool.shape[0] < need:
+            self._grow_pool()
+        self.pool[:need] = tiles.reshape(need, t, t)
+        occ = (self.pool[:need] > self.occupied_log_odds).astype(np.uint32)
+        self.bits[:need] = (occ << np.arange(t, dtype=np.uint32)).sum(axis=2).astype(np.uint32)
+        self.tables[0] = np.arange(need, dtype=np.int32).reshape(th, tw)
         self._recount()
 
     def _recount(self) -> None:

@@ -74,7 +74,7 @@ def _circle(centre, radius):
     return Circle(centre, radius, fill=False, ls="--", lw=0.6, color="#1f77b4")
 
 
-def _draw_polar(ax, polar: PolarGrid) -> None:
+def draw_polar(ax, polar: PolarGrid) -> None:
     theta = polar.column_edges()
     r = polar.ring_edges
     values = polar.cells.T.astype(float)  # (rings, angles)
@@ -126,7 +126,7 @@ def draw_places(panels: list[tuple[OccupancyMap, PolarGrid, str]], out: str | os
         ax1 = sub.add_subplot(1, 2, 1)
         ax2 = sub.add_subplot(1, 2, 2, projection="polar")
         _draw_cartesian(ax1, local, polar.origin, rad, display_pixels=int(2.6 * dpi))
-        _draw_polar(ax2, polar)
+        draw_polar(ax2, polar)
         if title:
             sub.suptitle(title, fontsize=9)
     for extra in subs[n:]:

@@ -51,6 +51,7 @@ import numpy as np
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from dashkb.perception.sensors import readonly_array
 from dashkb.perception.visibility import VisibilityParams, robot_xy, visibility_mask
 
 __all__ = [
@@ -65,6 +66,7 @@ __all__ = [
     "PolarGrid",
     "PolarAssignment",
     "ring_edges",
+    "check_ring_edges",
     "polar_assignment",
     "polar_state_from_counts",
     "polar_grid_from_occupancy_map",
@@ -114,10 +116,22 @@ def ring_edges(n_rings: int = N_RINGS, first_edge: float = FIRST_RING_EDGE,
     return edges
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
+def check_ring_edges(ring_edges, cells_shape: tuple, owner: str, axis: int) -> np.ndarray:
+    """``ring_edges`` as a float array, checked against cells of shape ``cells_shape`` whose
+    axis ``axis`` holds the rings: one edge more than rings, finite, >= 0, strictly increasing.
+
+    Raises:
+        InvalidInputError: naming ``owner`` (the record whose field it is) and the rule broken.
+    """
+    edges = np.asarray(ring_edges, dtype=float)
+    n_rings = cells_shape[axis]
+    if edges.shape != (n_rings + 1,):
+        raise InvalidInputError(
+            f"{owner}.ring_edges must have shape ({n_rings + 1},) for cells of shape "
+            f"{tuple(cells_shape)}, got {edges.shape}")
+    if not (np.isfinite(edges).all() and edges[0] >= 0 and (np.diff(edges) > 0).all()):
+        raise InvalidInputError(f"{owner}.ring_edges must be finite, >= 0 and strictly increasing")
+    return edges
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,19 +165,13 @@ class PolarGrid:
             cells = cells.astype(np.uint8)
         elif cells.size and cells.max() > UNKNOWN:
             raise InvalidInputError(f"PolarGrid.cells must hold only 0, 1, 2; found {int(cells.max())}")
-        edges = np.asarray(self.ring_edges, dtype=float)
-        if edges.shape != (cells.shape[1] + 1,):
-            raise InvalidInputError(
-                f"PolarGrid.ring_edges must have shape ({cells.shape[1] + 1},) for cells of shape "
-                f"{cells.shape}, got {edges.shape}")
-        if not (np.isfinite(edges).all() and edges[0] >= 0 and (np.diff(edges) > 0).all()):
-            raise InvalidInputError("PolarGrid.ring_edges must be finite, >= 0 and strictly increasing")
+        edges = check_ring_edges(self.ring_edges, cells.shape, "PolarGrid", axis=1)
         heading = float(self.heading)
         if not math.isfinite(heading):
             raise InvalidInputError(f"PolarGrid.heading must be finite, got {heading!r}")
         ox, oy = (float(v) for v in self.origin)
-        object.__setattr__(self, "cells", _readonly(cells))
-        object.__setattr__(self, "ring_edges", _readonly(edges))
+        object.__setattr__(self, "cells", readonly_array(cells))
+        object.__setattr__(self, "ring_edges", readonly_array(edges))
         object.__setattr__(self, "heading", heading)
         object.__setattr__(self, "origin", (ox, oy))
 
@@ -248,8 +256,8 @@ def _assignment_cached(resolution: float, edges: tuple[float, ...], n_angles: in
     cell = col * n_rings + ring
     n_pix = np.bincount(cell, minlength=n_angles * n_rings).astype(np.int64)
     order = np.argsort(pix, kind="stable")
-    return PolarAssignment(half, resolution, _readonly(pix[order].astype(np.int64)),
-                           _readonly(cell[order].astype(np.int64)), _readonly(n_pix), n_angles, n_rings)
+    return PolarAssignment(half, resolution, readonly_array(pix[order].astype(np.int64)),
+                           readonly_array(cell[order].astype(np.int64)), readonly_array(n_pix), n_angles, n_rings)
 
 
 def polar_assignment(resolution: float = SOURCE_RESOLUTION, edges: np.ndarray | None = None,

@@ -39,7 +39,28 @@ __all__ = [
     "Message",
     "SensorStream",
     "beam_angles_carmen",
+    "readonly_array",
+    "ROBOT_RADIUS_M",
 ]
+
+#: The robot's radius [m]: the one clearance every layer plans, places and simulates with
+#: (the COLD robots and the simulator's are about 0.2 m in radius).
+ROBOT_RADIUS_M: float = 0.2
+
+
+def readonly_array(a, *, copy: bool = False) -> np.ndarray:
+    """``a`` as a C-contiguous array with its write flag cleared.
+
+    Without ``copy`` an array that is already C-contiguous is not copied (and becomes
+    read-only itself); with ``copy`` the result is always a new array.
+
+    Examples:
+        >>> readonly_array([1, 2]).flags.writeable
+        False
+    """
+    out = np.array(a, copy=True, order="C") if copy else np.ascontiguousarray(a)
+    out.setflags(write=False)
+    return out
 
 
 def wrap_angle(theta: float | np.ndarray) -> float | np.ndarray:
@@ -116,8 +137,7 @@ def _frozen_array(values, dtype, name: str) -> np.ndarray:
     arr = np.array(values, dtype=dtype, copy=True)
     if arr.ndim != 1:
         raise InvalidInputError(f"{name} must be one-dimensional, got shape {arr.shape}")
-    arr.setflags(write=False)
-    return arr
+    return readonly_array(arr)
 
 
 @dataclass(frozen=True, eq=False)

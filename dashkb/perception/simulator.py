@@ -52,7 +52,9 @@ from dashkb.perception.raycast import (
     cast_rays_batch,
     distance_field_from_map,
 )
-from dashkb.perception.sensors import LaserScan, Message, Odometry, Pose2D, SensorStream, beam_angles_carmen
+from dashkb.perception.sensors import (
+    ROBOT_RADIUS_M, LaserScan, Message, Odometry, Pose2D, SensorStream, beam_angles_carmen,
+)
 
 __all__ = [
     "LaserConfig",
@@ -64,10 +66,6 @@ __all__ = [
     "route_through_rooms",
     "simulate_drive",
 ]
-
-
-def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
 def _positive(name: str, value, *, allow_zero: bool = False) -> float:
@@ -148,7 +146,7 @@ class LaserConfig:
         probability ``dropout``; results below ``range_min`` or at/above ``max_range`` become
         ``inf``.
         """
-        g = _rng(rng)
+        g = np.random.default_rng(rng)
         r = np.array(true_ranges, dtype=np.float64)
         if self.range_sigma > 0:
             r = r + g.normal(0.0, self.range_sigma, r.shape)
@@ -311,7 +309,7 @@ class PathGrid:
 def path_grid_from_map(
     grid: OccupancyMap,
     *,
-    robot_radius: float = 0.2,
+    robot_radius: float = ROBOT_RADIUS_M,
     resolution: float = 0.1,
     field: DistanceField | None = None,
 ) -> PathGrid:
@@ -480,7 +478,7 @@ def grid_path(
     start_xy,
     goal_xy,
     *,
-    robot_radius: float = 0.2,
+    robot_radius: float = ROBOT_RADIUS_M,
     resolution: float = 0.1,
     smooth: bool = True,
 ) -> np.ndarray:
@@ -531,7 +529,7 @@ def _sample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
     return np.vstack(out)
 
 
-def route_through_points(grid: OccupancyMap | PathGrid, points, *, robot_radius: float = 0.2,
+def route_through_points(grid: OccupancyMap | PathGrid, points, *, robot_radius: float = ROBOT_RADIUS_M,
                          resolution: float = 0.1) -> np.ndarray:
     """A route (K, 2) [m] through points in the order given, each leg a :func:`grid_path`.
 
@@ -560,7 +558,7 @@ def route_through_rooms(
     start_xy=None,
     rng: np.random.Generator | int | None = None,
     *,
-    robot_radius: float = 0.2,
+    robot_radius: float = ROBOT_RADIUS_M,
     resolution: float = 0.1,
     path_grid: PathGrid | None = None,
     pass_radius: float = 0.5,
@@ -604,7 +602,7 @@ def route_through_rooms(
             raise NoPathError(f"world {world.name!r} has no free space with {pg.robot_radius} m clearance")
         sizes = np.bincount(pg.component)
         members = np.flatnonzero(pg.component == int(np.argmax(sizes)))
-        s = int(_rng(rng).choice(members))
+        s = int(np.random.default_rng(rng).choice(members))
         start = pg.centres(np.array([s]))[0]
     else:
         start = _point("start_xy", start_xy)
@@ -840,7 +838,7 @@ def simulate_drive(
         "odometry": int(len(odom_t)),
         "beams": laser.n_beams,
     }
-    g = _rng(rng)
+    g = np.random.default_rng(rng)
     t0 = float(start_time)
     angles = laser.angles
     step = max(1, int(chunk))

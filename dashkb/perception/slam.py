@@ -897,7 +897,7 @@ def match_scan(grid: LogOddsGrid, scan: LaserScan, initial: Pose2D, config: Slam
         c = replace(c, resolution=grid.resolution)
     pm = ParticleMaps(1, grid.resolution, tile=c.tile, model=c.sensor_model(),
                       occupied_log_odds=log_odds_from_probability(c.match_occupied_probability))
-    _load_grid(pm, grid)
+    pm.load_grid(grid)
     beams = _ScanBeams(scan, c, c.sensor_model())
     res = grid.resolution
     ox, oy = pm.origin
@@ -910,33 +910,6 @@ def match_scan(grid: LogOddsGrid, scan: LaserScan, initial: Pose2D, config: Slam
         res * res / (2 * c.match_sigma ** 2), res * res / (2 * c.likelihood_sigma ** 2), c.null_ll(),
         c.linear_odometry_reliability * res * res, c.angular_odometry_reliability)
     return Pose2D(x * res + ox, y * res + oy, th), float(score)
-
-
-def _load_grid(pm: ParticleMaps, grid: LogOddsGrid) -> None:
-    """Copy a dense grid into particle 0 of (fresh) particle maps."""
-    h, w = grid.shape
-    if h == 0 or w == 0:
-        return
-    ox, oy = grid.origin
-    res = grid.resolution
-    t = pm.tile
-    r0 = c0 = t  # one tile of margin, the grid's cells on the lattice of the maps
-    th, tw = -(-(h + 2 * t) // t), -(-(w + 2 * t) // t)
-    pm.origin = (ox - c0 * res, oy - r0 * res)
-    pm.tables = np.full((pm.n, th, tw), -1, np.int32)
-    pm._new_stamp()
-    big = np.full((th * t, tw * t), np.nan, np.float32)
-    vals = np.where(grid.observed, grid.log_odds, np.nan).astype(np.float32)
-    big[r0:r0 + h, c0:c0 + w] = vals
-    tiles = big.reshape(th, t, tw, t).transpose(0, 2, 1, 3)
-    need = th * tw
-    while pm.pool.shape[0] < need:
-        pm._grow_pool()
-    pm.pool[:need] = tiles.reshape(need, t, t)
-    occ = (pm.pool[:need] > pm.occupied_log_odds).astype(np.uint32)
-    pm.bits[:need] = (occ << np.arange(t, dtype=np.uint32)).sum(axis=2).astype(np.uint32)
-    pm.tables[0] = np.arange(need, dtype=np.int32).reshape(th, tw)
-    pm._recount()
 
 
 # -- outputs (what `dashkb map` writes) --------------------------------------------------------

@@ -57,9 +57,9 @@ from dashkb.planning.solve import (
     PlanResult,
     PlanStatus,
     PlanStep,
-    _bets,
-    _steps,
-    _summary,
+    bets_text,
+    plan_steps_from_lines,
+    plan_summary,
     diagnose,
     installed_planners,
     run_planner,
@@ -478,8 +478,8 @@ def _segments(view: PlanningView, graph: RoomGraph, doors, goal: Goal, room_step
 def _merge(view: PlanningView, goal: Goal, planner: str, parts: list[PlanResult], room_steps, timings,
            reason: str = "") -> PlanResult:
     steps = tuple(s for p in parts for s in p.steps)
-    places, paths, explored, assumptions, asked = _summary(steps)
-    text = "; ".join(x for x in (reason, _bets(assumptions, asked, view)) if x)
+    places, paths, explored, assumptions, asked = plan_summary(steps)
+    text = "; ".join(x for x in (reason, bets_text(assumptions, asked, view)) if x)
     return PlanResult(PlanStatus.SOLVED, goal, planner, text, steps=steps, cost=sum(s.cost for s in steps),
                       places=(view.robot, *places), paths=paths, explored=explored, assumptions=assumptions,
                       asked=asked, timings=timings, room_steps=tuple(room_steps),
@@ -556,7 +556,7 @@ def solve_hierarchical(
         timings["total_s"] = time.perf_counter() - t0
         installed = installed_planners() if run.status is PlanStatus.PLANNER_NOT_INSTALLED else ()
         return PlanResult(run.status, goal, planner, reason, installed=installed, timings=timings)
-    room_steps = _steps(run.lines, facts)
+    room_steps = plan_steps_from_lines(run.lines, facts)
     segs = _segments(view, graph, doors, goal, room_steps)
     n_segments = len(segs)
     if max_segments is not None:

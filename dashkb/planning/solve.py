@@ -359,7 +359,8 @@ def run_planner(facts: ProblemFacts, planner: str = DEFAULT_PLANNER, *, timeout:
 
 # -- plans ----------------------------------------------------------------------------------
 
-def _steps(lines, facts: ProblemFacts) -> list[PlanStep]:
+def plan_steps_from_lines(lines, facts: ProblemFacts) -> list[PlanStep]:
+    """The steps of a planner's plan lines (``(action args)``), each with its cost from ``facts``."""
     value = facts.value_of
     fn = {"move": "path-cost", "explore": "path-cost", "recognise-place": "category-cost",
           "recognise-room": "room-cost", "assume-category": "assume-cost", "ask-person": None,
@@ -398,7 +399,8 @@ def _steps(lines, facts: ProblemFacts) -> list[PlanStep]:
     return steps
 
 
-def _summary(steps) -> tuple[tuple, tuple, tuple, tuple, tuple]:
+def plan_summary(steps) -> tuple[tuple, tuple, tuple, tuple, tuple]:
+    """``(places, paths, explored, assumptions, asked)`` of a plan's steps."""
     places, paths, explored, assumptions, asked = [], [], [], [], []
     for s in steps:
         if s.action in ("move", "explore"):
@@ -434,7 +436,8 @@ def validate_plan(facts: ProblemFacts, steps) -> bool:
     return res.status == ValidationResultStatus.VALID
 
 
-def _bets(assumptions, asked, view: PlanningView) -> str:
+def bets_text(assumptions, asked, view: PlanningView) -> str:
+    """The reason text of a plan's bets: the placeholders it assumes and the people it asks."""
     parts = []
     for node, c in assumptions:
         parts.append(f"assumes placeholder {node_name(node)} is {c} (P={view.expectations[node].get(c, 0):.2f})")
@@ -566,8 +569,8 @@ def solve_flat(
         timings["total_s"] = time.perf_counter() - t0
         return PlanResult(run.status, goal, planner, reason, installed=installed, timings=timings,
                           pddl=text if keep_pddl else None)
-    steps = _steps(run.lines, facts)
-    places, paths, explored, assumptions, asked = _summary(steps)
+    steps = plan_steps_from_lines(run.lines, facts)
+    places, paths, explored, assumptions, asked = plan_summary(steps)
     do_validate = validate is True or (validate == "auto" and view.n_nodes <= VALIDATE_MAX_NODES)
     validated = None
     if do_validate:
@@ -575,7 +578,7 @@ def solve_flat(
         validated = validate_plan(facts, steps)
         timings["validate_s"] = time.perf_counter() - t3
     timings["total_s"] = time.perf_counter() - t0
-    return PlanResult(PlanStatus.SOLVED, goal, planner, _bets(assumptions, asked, view), steps=tuple(steps),
+    return PlanResult(PlanStatus.SOLVED, goal, planner, bets_text(assumptions, asked, view), steps=tuple(steps),
                       cost=sum(s.cost for s in steps), places=(view.robot, *places), paths=paths,
                       explored=explored, assumptions=assumptions, asked=asked, validated=validated,
                       timings=timings, pddl=text if keep_pddl else None)

@@ -16,7 +16,7 @@ weights, rescaled only when tiny; groups whose producer is no table, marked -1, 
 values rescaled by a power of two, ``lin / 2^e`` with ``2^e`` just above ``m``, and the
 log-scale ``e log 2 + shift`` of each group (the
 hand-off to the next layer) and, when asked, the log-values ``log lin + shift``. The torch
-formulation (:meth:`dashkb.tbox.engine.CompiledSPN._cart_lin`) materialises the ``s1 * s2``
+formulation (:meth:`dashkb.tbox.engine.upward.UpwardPasses._cart_lin`) materialises the ``s1 * s2``
 products of every group and column; this one keeps them in registers, which is several times
 faster. :func:`cart2_down` is the downward step of the same buckets (the MPE choice, or the
 unweighted hard-EM choice with its tie rule, the counts and the activity of the chosen

@@ -42,7 +42,10 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
-from dashkb.perception.polar import N_ANGLES, N_RINGS, PolarGrid, polar_grid_from_occupancy_map, ring_edges
+from dashkb.perception.polar import (
+    N_ANGLES, N_RINGS, PolarGrid, check_ring_edges, polar_grid_from_occupancy_map, ring_edges,
+)
+from dashkb.perception.sensors import readonly_array
 from dashkb.perception.visibility import DEFAULT_VISIBILITY, VisibilityParams
 
 __all__ = [
@@ -81,12 +84,6 @@ _PLACE_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
     "categories": ("U", ()),
     "classes": ("U", ()),
 }
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,13 +131,9 @@ class PlaceDataset:
             raise InvalidInputError(f"PlaceDataset.cells must be uint8, got {cells.dtype}")
         if cells.size and cells.max() > 2:
             raise InvalidInputError(f"PlaceDataset.cells must hold 0, 1, 2 only; found {int(cells.max())}")
-        edges = np.asarray(self.ring_edges, dtype=float)
-        if edges.shape != (cells.shape[2] + 1,):
-            raise InvalidInputError(
-                f"PlaceDataset.ring_edges must have shape ({cells.shape[2] + 1},) for cells {cells.shape}, "
-                f"got {edges.shape}")
-        object.__setattr__(self, "cells", _readonly(cells))
-        object.__setattr__(self, "ring_edges", _readonly(edges))
+        edges = check_ring_edges(self.ring_edges, cells.shape, "PlaceDataset", axis=2)
+        object.__setattr__(self, "cells", readonly_array(cells))
+        object.__setattr__(self, "ring_edges", readonly_array(edges))
         object.__setattr__(self, "heading", float(self.heading))
         for name, (kind, trail) in _PLACE_FIELDS.items():
             if name == "cells":
@@ -155,7 +148,7 @@ class PlaceDataset:
             if arr.shape != (n, *trail):
                 raise InvalidInputError(
                     f"PlaceDataset.{name} must have shape {(n, *trail)} (N = {n} places), got {arr.shape}")
-            object.__setattr__(self, name, _readonly(arr))
+            object.__setattr__(self, name, readonly_array(arr))
         names = tuple(str(c) for c in self.class_names)
         object.__setattr__(self, "class_names", names)
         bad = sorted(set(self.classes.tolist()) - set(names) - {""})
@@ -223,7 +216,7 @@ class PlaceDataset:
 
 # -- building the COLD dataset -----------------------------------------------------------------
 
-def _cold_dirs(cold_root: Path, building: str) -> tuple[Path, dict[str, Path]]:
+def cold_floor_dirs(cold_root: Path, building: str) -> tuple[Path, dict[str, Path]]:
     """The building's groundtruth folder and its floor folders (floor label -> folder)."""
     gt = cold_root / "groundtruth"
     if not gt.is_dir():
@@ -349,7 +342,7 @@ def build_cold_place_dataset(
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
     if not isinstance(vis, VisibilityParams):
         raise InvalidInputError(f"visibility must be VisibilityParams, got {type(vis).__name__}")
-    bdir, floors = _cold_dirs(root, building)
+    bdir, floors = cold_floor_dirs(root, building)
     seq_dirs = list_topomaps(root, building)
     if not seq_dirs:
         raise DataNotFoundError(f"COLD building {bdir.name}: no topological map sequences under {root / 'topomaps'}")

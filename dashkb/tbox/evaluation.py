@@ -522,7 +522,7 @@ def write_figures(out_dir: str | os.PathLike, *, classes: Sequence[str], confusi
     import matplotlib.pyplot as plt
 
     from dashkb.perception.io import atomic_write
-    from dashkb.perception.place_figure import _draw_polar
+    from dashkb.perception.place_figure import draw_polar
     from dashkb.perception.polar import ring_edges as default_edges
 
     out = Path(out_dir)
@@ -573,7 +573,7 @@ def write_figures(out_dir: str | os.PathLike, *, classes: Sequence[str], confusi
         fig = plt.figure(figsize=(3.0 * len(labels), 3.3), layout="constrained")
         for i, c in enumerate(labels):
             ax = fig.add_subplot(1, len(labels), i + 1, projection="polar")
-            _draw_polar(ax, _polar(model.generate(c), edges))
+            draw_polar(ax, _polar(model.generate(c), edges))
             ax.set_title(names[c] if 0 <= c < len(names) else str(c), fontsize=9)
         fig.suptitle("prototypical polar grids (MPE given the class)", fontsize=9)
         save(fig, "prototypes.png")
@@ -592,7 +592,7 @@ def write_figures(out_dir: str | os.PathLike, *, classes: Sequence[str], confusi
                                                 (filled, f"completed ({100 * ok:.0f} % right)"))):
                 ax = fig.add_subplot(n, 3, 3 * i + j + 1, projection="polar")
                 grid = _polar(cells, edges)
-                _draw_polar(ax, grid)
+                draw_polar(ax, grid)
                 if j > 0:
                     _outline_sector(ax, grid, mask)
                 ax.set_title(f"{names[c] if 0 <= c < len(names) else c}: {title}", fontsize=8)

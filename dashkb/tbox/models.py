@@ -24,7 +24,7 @@ large_office``), so ``model.classes_`` holds integers; ``info["class_names"]`` m
 the class keys, and :class:`ClassKeyModel` wraps a model so that ``classes_`` are the keys (what
 :class:`~dashkb.abox.semantic.SemanticLayer` matches its columns by).
 
-**Novelty threshold.** :func:`~dashkb.abox.semantic.novelty_threshold_from_training` (the
+**Novelty threshold.** :func:`~dashkb.tbox.novelty.novelty_threshold_from_training` (the
 semantic layer's rule, a 5 % quantile of known-class log-likelihoods) applied to the
 log-likelihoods of the *training* places; it is stored as ``info["novelty_threshold"]``. No
 novel place is used to choose it. Training places score higher than unseen known places, so
@@ -83,6 +83,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
+from dashkb.tbox.novelty import novelty_threshold_from_training
 
 __all__ = [
     "GENERATED_TRAINING_SEEDS",
@@ -209,9 +210,9 @@ def _cold_world(world_name: str) -> tuple[str, str] | None:
 
 
 def _cold_spec(cold_root: Path, building: str, held_out: str | None) -> TrainingSpec:
-    from dashkb.tbox.dataset import _cold_dirs
+    from dashkb.tbox.dataset import cold_floor_dirs
 
-    bdir, floors = _cold_dirs(cold_root, building)
+    bdir, floors = cold_floor_dirs(cold_root, building)
     if held_out is not None:
         hits = [f for f in floors if f.lower() == str(held_out).lower()]
         if not hits:
@@ -369,7 +370,7 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
         dataset: a :class:`~dashkb.tbox.dataset.PlaceDataset`.
         rows: indices of the training places (all of a known class).
         hyper: DGSM hyper-parameters over :data:`DEFAULT_HYPER` (default: the DGSM's defaults).
-        novelty_quantile: see :func:`~dashkb.abox.semantic.novelty_threshold_from_training`.
+        novelty_quantile: see :func:`~dashkb.tbox.novelty.novelty_threshold_from_training`.
         progress: tqdm bars while fitting.
 
     Returns:
@@ -381,7 +382,6 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     Raises:
         InvalidInputError: a row is not a known-class place, or fewer than 2 classes.
     """
-    from dashkb.abox.semantic import novelty_threshold_from_training
     from dashkb.tbox.dgsm import DGSM, fit_temperature
 
     rows = np.asarray(rows, dtype=np.int64)
@@ -423,7 +423,7 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
         "temperature_rule": ("temperature scaling of p(c | x) fitted on the training places "
                              "(dashkb.tbox.dgsm.fit_temperature)"),
         "novelty_rule": (f"the {novelty_quantile:g} quantile of the log-likelihoods of the training places "
-                         "(dashkb.abox.semantic.novelty_threshold_from_training)"),
+                         "(dashkb.tbox.novelty.novelty_threshold_from_training)"),
         "train_loglik_median": float(np.median(loglik)),
         "threshold_s": round(time.perf_counter() - t0, 3),
         "hyper_parameters": params,

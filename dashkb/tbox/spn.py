@@ -393,12 +393,6 @@ def check_structure(structure: SPNStructure) -> None:
 
 # -- the dense random generator -------------------------------------------------------------
 
-def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    return np.random.default_rng(rng)
-
-
 def _n_balanced_partitions(n: int, k: int) -> int:
     """Number of distinct partitions of n labelled items into k blocks of balanced sizes."""
     q, r = divmod(n, k)
@@ -430,7 +424,7 @@ def balanced_partitions(items: Sequence[int], num_subsets: int, num_decomps: int
     if num_subsets < 2 or num_decomps < 1:
         raise InvalidInputError(
             f"num_subsets must be >= 2 and num_decomps >= 1, got {num_subsets} and {num_decomps}")
-    gen = _as_rng(rng)
+    gen = np.random.default_rng(rng)
     k = min(int(num_subsets), n)
     want = min(int(num_decomps), _n_balanced_partitions(n, k))
     q, r = divmod(n, k)
@@ -472,7 +466,7 @@ def dense_region(builder: SPNBuilder, inputs: Sequence[Sequence[int]], *, num_de
         raise InvalidInputError(f"dense_region needs at least 2 inputs, got {len(inputs)}")
     if num_mixtures < 1:
         raise InvalidInputError(f"num_mixtures must be >= 1, got {num_mixtures}")
-    gen = _as_rng(rng)
+    gen = np.random.default_rng(rng)
     inputs = [list(map(int, x)) for x in inputs]
     for j, x in enumerate(inputs):
         if not x:
@@ -576,7 +570,7 @@ def dgsm_class_structure(view_variables: Sequence[Sequence[int]], n_states: int 
         raise InvalidInputError(f"n_states has {len(n_states)} entries for {n_vars} variables")
     if n_view_components < 1:
         raise InvalidInputError(f"n_view_components must be >= 1, got {n_view_components}")
-    gen = _as_rng(rng)
+    gen = np.random.default_rng(rng)
     b = SPNBuilder(n_states)
     components = []
     view_sums: list[int] = []

@@ -7,13 +7,9 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from dashkb.abox.semantic import (
-    SemanticLayer,
-    grids_array,
-    novelty_threshold_from_training,
-    semantics_from_model,
-)
+from dashkb.abox.semantic import SemanticLayer, grids_array, semantics_from_model
 from dashkb.errors import InvalidInputError
+from dashkb.tbox.novelty import novelty_threshold_from_training
 
 CLASSES = ("corridor", "doorway", "small_office", "large_office")
 
@@ -82,27 +78,6 @@ def model_and_data():
 
 
 # ---------------------------------------------------------------------------------------------
-# novelty threshold
-# ---------------------------------------------------------------------------------------------
-
-def test_threshold_is_the_low_quantile_of_training_loglik():
-    # 1..100, q = 0.05: numpy's linear rule puts it at 1 + 0.05 * 99 = 5.95
-    assert novelty_threshold_from_training(np.arange(1.0, 101.0)) == pytest.approx(5.95)
-    # sorted [-50, -40, -30, -20, -10], q = 0.25 -> position 1 -> -40
-    assert novelty_threshold_from_training([-10.0, -20.0, -30.0, -40.0, -50.0], quantile=0.25) == -40.0
-    # the share of training values flagged novel (strictly below) is about q
-    x = np.random.default_rng(1).normal(-500, 50, 10_000)
-    t = novelty_threshold_from_training(x, quantile=0.1)
-    assert abs((x < t).mean() - 0.1) < 0.001
-
-
-@pytest.mark.parametrize("bad, q", [([1.0], 0.05), ([[1.0, 2.0]], 0.05), ([1.0, np.nan, 2.0], 0.05),
-                                    ([1.0, 2.0], 0.0), ([1.0, 2.0], 1.0), ([1.0, -np.inf], 0.5)])
-def test_threshold_rejects_bad_input(bad, q):
-    with pytest.raises(InvalidInputError):
-        novelty_threshold_from_training(bad, quantile=q)
-
-
 def test_novelty_flag_follows_the_threshold():
     layer = SemanticLayer(CLASSES, novelty_threshold=-500.0)
     layer.set(1, [0.7, 0.1, 0.1, 0.1], -499.0)

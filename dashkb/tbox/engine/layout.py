@@ -14,7 +14,12 @@ import torch
 
 from dashkb.errors import InvalidInputError
 
-__all__ = ["Upward", "FitResult", "as_batch", "TIE_TOLERANCE", "TABLE_MAX_CODES"]
+__all__ = [
+    "Upward", "FitResult", "as_batch", "TIE_TOLERANCE", "TABLE_MAX_CODES",
+    # the compiled layout, shared by the compiler and the passes
+    "Factor", "Block", "Bucket", "ProductPart", "cartesian_blocks", "product_parts", "bmm", "argmax_mid",
+    "TABLE", "CART", "NEG_INF", "GUARD", "TINY", "MAX_CHUNK",
+]
 
 NEG_INF = float("-inf")
 #: Floor of the log-sum-exp shift: where all children are -inf the shift is -GUARD instead
