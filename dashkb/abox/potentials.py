@@ -41,6 +41,7 @@ from scipy import ndimage
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from dashkb.perception.sensors import ROBOT_RADIUS_M
 
 __all__ = [
     "PotentialParams",
@@ -59,7 +60,8 @@ class PotentialParams:
     """Parameters of the placeholder potentials.
 
     Attributes:
-        robot_radius: r [m], the radius of the robot base; phi_O is 0 closer to an obstacle.
+        robot_radius: r [m], the radius of the robot base; phi_O is 0 closer to an obstacle
+            (default the package's one robot radius, ``perception.sensors.ROBOT_RADIUS_M``).
         alpha: [1/m], how fast phi_O rises beyond r.
         gamma: [1/m], how fast phi_V falls with the distance to the Voronoi graph.
         door_width: [m], the radius of the disk of phi_P (an average door width).
@@ -73,7 +75,7 @@ class PotentialParams:
             placeholder at the frontier then keeps the robot radius from unseen space.
     """
 
-    robot_radius: float = 0.25
+    robot_radius: float = ROBOT_RADIUS_M
     alpha: float = 5.0
     gamma: float = 2.0
     door_width: float = 0.9
