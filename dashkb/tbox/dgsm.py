@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
 
 from dashkb.errors import FileFormatError, InvalidInputError
 from dashkb.tbox.spn import SPNStructure, class_mixture_structure, dgsm_class_structure
@@ -158,8 +159,12 @@ class DGSMDescriptors:
     place: np.ndarray
 
 
-class DGSM:
-    """The Deep Generative Spatial Model, shaped like a scikit-learn estimator.
+class DGSM(ClassifierMixin, BaseEstimator):
+    """The Deep Generative Spatial Model, a scikit-learn estimator (classifier).
+
+    ``get_params`` / ``set_params``, :func:`sklearn.base.clone` and model selection
+    (``GridSearchCV`` over ``fit(X, y)`` and :meth:`score`, the accuracy) work as for any
+    scikit-learn classifier; ``X`` is a stack of polar grids (N, angles, rings).
 
     **Default recipe** (the best we measured on COLD-Stockholm, leave-one-floor-out, see the
     table below): the authors' structure and their unweighted hard EM with counts
@@ -305,8 +310,9 @@ class DGSM:
                "finetune_learning_rate",
                "rotations", "class_prior", "score_unknown", "grid_shape", "n_views", "random_state", "progress")
 
-    def get_params(self) -> dict:
-        """The hyper-parameters, as given to the constructor."""
+    def get_params(self, deep: bool = True) -> dict:
+        """The hyper-parameters, as given to the constructor (in constructor order; ``deep``
+        changes nothing: no hyper-parameter is an estimator)."""
         return {k: getattr(self, k) for k in self._PARAMS}
 
     def __repr__(self) -> str:
