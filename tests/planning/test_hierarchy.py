@@ -108,8 +108,9 @@ def test_plan_entry_point_for_a_loop():
 
 
 def test_plan_from_a_knowledge_base():
-    kb_module = pytest.importorskip("dashkb.abox.kb")
-    kb = kb_module.KnowledgeBase("plan-test")
+    from dashkb.abox.kb import KnowledgeBase
+
+    kb = KnowledgeBase("plan-test")
     a = kb.add_place((0.0, 0.0))
     b = kb.add_place((0.8, 0.0))
     c = kb.add_place((1.6, 0.0))

@@ -12,8 +12,6 @@ from dashkb.planning.solve import run_planner
 from dashkb.planning.synthetic import office_view, two_room_view
 from dashkb.planning.view import RoomFacts, planning_view
 
-pytest.importorskip("unified_planning")
-
 
 def _small():
     """Every kind of fact: places, a placeholder with expectations, a room, a novel place."""

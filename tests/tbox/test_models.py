@@ -310,8 +310,8 @@ def test_class_key_model_feeds_the_semantic_layer(trained, world_ds):
 
 def test_shipped_model_matches_the_default_recipe(tmp_path):
     path = models.shipped_model_path()
-    if not path.is_file():
-        pytest.skip("no shipped model (python -m dashkb.tbox.models --train-shipped)")
+    # the package data ships with the repository: a missing model is a broken package
+    assert path.is_file(), f"no shipped model at {path} (python -m dashkb.tbox.models --train-shipped)"
     info = json.loads(path.with_suffix(".json").read_text())
     spec = models.training_spec(None, training="generated")
     # a stale shipped model (generated worlds, recipe or hyper-parameters changed) fails here
