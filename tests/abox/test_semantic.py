@@ -303,3 +303,16 @@ def test_knowledge_base_update_semantics_from_the_model_is_written_through(model
     assert ids[4] in novel and set(novel) == {p for p, v in zip(ids, ll) if v < threshold}
     assert kb.place_categories(ids[2]).rows[0][:1] == ("small_office",)
     assert kb.in_step()
+
+
+def test_from_arrays_restores_the_arrays_exactly():
+    layer = SemanticLayer(CLASSES, novelty_threshold=-500.0)
+    layer.set(3, [0.7, 0.1, 0.1, 0.1], log_likelihood=-420.0)
+    layer.set(8, [0.1 + 1e-6, 0.1, 0.2, 0.6], log_likelihood=-650.0)     # normalised by set
+    ids, probs, ll, novel = layer.arrays()
+    back = SemanticLayer.from_arrays(CLASSES, ids, probs, ll, novelty_threshold=-500.0)
+    for a, b in zip(back.arrays(), (ids, probs, ll, novel)):
+        np.testing.assert_array_equal(a, b)
+    assert not back.get(8).probabilities.flags.writeable
+    with pytest.raises(InvalidInputError, match="sum to 1"):
+        SemanticLayer.from_arrays(CLASSES, [1], [[0.5, 0.1, 0.1, 0.1]], [-1.0])

@@ -111,6 +111,11 @@ def test_dataset_validation():
         PlaceDataset(**{**_fields(ds), "node_ids": np.arange(5)})
     with pytest.raises(InvalidInputError, match="class_names"):
         PlaceDataset(**{**_fields(ds), "classes": np.array(["kitchen"] * 6)})
+    # the ring edges follow the polar grids' rule (one check, perception.polar.check_ring_edges)
+    with pytest.raises(InvalidInputError, match=r"PlaceDataset.ring_edges must have shape"):
+        PlaceDataset(**{**_fields(ds), "ring_edges": ds.ring_edges[:-1]})
+    with pytest.raises(InvalidInputError, match="PlaceDataset.ring_edges must be finite, >= 0 and strictly"):
+        PlaceDataset(**{**_fields(ds), "ring_edges": ds.ring_edges[::-1].copy()})
 
 
 def _fields(ds):
