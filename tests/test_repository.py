@@ -14,3 +14,12 @@ def test_no_test_skips_on_a_missing_import():
                  if p.name != "test_repository.py" and "importorskip(" in p.read_text()]
     assert offenders == []
 
+
+
+def test_readme_is_short_and_links_only_inside_the_repository():
+    text = (ROOT / "README.md").read_text()
+    assert len(text) < 15_000, f"README.md has {len(text)} characters"
+    for target in re.findall(r"\]\(([^)]+)\)", text):
+        assert not re.match(r"[a-z]+://|\.\./|/", target), f"README links outside the repository: {target}"
+        assert (ROOT / target.split("#")[0]).exists(), f"README links to a missing file: {target}"
+    assert "../shared" not in text
