@@ -492,15 +492,16 @@ def test_a_robot_that_can_get_clear_is_not_stuck_when_the_way_is_missing():
 
 
 def test_an_aim_in_a_walls_clearance_is_reached_at_the_nearest_clear_cell():
-    """A node whose point lies 5 cm from a wall (the topological layer's navigability snaps to
-    it): the robot's path ends at the nearest clear cell, within the layer's snap distance."""
+    """A node whose point lies 10 cm from a wall, inside the robot radius's clearance (the
+    topological layer's navigability snaps to it): the robot's path ends at the nearest clear
+    cell, within the layer's snap distance (the robot radius)."""
     from dashkb.perception.sensors import Pose2D
 
     world = tiny_world("two_rooms")
     loop = ExploreLoop(world, "explore", GeometryModel(), start=(3.6, 1.7, 0.0), config=_config(), rng=0)
     loop._feed(loop.robot.turn(2 * math.pi))
     loop.mapper.slam.best_pose = lambda: Pose2D(2.0, 1.7, 0.0)
-    aim = np.array([0.25, 1.7])                        # room a's west wall ends at x = 0.2 m
+    aim = np.array([0.3, 1.7])                         # room a's west wall ends at x = 0.2 m
     path, stuck = loop._grid_path([aim])
     snap = loop.mapper.config.topology.placement.snap_radius_m
     assert path is not None and not stuck
