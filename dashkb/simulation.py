@@ -13,7 +13,7 @@ This module sits above planning (it imports the simulator and the world); planni
 imports from perception only the sensor and map types.
 
 Examples:
-    >>> from dashkb.perception.generated import tiny_world
+    >>> from dashkb.perception.tiny_worlds import tiny_world
     >>> default_start_pose(tiny_world("corridor")).as_tuple()
     (0.7, 1.1, 0.0)
 """

@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dashkb.perception.generated import tiny_world  # noqa: E402
+from dashkb.perception.tiny_worlds import tiny_world  # noqa: E402
 from dashkb.perception.maps import FREE, OccupancyMap  # noqa: E402
 from dashkb.perception.sensors import LaserScan, Odometry, Pose2D  # noqa: E402
 from dashkb.planning.explore import ExploreLoop, ExploreResult  # noqa: E402

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from tests.planning.stand_in import MAPPING, GeometryModel
 
 ROOT = Path(__file__).resolve().parents[1]

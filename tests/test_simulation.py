@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED, OccupancyMap
 from dashkb.perception.world import Room, World
 from dashkb.planning.protocols import Question

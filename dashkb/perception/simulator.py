@@ -53,13 +53,7 @@ from dashkb.perception.raycast import (
     distance_field_from_map,
 )
 from dashkb.perception.sensors import (
-    ROBOT_RADIUS_M,
-    LaserScan,
-    Message,
-    Odometry,
-    Pose2D,
-    SensorStream,
-    beam_angles_carmen,
+    ROBOT_RADIUS_M, LaserScan, Message, Odometry, Pose2D, SensorStream, beam_angles_carmen,
 )
 
 __all__ = [
@@ -72,10 +66,6 @@ __all__ = [
     "route_through_rooms",
     "simulate_drive",
 ]
-
-
-def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
 def _positive(name: str, value, *, allow_zero: bool = False) -> float:
@@ -156,7 +146,7 @@ class LaserConfig:
         probability ``dropout``; results below ``range_min`` or at/above ``max_range`` become
         ``inf``.
         """
-        g = _rng(rng)
+        g = np.random.default_rng(rng)
         r = np.array(true_ranges, dtype=np.float64)
         if self.range_sigma > 0:
             r = r + g.normal(0.0, self.range_sigma, r.shape)
@@ -612,7 +602,7 @@ def route_through_rooms(
             raise NoPathError(f"world {world.name!r} has no free space with {pg.robot_radius} m clearance")
         sizes = np.bincount(pg.component)
         members = np.flatnonzero(pg.component == int(np.argmax(sizes)))
-        s = int(_rng(rng).choice(members))
+        s = int(np.random.default_rng(rng).choice(members))
         start = pg.centres(np.array([s]))[0]
     else:
         start = _point("start_xy", start_xy)
@@ -848,7 +838,7 @@ def simulate_drive(
         "odometry": int(len(odom_t)),
         "beams": laser.n_beams,
     }
-    g = _rng(rng)
+    g = np.random.default_rng(rng)
     t0 = float(start_time)
     angles = laser.angles
     step = max(1, int(chunk))

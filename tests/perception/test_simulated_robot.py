@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dashkb.errors import InvalidInputError
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import OCCUPIED, OccupancyMap
 from dashkb.perception.sensors import LaserScan, Odometry
 from dashkb.perception.simulated_robot import SimulatedRobot, SimulatorConfig, free_prefix

@@ -14,7 +14,7 @@ import pytest
 
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.errors import InvalidInputError
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import FREE, UNKNOWN, OccupancyMap
 from dashkb.planning.frontier import closed_room_places, expectations_from_window, nearest_placeholder_steps
 from dashkb.planning.goal_tests import goal_achievable, goal_holds, loop_view
@@ -411,8 +411,9 @@ def test_a_robot_that_can_get_clear_is_not_stuck_when_the_way_is_missing():
 
 
 def test_an_aim_in_a_walls_clearance_is_reached_at_the_nearest_clear_cell():
-    """A node whose point lies 5 cm from a wall (the topological layer's navigability snaps to
-    it): the robot's path ends at the nearest clear cell, within the layer's snap distance."""
+    """A node whose point lies 10 cm from a wall, inside the robot radius's clearance (the
+    topological layer's navigability snaps to it): the robot's path ends at the nearest clear
+    cell, within the layer's snap distance (the robot radius)."""
     from dashkb.perception.sensors import Pose2D
 
     world = tiny_world("two_rooms")
@@ -420,7 +421,7 @@ def test_an_aim_in_a_walls_clearance_is_reached_at_the_nearest_clear_cell():
     robot.turn(2 * math.pi)
     loop._take(robot.observe())
     loop.mapper.slam.best_pose = lambda: Pose2D(2.0, 1.7, 0.0)
-    aim = np.array([0.25, 1.7])                        # room a's west wall ends at x = 0.2 m
+    aim = np.array([0.3, 1.7])                         # room a's west wall ends at x = 0.2 m
     path, stuck = path_in_own_map(loop.mapper, [aim], loop.config.robot_radius)
     snap = loop.mapper.config.topology.placement.snap_radius_m
     assert path is not None and not stuck

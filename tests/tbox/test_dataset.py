@@ -8,6 +8,7 @@ from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError
 from dashkb.perception.io import default_data_dir
 from dashkb.perception.maps import FREE, OCCUPIED, UNKNOWN, save_map_yaml
 from dashkb.perception.polar import polar_grid_from_occupancy_map, ring_edges
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.tbox.dataset import (
     FORMAT_VERSION,
     PlaceDataset,
@@ -110,6 +111,11 @@ def test_dataset_validation():
         PlaceDataset(**{**_fields(ds), "node_ids": np.arange(5)})
     with pytest.raises(InvalidInputError, match="class_names"):
         PlaceDataset(**{**_fields(ds), "classes": np.array(["kitchen"] * 6)})
+    # the ring edges follow the polar grids' rule (one check, perception.polar.check_ring_edges)
+    with pytest.raises(InvalidInputError, match=r"PlaceDataset.ring_edges must have shape"):
+        PlaceDataset(**{**_fields(ds), "ring_edges": ds.ring_edges[:-1]})
+    with pytest.raises(InvalidInputError, match="PlaceDataset.ring_edges must be finite, >= 0 and strictly"):
+        PlaceDataset(**{**_fields(ds), "ring_edges": ds.ring_edges[::-1].copy()})
 
 
 def _fields(ds):
@@ -134,8 +140,7 @@ def test_leave_one_floor_out():
 
 def _mini_building(tmp_path):
     """A COLD-style building 'Mini' with one floor (the tiny world wall_behind) and one sequence."""
-    generated = pytest.importorskip("dashkb.perception.generated")
-    world = generated.tiny_world("wall_behind")
+    world = tiny_world("wall_behind")
     root = tmp_path / "cold"
     fdir = root / "groundtruth" / "Mini" / "floor1"
     fdir.mkdir(parents=True)

@@ -8,7 +8,8 @@ import pytest
 from scipy import ndimage
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
-from dashkb.perception.generated import generated_office_floor, tiny_world
+from dashkb.perception.generated import generated_office_floor
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.io import default_data_dir
 from dashkb.perception.maps import FREE
 from dashkb.perception.polar import polar_grid_from_occupancy_map
@@ -309,8 +310,8 @@ def test_class_key_model_feeds_the_semantic_layer(trained, world_ds):
 
 def test_shipped_model_matches_the_default_recipe(tmp_path):
     path = models.shipped_model_path()
-    if not path.is_file():
-        pytest.skip("no shipped model (python -m dashkb.tbox.models --train-shipped)")
+    # the package data ships with the repository: a missing model is a broken package
+    assert path.is_file(), f"no shipped model at {path} (python -m dashkb.tbox.models --train-shipped)"
     info = json.loads(path.with_suffix(".json").read_text())
     spec = models.training_spec(None, training="generated")
     # a stale shipped model (generated worlds, recipe or hyper-parameters changed) fails here
