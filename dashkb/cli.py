@@ -29,6 +29,15 @@ def _add_json(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="also write the figures to FILE as JSON")
 
 
+def _add_pose_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--poses", metavar="FILE", default=None,
+                   help="use your own SLAM's poses instead of ours: TUM (t x y z qx qy qz qw) or CSV (t,x,y,theta); "
+                        "scans are integrated at the poses interpolated to their times")
+    g.add_argument("--pose-topic", metavar="TOPIC", default=None,
+                   help="... or a bag topic of geometry_msgs/PoseStamped, PoseWithCovarianceStamped or nav_msgs/Odometry")
+
+
 def _add_data(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", metavar="DIR", default=None,
                    help="folder of shared real data (default: $DASHKB_DATA, else ../shared/data)")
@@ -341,6 +350,18 @@ def _cmd_test(args: argparse.Namespace) -> int:
 # dashkb map
 # ---------------------------------------------------------------------------------------------
 
+def _print_poses(ps: dict) -> None:
+    print(f"poses: {ps['poses']} from {ps['source']} ({ps['format']}), "
+          f"{ps['time_span_s'][0]:.3f}-{ps['time_span_s'][1]:.3f} s; {len(ps['problems'])} lines skipped, "
+          f"{ps['skipped_scans']} scans outside the span skipped")
+    for p in ps["problems"][:10]:
+        print(f"  line {p['line']}: {p['message']}")
+    for p in ps["skipped"][:10]:
+        print(f"  {p['message']}")
+    if len(ps["problems"]) > 10 or len(ps["skipped"]) > 10:
+        print("  ... (all are in --json)")
+
+
 def _cmd_map(args: argparse.Namespace) -> int:
     from dashkb.perception.slam import SlamConfig, run_slam, slam_summary, thinned_log_config, write_slam_outputs
     from dashkb.perception.sources import open_source
@@ -349,11 +370,22 @@ def _cmd_map(args: argparse.Namespace) -> int:
                  "linear_update": args.linear_update, "angular_update": args.angular_update,
                  "kernel_size": args.kernel}
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    config = thinned_log_config(**overrides) if args.preset == "thinned" else SlamConfig(**overrides)
+    from dashkb.perception.poses import external_poses, map_with_poses, pose_summary
+
+    track = external_poses(args.path, args.poses, args.pose_topic)
     stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=args.odom_topic)
-    result = run_slam(stream, config, rng=args.seed, progress=True, max_scans=args.max_scans)
+    if track is not None:  # the user's own poses: every scan integrated at them, no SLAM
+        known = {"particles": 1, "linear_update": 0.0, "angular_update": 0.0}
+        result, skipped = map_with_poses(stream, track, SlamConfig(**{**overrides, **known}), progress=True,
+                                         max_scans=args.max_scans)
+    else:
+        config = thinned_log_config(**overrides) if args.preset == "thinned" else SlamConfig(**overrides)
+        result = run_slam(stream, config, rng=args.seed, progress=True, max_scans=args.max_scans)
     paths = write_slam_outputs(result, args.out)
     summary = slam_summary(result)
+    if track is not None:
+        summary["poses"] = pose_summary(track, skipped)
+        _print_poses(summary["poses"])
     print(f"{args.path}: {summary['scans']} scans, {summary['processed']} processed, "
           f"{summary['ms_per_scan']:.1f} ms per processed scan (filter CPU), {summary['wall_s']:.1f} s wall")
     for key in ("slam", "odometry"):
@@ -424,9 +456,12 @@ def _cmd_build(args: argparse.Namespace) -> int:
     summary = run_build(world=args.world, log=args.log, model_path=args.model, out_dir=args.out,
                         data_dir=args.data, seed=args.seed, route_seed=args.route_seed, max_scans=args.max_scans,
                         particles=args.particles, scan_topic=args.scan_topic, odom_topic=args.odom_topic,
-                        novelty_threshold=args.novelty_threshold)
+                        novelty_threshold=args.novelty_threshold, poses=args.poses, pose_topic=args.pose_topic)
+    if "poses" in summary:
+        _print_poses(summary["poses"])
     print(f"{summary['source']}: {summary['scans']} scans ({summary['processed']} processed), "
-          f"{summary['places']} places, {summary['placeholders']} placeholders, "
+          f"{summary['places']} places in {summary['components']} connected piece(s), "
+          f"{summary['placeholders']} placeholders, "
           f"{summary['update_ms']:.0f} ms per update, {summary['wall_s']:.1f} s")
     for key in ("mean_spacing_m", "coverage", "semantic_accuracy"):
         if summary.get(key) is not None:
@@ -642,6 +677,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kernel", type=int, default=None, help="scan-matching search kernel in cells (default 1; thinned 2)")
     p.add_argument("--scan-topic", default=None, help="bag topic of sensor_msgs/LaserScan (default: the only one)")
     p.add_argument("--odom-topic", default=None, help="bag topic of nav_msgs/Odometry (default: the only one)")
+    _add_pose_options(p)
     _add_json(p)
     p.set_defaults(func=_cmd_map)
 
@@ -676,6 +712,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log-likelihood below which a place is novel (default: the model's, chosen on its training data)")
     p.add_argument("--scan-topic", default=None, help="bag topic of the laser scans")
     p.add_argument("--odom-topic", default=None, help="bag topic of the odometry")
+    _add_pose_options(p)
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_build)

@@ -655,6 +655,7 @@ class KnowledgeBase:
         near = [n for n, d in g.nodes(data=True) if x0 <= d["xy"][0] <= x1 and y0 <= d["xy"][1] <= y1]
         if self.topology.current_place is not None and self.topology.current_place in g:
             near.append(self.topology.current_place)
+        near += self.topology.drive_nodes(robot_xy)  # the cells the robot crossed since its place
         keys = {("robot",)}
         for n in near:
             keys.add(("node", n))

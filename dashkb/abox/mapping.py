@@ -107,6 +107,8 @@ class MappingResult:
             (SLAM, topological and semantic update together); slam_ms: the filter's share.
         perceptual: the last perceptual layer.
         global_map: the best particle's whole grid as a trinary map (for figures).
+        skipped: with external poses, the scans outside the poses' time span (left out):
+            ``{"scan": index, "time": t [s], "message": str}``; empty otherwise.
     """
 
     kb: KnowledgeBase
@@ -119,6 +121,7 @@ class MappingResult:
     slam_ms: float
     perceptual: object
     global_map: OccupancyMap
+    skipped: list = field(default_factory=list)
 
 
 #: The parts of a processed scan that ``Mapper(timings=...)`` times [ms]: ``slam`` the filter
@@ -168,6 +171,10 @@ class Mapper:
         rng: randomness of the particle filter.
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
+        poses: the user's own poses (:class:`~dashkb.perception.poses.PoseTrack`): the scans
+            are then integrated at the poses interpolated to their times
+            (:class:`~dashkb.perception.poses.KnownPoseMapper`, with the update thresholds of
+            ``config.slam``) instead of running the filter; ``rng`` is then unused.
         timings: a dict to fill with the wall-clock time [ms] of every processed scan, split
             into the parts of :data:`TIMING_PARTS` (one list per part, one entry per processed
             scan); None (the default) times nothing. Timing changes no result.
@@ -179,7 +186,7 @@ class Mapper:
 
     def __init__(self, model, *, config: MappingConfig = MappingConfig(), kb_id: str = "kb",
                  rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None,
-                 timings: dict | None = None):
+                 timings: dict | None = None, poses=None):
         from dashkb.abox.semantic import class_keys
 
         if len(getattr(model, "classes_", [])) == 0:
@@ -189,7 +196,12 @@ class Mapper:
         self.kb_id = kb_id
         self.novelty_threshold = novelty_threshold
         self.classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
-        self.slam = RbpfSlam(config.slam, rng)
+        if poses is not None:
+            from dashkb.perception.poses import KnownPoseMapper
+
+            self.slam = KnownPoseMapper(poses, config.slam)
+        else:
+            self.slam = RbpfSlam(config.slam, rng)
         self.kb: KnowledgeBase | None = None
         self.layer = None
         self.updates = 0
@@ -306,12 +318,13 @@ def build_knowledge_base(
     max_scans: int | None = None,
     novelty_threshold: float | None = None,
     timings: dict | None = None,
+    poses=None,
 ) -> MappingResult:
     """Run the mapping loop over a stream (see the module docstring and :class:`Mapper`).
 
     Args:
         stream: scans and odometry in time order (a log, a bag, the simulator).
-        model, config, kb_id, rng, novelty_threshold, timings: see :class:`Mapper`.
+        model, config, kb_id, rng, novelty_threshold, timings, poses: see :class:`Mapper`.
         progress: show a progress bar (scans read) on stderr.
         max_scans: stop after this many scans.
     """
@@ -320,7 +333,7 @@ def build_knowledge_base(
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
     mapper = Mapper(model, config=config, kb_id=kb_id, rng=rng, novelty_threshold=novelty_threshold,
-                    timings=timings)
+                    timings=timings, poses=poses)
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
@@ -341,7 +354,11 @@ def build_knowledge_base(
         bar.close()
     kb = mapper.kb
     if kb is None:
-        raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed, nothing to map")
+        extra = ""
+        if poses is not None:
+            a, b = poses.span
+            extra = f" (every scan lies outside the poses' time span [{a:.6f}, {b:.6f}] s of {poses.source})"
+        raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed{extra}, nothing to map")
     kb.flush()
     wall = time.perf_counter() - t0
     slam = mapper.slam
@@ -356,6 +373,7 @@ def build_knowledge_base(
         slam_ms=1000.0 * slam.slam_s / max(slam.processed, 1),
         perceptual=mapper.layer,
         global_map=mapper.global_map(),
+        skipped=list(getattr(slam, "skipped", [])),
     )
 
 
@@ -660,18 +678,25 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
               out_dir: str | os.PathLike, data_dir=None, seed: int = 0, route_seed: int | None = None,
               max_scans: int | None = None,
               particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
-              odom_topic: str | None = None, novelty_threshold: float | None = None) -> dict:
+              odom_topic: str | None = None, novelty_threshold: float | None = None,
+              poses: str | None = None, pose_topic: str | None = None) -> dict:
     """Build a knowledge base from a world (the simulator drives a route through every room) or
     a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
     prints and writes with ``--json`` (see the README for the keys).
 
     ``seed`` seeds the laser and odometry noise and the particle filter; ``route_seed`` the
-    simulated route's start (default: ``seed``), so that two noise seeds can drive one route."""
+    simulated route's start (default: ``seed``), so that two noise seeds can drive one route.
+    ``poses`` (a TUM or CSV pose file, :func:`~dashkb.perception.poses.read_pose_file`) or
+    ``pose_topic`` (a topic of the bag ``log``, :func:`~dashkb.perception.rosbag.read_pose_topic`)
+    replace the filter by the user's own poses (with ``log`` only)."""
     from dashkb.perception.sources import open_source
     from dashkb.tbox.dgsm import DGSM
 
     if (world is None) == (log is None):
         raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
+    from dashkb.perception.poses import external_poses, pose_summary
+
+    track = external_poses(log, poses, pose_topic)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -702,7 +727,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         config = replace(config, slam=replace(config.slam, particles=int(particles)))
     name = (world or Path(log).name).replace(":", "-").replace("/", "-")
     res = build_knowledge_base(stream, model, config=config, kb_id=_kb_id(name), rng=seed,
-                               progress=progress, max_scans=max_scans, novelty_threshold=threshold)
+                               progress=progress, max_scans=max_scans, novelty_threshold=threshold,
+                               poses=track)
     kb = res.kb
     kb.set_metadata("source", world or str(log))
     kb.set_metadata("model", {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))})
@@ -718,6 +744,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "processed": res.processed,
         "places": len(kb.topology.places()),
         "placeholders": len(kb.topology.placeholders()),
+        "components": len(kb.topology.components()),
         "update_ms": res.update_ms,
         "slam_ms": res.slam_ms,
         "wall_s": time.perf_counter() - t0,
@@ -727,6 +754,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "figures": figures,
         "model": {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))},
     }
+    if track is not None:
+        summary["poses"] = pose_summary(track, res.skipped)
     if w is not None and w.rooms:
         ev = evaluate_against_world(kb, w)
         summary.update({k: ev[k] for k in ("mean_spacing_m", "coverage", "semantic_accuracy", "novelty")})

@@ -1,7 +1,8 @@
 """The perceptual layer: the occupancy grid of the last few metres, centred on the robot.
 
 DASH's bottom layer (paper, "Perceptual Layer"): laser scans integrated into an occupancy
-grid by a Rao-Blackwellized particle filter (:mod:`dashkb.perception.slam`), cropped to a
+grid by a Rao-Blackwellized particle filter (:mod:`dashkb.perception.slam`), or at the user's
+own poses (:class:`~dashkb.perception.poses.KnownPoseMapper`), cropped to a
 ``size`` x ``size`` window (10 x 10 m) centred on the robot. Global consistency is not
 required, local correctness is; information outside the window is forgotten by the layer,
 which makes it a working memory. Cells never observed stay explicit (unknown).
@@ -164,14 +165,17 @@ def perceptual_layer_from_slam(slam, *, size: float = WINDOW_SIZE, timestamp: fl
     """The perceptual layer of a running filter: its best particle's grid around its pose.
 
     Args:
-        slam: a :class:`~dashkb.perception.slam.RbpfSlam` (after at least one scan).
+        slam: a :class:`~dashkb.perception.slam.RbpfSlam`, or any map source with its estimate
+            interface (``processed``, ``best_pose()``, ``best_crop(...)``, ``config.resolution``
+            and ``maps.origin``, e.g. :class:`~dashkb.perception.poses.KnownPoseMapper`), after
+            at least one scan.
         size: the window side [m].
         timestamp: time of the last scan [s], if known.
     """
-    from dashkb.perception.slam import RbpfSlam
-
-    if not isinstance(slam, RbpfSlam):
-        raise InvalidInputError(f"slam must be an RbpfSlam, got {type(slam).__name__}")
+    missing = [a for a in ("processed", "best_pose", "best_crop", "config", "maps") if not hasattr(slam, a)]
+    if missing:
+        raise InvalidInputError(f"slam must be a SLAM filter or a known-pose mapper (an RbpfSlam, a KnownPoseMapper); "
+                                f"{type(slam).__name__} has no {', '.join(missing)}")
     if slam.processed == 0:
         raise InvalidInputError("the filter has processed no scan yet: there is no map to crop")
     pose = slam.best_pose()

@@ -221,14 +221,8 @@ class TopologicalLayer:
         if self.graph.nodes[here]["kind"] == "place":
             self.current_place = here
         rep.current_place = self.current_place
-        if prev is not None and self.current_place is not None and prev != self.current_place:
-            if self.graph.has_edge(prev, self.current_place):
-                self.graph.edges[prev, self.current_place]["travelled"] = True
-            elif self._neighbours(prev, self.current_place):
-                length = float(np.linalg.norm(self.xy(prev) - self.xy(self.current_place)))
-                self.add_path(prev, self.current_place, 1.0, length)
-                self.graph.edges[prev, self.current_place]["travelled"] = True
-                rep.new_paths.append((prev, self.current_place))
+        if prev is not None and prev in self.graph and self.current_place is not None and prev != self.current_place:
+            self._link_drive(prev, self.current_place, robot, rep)
 
         # 2. new placeholders by MPE in the window
         inside = self._nodes_inside(window)
@@ -306,6 +300,95 @@ class TopologicalLayer:
         self.graph.remove_node(n)
         if self._by_lattice.get(ij) == n:
             del self._by_lattice[ij]
+
+    def drive_cells(self, a_xy, b_xy) -> list[tuple[int, int]]:
+        """The lattice cells the straight segment from ``a_xy`` to ``b_xy`` [m] passes through,
+        in order, each an 8-neighbour of the one before (sampled at a quarter of the spacing,
+        so no cell is skipped: two samples less than a spacing apart lie in the same or
+        neighbouring cells)."""
+        a = np.asarray(a_xy, dtype=float).reshape(2)
+        b = np.asarray(b_xy, dtype=float).reshape(2)
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / (0.25 * self.lattice.spacing))))
+        pts = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+        cells: list[tuple[int, int]] = []
+        for ij in self.lattice.index_of(pts):
+            c = (int(ij[0]), int(ij[1]))
+            if not cells or cells[-1] != c:
+                cells.append(c)
+        return cells
+
+    def drive_nodes(self, robot_xy) -> list[int]:
+        """The nodes in the cells between the current place and ``robot_xy`` (what an update
+        at ``robot_xy`` may link or promote; the knowledge base tracks them)."""
+        cp = self.current_place
+        if cp is None or cp not in self.graph:
+            return []
+        a = self.xy(cp)
+        ij = tuple(self.graph.nodes[cp]["lattice"])
+        if tuple(int(v) for v in self.lattice.index_of(a[None])[0]) != ij:
+            a = self.lattice.point_of([ij])[0]
+        cells = self.drive_cells(a, robot_xy)
+        return [n for n in (self._by_lattice.get(c) for c in cells) if n is not None]
+
+    def _link_drive(self, prev: int, here: int, robot: np.ndarray, rep: UpdateReport) -> None:
+        """Join the place the robot left (``prev``) to the one it is at (``here``) by travelled
+        paths. Neighbouring cells: one path. Otherwise the robot crossed cells in between (a
+        thinned log, a fast robot, a corrected pose): the straight segment from ``prev`` to the
+        robot is walked through the lattice, each crossed cell's node is used (a placeholder
+        there is promoted: the robot drove through its cell) or a place is made at the point of
+        the segment nearest the cell's lattice point, and consecutive nodes are joined.
+        Travelled paths are never removed by re-evaluation, so what the robot drove stays one
+        connected piece whatever the potentials say."""
+        chain = [prev]
+        if not self._neighbours(prev, here):
+            prev_ij = tuple(self.graph.nodes[prev]["lattice"])
+            a = self.xy(prev)
+            if tuple(int(v) for v in self.lattice.index_of(a[None])[0]) != prev_ij:  # a moved place
+                a = self.lattice.point_of([prev_ij])[0]
+            d = robot - a
+            dd = float(d @ d)
+            here_ij = tuple(self.graph.nodes[here]["lattice"])
+            for c in self.drive_cells(a, robot):
+                if c == prev_ij:
+                    continue
+                if c == here_ij:
+                    break
+                n = self._by_lattice.get(c)
+                if n is None:
+                    lp = self.lattice.point_of([c])[0]
+                    u = 0.0 if dd == 0.0 else float(np.clip((lp - a) @ d / dd, 0.0, 1.0))
+                    xy = a + u * d
+                    if tuple(int(v) for v in self.lattice.index_of(xy[None])[0]) != c:
+                        # the nearest point falls outside the cell: the cell centre's
+                        # projection clipped back into the cell along the segment
+                        pts = a + np.linspace(0.0, 1.0, 65)[:, None] * d
+                        inside = np.flatnonzero((self.lattice.index_of(pts) == np.array(c)).all(axis=1))
+                        xy = pts[inside[len(inside) // 2]] if len(inside) else lp
+                    n = self.add_node("place", xy, c)
+                    rep.new_places.append(n)
+                elif self.graph.nodes[n]["kind"] == "placeholder":
+                    self.promote(n)
+                    rep.new_places.append(n)
+                if n != chain[-1]:
+                    chain.append(n)
+        chain.append(here)
+        for u, v in zip(chain[:-1], chain[1:]):
+            if u == v:
+                continue
+            if self.graph.has_edge(u, v):
+                self.graph.edges[u, v]["travelled"] = True
+                continue
+            if not self._neighbours(u, v):  # pragma: no cover - drive_cells steps to neighbours
+                raise InvalidInputError(f"internal: cells of nodes {u} and {v} on the driven segment are not neighbours")
+            self.add_path(u, v, 1.0, float(np.linalg.norm(self.xy(u) - self.xy(v))))
+            self.graph.edges[u, v]["travelled"] = True
+            rep.new_paths.append((u, v))
+
+    def components(self) -> list[set[int]]:
+        """The connected pieces of the place graph (places and the paths between places),
+        largest first."""
+        places = self.places()
+        return sorted(nx.connected_components(self.graph.subgraph(places)), key=len, reverse=True) if places else []
 
     @staticmethod
     def _neighbours_ij(a, b) -> bool:

@@ -82,6 +82,8 @@ __all__ = [
     "RosbagStream",
     "bag_topics",
     "read_rosbag",
+    "POSE_TYPES",
+    "read_pose_topic",
 ]
 
 LASER_SCAN_TYPE = "sensor_msgs/msg/LaserScan"
@@ -89,6 +91,9 @@ LASER_SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 """The message type of odometry, as rosbags names it for ROS 1 and ROS 2 bags alike."""
+
+POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped", ODOMETRY_TYPE)
+"""The message types :func:`read_pose_topic` reads poses from."""
 
 _ROS2_FILE_SUFFIXES = (".db3", ".mcap")
 _PEEK_SCANS = 10  # scans tried when read_rosbag fills meta["beams"] before iterating
@@ -493,3 +498,100 @@ def _messages(
         while heap:
             released, _, ready = heapq.heappop(heap)
             yield ready
+
+
+# --------------------------------------------------------------------------- external poses
+
+
+def read_pose_topic(path: str | os.PathLike, topic: str):
+    """Read a topic of poses (a SLAM's or a localiser's output) from a ROS 1 or ROS 2 bag.
+
+    The topic's type must be one of :data:`POSE_TYPES`: ``geometry_msgs/PoseStamped``
+    (``pose``), ``geometry_msgs/PoseWithCovarianceStamped`` or ``nav_msgs/Odometry``
+    (``pose.pose``; the covariance is not read). Each message gives x [m], y [m] of the
+    position and the yaw [rad] of the orientation
+    (:func:`~dashkb.perception.poses.yaw_from_quaternions`) at its ``header.stamp`` (zero
+    stamps: the receive time, reported once). The poses are put in stamp order; a message with
+    a non-finite pose, a zero quaternion or the stamp of an earlier one is reported (``line``:
+    its 1-based index among the topic's messages) and skipped. The frame is whatever the
+    messages' ``header.frame_id`` is (usually ``map``); the laser's mounting offset is not
+    read, as for the scans.
+
+    Returns:
+        A :class:`~dashkb.perception.poses.PoseTrack` (``source`` ``"BAG:TOPIC"``, ``format``
+        the message type).
+
+    Raises:
+        FileFormatError: not a bag, unreadable, or no valid pose on the topic.
+        TopicNotFoundError: the topic is not in the bag (the message lists its topics).
+        InvalidInputError: the topic has another type.
+    """
+    from dashkb.perception.poses import PoseTrack, yaw_from_quaternions
+
+    if not isinstance(topic, str) or not topic:
+        raise InvalidInputError(f"topic must be a topic name, got {topic!r}")
+    bag, is_ros1 = _bag_path(path)
+    errors = _reader_errors()
+    problems: list[dict] = []
+    rows: list[tuple[float, int, float, float, float, float, float, float]] = []
+    with _open_reader(bag, is_ros1) as reader:
+        topics = _topic_types(reader)
+        if topic not in topics:
+            raise TopicNotFoundError(f"topic {topic!r} is not in bag {bag}; {_topic_list(topics)}")
+        if topics[topic] not in POSE_TYPES:
+            raise InvalidInputError(f"pose topic {topic!r} of bag {bag} has type {topics[topic]}, not one of "
+                                    f"{', '.join(POSE_TYPES)}")
+        msgtype = topics[topic]
+        zero_reported = False
+        it = reader.messages(_connections(reader, [topic]))
+        index = 0
+        while True:
+            try:
+                conn, bag_ns, raw = next(it)
+            except StopIteration:
+                break
+            except errors as err:
+                raise FileFormatError(f"cannot read past message {index} of {topic}: {_describe(err)}",
+                                      path=str(bag), line=index + 1) from err
+            index += 1
+            where = f"{topic} message {index}"
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = _stamp(msg)
+                pose = msg.pose if msgtype == POSE_TYPES[0] else msg.pose.pose
+                vals = (float(pose.position.x), float(pose.position.y), float(pose.orientation.x),
+                        float(pose.orientation.y), float(pose.orientation.z), float(pose.orientation.w))
+            except (AttributeError, InvalidInputError, *errors) as err:
+                problems.append({"line": index, "message": f"{where}: cannot decode: {_describe(err)}; skipped"})
+                continue
+            if stamp == 0.0:
+                stamp = bag_ns * 1e-9
+                if not zero_reported:
+                    zero_reported = True
+                    problems.append({"line": index, "message": f"{where}: header.stamp is zero; using the bag's "
+                                     f"receive time {stamp:.9f} s for it and every later zero-stamped pose"})
+            if not all(math.isfinite(v) for v in vals):
+                problems.append({"line": index, "message": f"{where} (t={stamp:.9f} s): non-finite pose "
+                                 f"(x={vals[0]}, y={vals[1]}, quaternion {vals[2:]}); skipped"})
+                continue
+            if sum(v * v for v in vals[2:]) < 1e-12:
+                problems.append({"line": index, "message": f"{where} (t={stamp:.9f} s): zero orientation quaternion; "
+                                 "skipped"})
+                continue
+            rows.append((stamp, index, *vals))
+    rows.sort(key=lambda r: (r[0], r[1]))
+    kept: list[tuple] = []
+    for r in rows:
+        if kept and r[0] <= kept[-1][0]:
+            problems.append({"line": r[1], "message": f"{topic} message {r[1]} (t={r[0]:.9f} s): the same stamp as "
+                             f"message {kept[-1][1]}; skipped"})
+            continue
+        kept.append(r)
+    problems.sort(key=lambda d: d["line"])
+    if not kept:
+        raise FileFormatError(f"no valid pose on topic {topic} ({index} messages, {len(problems)} reported)",
+                              path=str(bag))
+    arr = np.array([r[2:] for r in kept], dtype=np.float64)
+    poses = np.column_stack([arr[:, 0], arr[:, 1], yaw_from_quaternions(arr[:, 2:6])])
+    return PoseTrack(np.array([r[0] for r in kept]), poses, source=f"{bag}:{topic}", format=msgtype,
+                     problems=problems)
