@@ -180,3 +180,72 @@ def test_a_place_in_a_door_frames_clearance_links_to_both_rooms(snap_m, linked):
         assert all(g.nodes[n]["kind"] == "placeholder" for n in g.neighbors(here))
     else:
         assert g.degree(here) == 0
+
+
+def _unknown_window(xy, size=10.0, res=0.05):
+    """A window in which nothing was observed: the potentials link nothing."""
+    n = int(size / res)
+    return OccupancyMap(np.full((n, n), 2, np.uint8), res, origin=(xy[0] - size / 2, xy[1] - size / 2))
+
+
+def _segment_distance(p, a, b):
+    a, b, p = np.asarray(a, float), np.asarray(b, float), np.asarray(p, float)
+    d = b - a
+    u = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
+    return float(np.linalg.norm(a + u * d - p))
+
+
+def test_what_the_robot_drove_stays_connected_where_the_potentials_link_nothing():
+    """Jumps of several lattice cells between updates (a thinned log) in a window with no
+    known cell: every crossed cell gets a place on the driven segment, joined by travelled
+    paths between lattice neighbours, and all places form one piece."""
+    layer = TopologicalLayer(origin=(0.0, 0.0))
+    route = [(0.0, 0.0), (2.05, 0.1), (2.1, 2.5), (0.3, 0.2), (0.35, 0.25)]
+    prev = None
+    for xy in route:
+        rep = layer.update(_unknown_window(xy), xy)
+        assert rep.new_placeholders == []
+        if prev is not None:
+            a = layer.xy(prev)
+            for n in rep.new_places:
+                assert _segment_distance(layer.xy(n), a, xy) < 1e-9
+        prev = layer.current_place
+    g = layer.graph
+    assert layer.placeholders() == []
+    assert len(layer.components()) == 1
+    assert len(layer.places()) >= 9  # 3 + 3 + 3 cells crossed, at least
+    for a, b, d in g.edges(data=True):
+        assert d["travelled"] and d["probability"] == 1.0
+        ia, ib = g.nodes[a]["lattice"], g.nodes[b]["lattice"]
+        assert max(abs(ia[0] - ib[0]), abs(ia[1] - ib[1])) == 1
+        assert (d["views"][a] + 4) % 8 == d["views"][b]
+    for n, d in g.nodes(data=True):  # every place lies in its own lattice cell
+        assert tuple(layer.lattice.index_of([d["xy"]])[0]) == d["lattice"]
+    # the drive's last step stays in the start cell region: no new place, same piece
+    assert layer.current_place == layer.node_at_lattice((0, 0))
+
+
+def test_a_placeholder_in_a_crossed_cell_is_promoted_and_the_rdf_view_follows():
+    from dashkb.abox.kb import KnowledgeBase
+
+    layer = TopologicalLayer(origin=(0.0, 0.0))
+    kb = KnowledgeBase("drive", topology=layer)
+    kb.update_topology(_unknown_window((0.0, 0.0)), (0.0, 0.0))
+    start = layer.current_place
+    ph = kb.add_placeholder((0.85, 0.05))
+    kb.add_path(start, ph, 0.4)
+    rep = kb.update_topology(_unknown_window((2.4, 0.0)), (2.4, 0.0))
+    assert ph in rep.new_places and layer.graph.nodes[ph]["kind"] == "place"
+    here = layer.current_place
+    assert [layer.graph.nodes[n]["lattice"] for n in (start, ph, here)] == [(0, 0), (1, 0), (3, 0)]
+    mid = layer.node_at_lattice((2, 0))
+    assert mid in rep.new_places
+    assert nx_path(layer, start, here) == [start, ph, mid, here]
+    assert all(layer.graph.edges[e]["travelled"] for e in [(start, ph), (ph, mid), (mid, here)])
+    assert kb.in_step()
+
+
+def nx_path(layer, a, b):
+    import networkx as nx
+
+    return nx.shortest_path(layer.graph, a, b)
