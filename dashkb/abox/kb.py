@@ -636,6 +636,17 @@ class KnowledgeBase:
             if self.topology.current_place == n:
                 self.topology.current_place = None
 
+    def move_nodes(self, positions: Mapping[int, object]) -> None:
+        """Move nodes to new positions [m] (``{node: (x, y)}``; what a SLAM correction of the
+        poses they are anchored to asks; :meth:`TopologicalLayer.move_node`), in one update."""
+        moves = {self._require_node(n): xy for n, xy in positions.items()}
+        keys = {("node", n) for n in moves}
+        for n in moves:
+            keys.update(self._incident(n))
+        with self._tracking(keys):
+            for n, xy in moves.items():
+                self.topology.move_node(n, xy)
+
     def set_current_place(self, place: int | None) -> None:
         """Set the place the robot is at (None: unknown)."""
         if place is not None:

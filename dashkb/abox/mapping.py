@@ -8,7 +8,12 @@ One step per processed scan (section 4 of the paper):
    (:func:`~dashkb.abox.perceptual.perceptual_layer_from_slam`);
 3. the topological layer is updated from the window (placeholders by MPE of P(E | G), paths by
    navigability, placeholders reached become places) through the knowledge base, so the RDF
-   view follows (:meth:`~dashkb.abox.kb.KnowledgeBase.update_topology`);
+   view follows (:meth:`~dashkb.abox.kb.KnowledgeBase.update_topology`). Every node is
+   anchored to the trajectory pose it was made at (a place promoted from a placeholder: the
+   pose at which the robot reached it), as an offset in that pose's frame; when the SLAM
+   corrects that pose (the RBPF's best particle switches to another history, a pose graph
+   closes a loop) the node moves with it, before the update
+   (:meth:`~dashkb.abox.kb.KnowledgeBase.move_nodes`, written through);
 4. every new place gets its peripersonal polar grid from the window at the place
    (:func:`~dashkb.perception.polar.polar_grid_from_occupancy_map`, visibility on, heading 0 =
    the map's x axis, as in the COLD place dataset the DGSM learns from);
@@ -71,6 +76,9 @@ class MappingConfig:
         flush_every: send the RDF view's changes to the store every this many updates (and at
             the end); queries always see the latest state, since the knowledge base flushes
             before any read.
+        follow_corrections: move every node with the trajectory pose it is anchored to when the
+            SLAM corrects that pose by more than one map cell (``slam.resolution``); False: nodes
+            stay where they were made.
         semantic_unknown: how a new place's category posterior reads the UNKNOWN cells of its
             grid (:func:`~dashkb.abox.semantic.semantics_from_model`): ``"both"`` (default: the
             product of the posterior with UNKNOWN as a value, as the DGSM was trained, and the
@@ -83,6 +91,7 @@ class MappingConfig:
     window_size: float = 10.0
     flush_every: int = 20
     semantic_unknown: str = "both"
+    follow_corrections: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.window_size) and self.window_size > 2 * self.topology.lattice_spacing):
@@ -109,6 +118,7 @@ class MappingResult:
         global_map: the best particle's whole grid as a trinary map (for figures).
         skipped: with external poses, the scans outside the poses' time span (left out):
             ``{"scan": index, "time": t [s], "message": str}``; empty otherwise.
+        moved: node moves made to follow SLAM corrections (one per node and correction).
     """
 
     kb: KnowledgeBase
@@ -122,6 +132,7 @@ class MappingResult:
     perceptual: object
     global_map: OccupancyMap
     skipped: list = field(default_factory=list)
+    moved: int = 0
 
 
 #: The parts of a processed scan that ``Mapper(timings=...)`` times [ms]: ``slam`` the filter
@@ -180,7 +191,10 @@ class Mapper:
             scan); None (the default) times nothing. Timing changes no result.
 
     After the first processed scan, :attr:`kb` is the knowledge base and :attr:`layer` the
-    perceptual layer; :meth:`feed` returns the topological layer's
+    perceptual layer; :attr:`anchors` maps each node to ``(k, dx, dy)``: the index of the
+    trajectory pose it is anchored to (among the processed scans) and its offset [m] in that
+    pose's frame; :attr:`moved` counts the node moves made to follow corrections.
+    :meth:`feed` returns the topological layer's
     :class:`~dashkb.abox.topological.UpdateReport` for a processed scan, else None.
     """
 
@@ -214,6 +228,8 @@ class Mapper:
         if timings is not None:
             for part in TIMING_PARTS:
                 timings.setdefault(part, [])
+        self.anchors: dict[int, tuple[int, float, float]] = {}
+        self.moved = 0
         self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
         self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
 
@@ -261,6 +277,9 @@ class Mapper:
             clock["slam"] = t - t_start + between
         cfg = self.config
         pose = self.slam.best_pose()
+        trajectory = self.slam.best_trajectory()
+        if self.kb is not None and cfg.follow_corrections:
+            self._follow_corrections(trajectory)
         self.layer = perceptual_layer_from_slam(self.slam, size=cfg.window_size, timestamp=msg.timestamp)
         window = self.layer.window
         if timed:
@@ -275,6 +294,7 @@ class Mapper:
                 self.kb.set_novelty_threshold(float(self.novelty_threshold))
         kb = self.kb
         rep = kb.update_topology(window, (pose.x, pose.y))
+        self._anchor(rep.new_places + rep.new_placeholders, len(trajectory) - 1, pose)
         if rep.new_places:
             self.anchor_places(rep.new_places, clock if timed else None)
         kb.set_pose(pose)
@@ -291,6 +311,32 @@ class Mapper:
         if timed:
             self._record(clock, time.perf_counter() - t_start + between)
         return rep
+
+    def _anchor(self, nodes, k: int, pose: Pose2D) -> None:
+        """Anchor nodes to trajectory pose ``k`` (``pose``, the current estimate of it)."""
+        g = self.kb.topology.graph
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        for n in nodes:
+            dx, dy = g.nodes[n]["xy"][0] - pose.x, g.nodes[n]["xy"][1] - pose.y
+            self.anchors[int(n)] = (int(k), c * dx + s * dy, -s * dx + c * dy)
+
+    def _follow_corrections(self, trajectory: np.ndarray) -> None:
+        """Move the nodes whose anchor pose the SLAM has corrected by more than one map cell."""
+        g = self.kb.topology.graph
+        for n in [n for n in self.anchors if n not in g]:
+            del self.anchors[n]
+        if not self.anchors:
+            return
+        nodes = np.fromiter(self.anchors, dtype=np.int64, count=len(self.anchors))
+        a = np.array([self.anchors[int(n)] for n in nodes], dtype=np.float64)
+        p = trajectory[a[:, 0].astype(np.int64)]
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        new = np.column_stack([p[:, 0] + c * a[:, 1] - s * a[:, 2], p[:, 1] + s * a[:, 1] + c * a[:, 2]])
+        cur = np.array([g.nodes[int(n)]["xy"] for n in nodes], dtype=np.float64)
+        moved = np.flatnonzero(np.hypot(*(new - cur).T) > self.config.slam.resolution)
+        if len(moved):
+            self.kb.move_nodes({int(nodes[i]): new[i] for i in moved})
+            self.moved += len(moved)
 
     def _record(self, clock: dict, total: float) -> None:
         """Append this scan's parts [ms] to :attr:`timings` (``kb`` is the remainder of ``total``)."""
@@ -374,6 +420,7 @@ def build_knowledge_base(
         perceptual=mapper.layer,
         global_map=mapper.global_map(),
         skipped=list(getattr(slam, "skipped", [])),
+        moved=mapper.moved,
     )
 
 
@@ -745,6 +792,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "places": len(kb.topology.places()),
         "placeholders": len(kb.topology.placeholders()),
         "components": len(kb.topology.components()),
+        "moved_nodes": res.moved,
         "update_ms": res.update_ms,
         "slam_ms": res.slam_ms,
         "wall_s": time.perf_counter() - t0,

@@ -291,6 +291,15 @@ class TopologicalLayer:
             rep.removed_placeholders.append(n)
         return rep
 
+    def move_node(self, n: int, xy) -> None:
+        """Move a node to xy [m] (a SLAM correction of the pose it is anchored to). Its lattice
+        cell, paths and views stay: they are its identity and its neighbourhood, which a
+        correction moves along with it; so a moved node's xy may lie outside its cell."""
+        x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise InvalidInputError(f"node {n}: xy must be finite, got {(x, y)}")
+        self.graph.nodes[n]["xy"] = (x, y)
+
     def remove_node(self, n: int) -> None:
         """Remove a node and its paths."""
         misses = self.graph.graph.get("path_misses", {})

@@ -1,6 +1,8 @@
 """The mapping loop end to end: the simulator through a tiny world, SLAM, topology, polar grids,
 a small DGSM, the knowledge base with its RDF view in step."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -119,3 +121,38 @@ def test_timings_split_every_processed_scan_and_change_nothing(small_model, runs
     assert (parts["topology"] > 0).all() and (parts["polar"] > 0).any() and (parts["dgsm"] > 0).any()
     # the timed scans add up to (at most) the loop's wall time
     assert parts["total"].sum() / 1e3 <= res.wall_s
+
+
+INTEL = Path(__file__).resolve().parents[3] / "shared" / "data" / "carmen-radish-corrected" / "intel-corrected.log.gz"
+
+
+@pytest.mark.skipif(not INTEL.is_file(), reason=f"the Intel log is not at {INTEL}")
+def test_intel_log_gives_one_connected_piece_whose_nodes_follow_the_filter(small_model):
+    """The first 80 scans of the Intel log (a thinned log: about 1 m between scans, so the
+    robot crosses lattice cells between updates) through the RBPF: the places form one
+    connected piece, and every node sits at the final estimate of the trajectory pose it is
+    anchored to (the best particle switched histories on the way, so nodes were moved)."""
+    from dashkb.abox.mapping import Mapper
+    from dashkb.perception.carmen import read_carmen
+    from dashkb.perception.sensors import LaserScan
+
+    cfg = MappingConfig(slam=SlamConfig(particles=10, linear_update=0.25, angular_update=0.25))
+    mapper = Mapper(small_model, config=cfg, rng=0)
+    scans = 0
+    for msg in read_carmen(INTEL):
+        mapper.feed(msg)
+        scans += isinstance(msg, LaserScan)
+        if scans == 80:
+            break
+    kb = mapper.kb
+    topo = kb.topology
+    assert len(topo.places()) > 40
+    assert len(topo.components()) == 1
+    assert mapper.moved > 0
+    traj = mapper.slam.best_trajectory()
+    g = topo.graph
+    assert set(mapper.anchors) == set(g.nodes)
+    for n, (k, dx, dy) in mapper.anchors.items():
+        want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
+        assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= cfg.slam.resolution + 1e-9
+    assert kb.in_step()
