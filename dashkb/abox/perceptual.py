@@ -166,13 +166,13 @@ def perceptual_layer_from_slam(slam, *, size: float = WINDOW_SIZE, timestamp: fl
 
     Args:
         slam: a :class:`~dashkb.perception.slam.RbpfSlam`, or any map source with its estimate
-            interface (``processed``, ``best_pose()``, ``best_crop(...)``, ``config.resolution``
-            and ``maps.origin``, e.g. :class:`~dashkb.perception.poses.KnownPoseMapper`), after
+            interface (``processed``, ``best_pose()``, ``best_crop(...)``, ``config.resolution``,
+            and ``maps.origin`` or ``best_grid()`` for the cell lattice, e.g. :class:`~dashkb.perception.poses.KnownPoseMapper`), after
             at least one scan.
         size: the window side [m].
         timestamp: time of the last scan [s], if known.
     """
-    missing = [a for a in ("processed", "best_pose", "best_crop", "config", "maps") if not hasattr(slam, a)]
+    missing = [a for a in ("processed", "best_pose", "best_crop", "config") if not hasattr(slam, a)]
     if missing:
         raise InvalidInputError(f"slam must be a SLAM filter or a known-pose mapper (an RbpfSlam, a KnownPoseMapper); "
                                 f"{type(slam).__name__} has no {', '.join(missing)}")
@@ -181,7 +181,9 @@ def perceptual_layer_from_slam(slam, *, size: float = WINDOW_SIZE, timestamp: fl
     pose = slam.best_pose()
     res = slam.config.resolution
     n = _window_cells(res, size)
-    x0, y0, x1, y1 = _window_bounds(slam.maps.origin, res, pose, n)
+    maps = getattr(slam, "maps", None)
+    origin = maps.origin if maps is not None else slam.best_grid().origin  # the cells to align to
+    x0, y0, x1, y1 = _window_bounds(origin, res, pose, n)
     q = 0.25 * res
     win = slam.best_crop(x0 + q, y0 + q, x1 - q, y1 - q)
     return PerceptualLayer(win, pose, float(size), timestamp)

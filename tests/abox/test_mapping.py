@@ -156,3 +156,32 @@ def test_intel_log_gives_one_connected_piece_whose_nodes_follow_the_filter(small
         want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
         assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= cfg.slam.resolution + 1e-9
     assert kb.in_step()
+
+
+@pytest.mark.skipif(not INTEL.is_file(), reason=f"the Intel log is not at {INTEL}")
+def test_build_at_external_poses_follows_them(small_model, tmp_path):
+    """The Intel log's reference poses given as a CSV pose file (as `build --poses` reads it):
+    no filter runs, the trajectory is the poses at the processed scans, the places lie along
+    it in one piece, and nothing moves (known poses are never corrected)."""
+    from dashkb.perception.carmen import read_carmen
+    from dashkb.perception.poses import read_pose_file
+    from dashkb.perception.sensors import LaserScan
+
+    scans = [m for m in read_carmen(INTEL) if isinstance(m, LaserScan)][:60]
+    rows = [f"{s.timestamp!r},{s.reference_pose.x!r},{s.reference_pose.y!r},{s.reference_pose.theta!r}"
+            for s in scans[:50]]
+    (tmp_path / "poses.csv").write_text("t,x,y,theta\n" + "\n".join(rows) + "\n")
+    track = read_pose_file(tmp_path / "poses.csv")
+    res = build_knowledge_base(read_carmen(INTEL), small_model, config=_config(), progress=False,
+                               max_scans=60, poses=track)
+    assert [s["scan"] for s in res.skipped] == list(range(50, 60))
+    ref = np.array([s.reference_pose.as_array() for s in scans[:50]])
+    assert res.processed > 35
+    for pose in res.trajectory:  # every processed pose is one of the reference poses
+        assert np.abs(ref - pose).max(axis=1).min() < 1e-12
+    kb = res.kb
+    assert res.moved == 0 and len(kb.topology.components()) == 1
+    xy = np.array([kb.topology.graph.nodes[p]["xy"] for p in kb.topology.places()])
+    d = np.hypot(xy[:, None, 0] - ref[None, :, 0], xy[:, None, 1] - ref[None, :, 1]).min(axis=1)
+    assert d.max() < 1.0  # places lie along the driven trajectory
+    assert kb.in_step()
