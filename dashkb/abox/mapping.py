@@ -3,7 +3,8 @@
 One step per processed scan (section 4 of the paper):
 
 1. the scan and the odometry since the last one go into the RBPF
-   (:class:`~dashkb.perception.slam.RbpfSlam`);
+   (:class:`~dashkb.perception.slam.RbpfSlam`), or, with the user's own poses, the scan is
+   integrated at its interpolated pose (:class:`~dashkb.perception.poses.KnownPoseMapper`);
 2. the perceptual layer is the best particle's grid in a 10 x 10 m window around the robot
    (:func:`~dashkb.abox.perceptual.perceptual_layer_from_slam`);
 3. the topological layer is updated from the window (placeholders by MPE of P(E | G), paths by

@@ -18,7 +18,12 @@ One update (:meth:`TopologicalLayer.update`) takes the perceptual window and the
 position: the robot's position becomes a place when it reaches a placeholder (or starts in a
 cell with no node); placeholders are added by MPE of P(E | G) in the window and joined by
 paths to the places in neighbouring lattice cells that can reach them; the probabilities of
-paths inside the window are refreshed; the path just driven is marked travelled.
+paths inside the window are refreshed; the path just driven is marked travelled. When the
+robot got to its new place across other lattice cells (a thinned log, a fast robot, a
+corrected pose), every crossed cell on the straight segment gets a place (or its node is
+used) and the chain is joined by travelled paths, which re-evaluation never removes: what the
+robot drove stays one connected piece (:meth:`TopologicalLayer.components`) whatever the
+potentials say.
 """
 
 from __future__ import annotations
