@@ -639,7 +639,16 @@ class KnowledgeBase:
     def move_nodes(self, positions: Mapping[int, object]) -> None:
         """Move nodes to new positions [m] (``{node: (x, y)}``; what a SLAM correction of the
         poses they are anchored to asks; :meth:`TopologicalLayer.move_node`), in one update."""
-        moves = {self._require_node(n): xy for n, xy in positions.items()}
+        moves = {}
+        for n, xy in positions.items():
+            n = self._require_node(n)
+            try:
+                x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))
+            except (TypeError, ValueError):
+                raise InvalidInputError(f"node {n}: xy must be (x [m], y [m]), got {xy!r}") from None
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise InvalidInputError(f"node {n}: xy must be finite, got {(x, y)}")
+            moves[n] = (x, y)
         keys = {("node", n) for n in moves}
         for n in moves:
             keys.update(self._incident(n))

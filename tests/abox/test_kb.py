@@ -487,3 +487,24 @@ def test_cli_help_lists_the_named_queries(capsys):
     out = capsys.readouterr().out
     for name in ("places_of_category", "placeholders_reachable", "path_affordances", "novel_places", "rooms"):
         assert name in out
+
+
+def test_move_nodes_moves_positions_keeps_cells_and_paths_and_writes_through(tmp_path):
+    kb = KnowledgeBase("move")
+    a = kb.add_place((0.0, 0.0))
+    b = kb.add_place((0.8, 0.0))
+    c = kb.add_placeholder((1.6, 0.0))
+    kb.add_path(a, b, 1.0, travelled=True)
+    kb.add_path(b, c, 0.5)
+    kb.move_nodes({b: (1.25, 0.3), c: np.array([2.0, 0.35])})
+    g = kb.topology.graph
+    assert g.nodes[b]["xy"] == (1.25, 0.3) and g.nodes[c]["xy"] == (2.0, 0.35)
+    assert g.nodes[b]["lattice"] == (1, 0) and kb.topology.node_at_lattice((1, 0)) == b
+    assert g.has_edge(a, b) and g.edges[a, b]["travelled"] and g.has_edge(b, c)
+    assert kb.in_step()
+    back = KnowledgeBase.load(kb.save(tmp_path / "kb"))
+    assert back.topology.graph.nodes[b]["xy"] == (1.25, 0.3) and back.in_step()
+    with pytest.raises(InvalidInputError, match="node 7 is not in the topological layer"):
+        kb.move_nodes({7: (0.0, 0.0)})
+    with pytest.raises(InvalidInputError, match="xy must be finite"):
+        kb.move_nodes({a: (math.nan, 0.0)})
