@@ -346,3 +346,25 @@ def test_map_command_with_poses(intel, tmp_path):
     back = read_pose_file(out / "trajectory.csv")  # what map writes, --poses reads
     np.testing.assert_allclose(back.poses, PoseTrack(times[5:40], ref[5:40]).poses, atol=1e-5)
     assert main(["map", str(INTEL), "--pose-topic", "/x", "--out", str(out)]) == 2
+
+
+def test_external_poses_picks_the_file_or_the_bag_topic(tmp_path):
+    from test_rosbag import LS, _typestore, scan_msg, write_bag
+
+    from dashkb.perception.poses import external_poses
+
+    ts = _typestore("rosbag2-mcap")
+    recs = [("/scan", 1.0, scan_msg(ts, 1.0, [1.0, 2.0, 3.0, 4.0, 5.0])),
+            ("/pose", 1.0, _pose_msg(ts, POSE_TYPES[0], 1.0, 0.5, 0.25, 1.0)),
+            ("/pose", 2.0, _pose_msg(ts, POSE_TYPES[0], 2.0, 1.5, 0.25, -1.0))]
+    bag = write_bag(tmp_path / "b", "rosbag2-mcap", {"/scan": LS, "/pose": POSE_TYPES[0]}, recs)
+    track = external_poses(bag, pose_topic="/pose")
+    np.testing.assert_allclose(track.poses, [[0.5, 0.25, 1.0], [1.5, 0.25, -1.0]], atol=1e-12)
+    assert track.pose_at(1.5).as_tuple() == Pose2D(1.0, 0.25, 0.0).as_tuple()
+    csv = write_csv(tmp_path / "p.csv", [1.0, 2.0], [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    assert external_poses(bag, csv).format == "csv"
+    assert external_poses(bag) is None
+    with pytest.raises(InvalidInputError, match="at most one"):
+        external_poses(bag, csv, "/pose")
+    with pytest.raises(InvalidInputError, match="not a world"):
+        external_poses(None, csv)
