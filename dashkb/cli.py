@@ -370,10 +370,11 @@ def _cmd_map(args: argparse.Namespace) -> int:
                  "linear_update": args.linear_update, "angular_update": args.angular_update,
                  "kernel_size": args.kernel}
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    from dashkb.perception.poses import external_poses, map_with_poses, pose_summary
+    from dashkb.perception.poses import external_poses, map_with_poses, odometry_topic_beside, pose_summary
 
     track = external_poses(args.path, args.poses, args.pose_topic)
-    stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=args.odom_topic)
+    odom_topic = odometry_topic_beside(args.path, args.pose_topic, args.odom_topic)
+    stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=odom_topic)
     if track is not None:  # the user's own poses: every scan integrated at them, no SLAM
         known = {"particles": 1, "linear_update": 0.0, "angular_update": 0.0}
         result, skipped = map_with_poses(stream, track, SlamConfig(**{**overrides, **known}), progress=True,

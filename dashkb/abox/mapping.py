@@ -758,7 +758,9 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         route = w.meta.get("route") if w.meta.get("route") is not None else route_through_rooms(w, rng=rs)
         stream = simulate_drive(w, np.asarray(route), laser=LaserConfig(), rng=seed)
     else:
-        stream = open_source(log, scan_topic=scan_topic, odom_topic=odom_topic)
+        from dashkb.perception.poses import odometry_topic_beside
+
+        stream = open_source(log, scan_topic=scan_topic, odom_topic=odometry_topic_beside(log, pose_topic, odom_topic))
     threshold = None
     if model_path is not None:
         model = DGSM.load(model_path)

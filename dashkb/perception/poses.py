@@ -57,6 +57,7 @@ __all__ = [
     "read_pose_file",
     "yaw_from_quaternions",
     "external_poses",
+    "odometry_topic_beside",
     "pose_summary",
     "KnownPoseMapper",
     "map_with_poses",
@@ -339,6 +340,18 @@ def external_poses(source: str | os.PathLike | None, poses: str | os.PathLike | 
     from dashkb.perception.rosbag import read_pose_topic
 
     return read_pose_topic(source, pose_topic)
+
+
+def odometry_topic_beside(source: str | os.PathLike, pose_topic: str | None, odom_topic: str | None) -> str | None:
+    """The odometry topic to read from a bag beside a pose topic: ``odom_topic`` if named;
+    else, when the pose topic is itself a ``nav_msgs/Odometry`` topic (a filter's output beside
+    the wheel odometry), the bag's only other one (None: let the reader choose)."""
+    if odom_topic is not None or pose_topic is None:
+        return odom_topic
+    from dashkb.perception.rosbag import ODOMETRY_TYPE, bag_topics
+
+    others = [t for t, typ in bag_topics(source).items() if typ == ODOMETRY_TYPE and t != pose_topic]
+    return others[0] if len(others) == 1 else None
 
 
 def pose_summary(track: PoseTrack, skipped: list[dict]) -> dict:

@@ -368,3 +368,23 @@ def test_external_poses_picks_the_file_or_the_bag_topic(tmp_path):
         external_poses(bag, csv, "/pose")
     with pytest.raises(InvalidInputError, match="not a world"):
         external_poses(None, csv)
+
+
+def test_odometry_topic_beside_an_odometry_pose_topic(tmp_path):
+    from test_rosbag import LS, ODOM, _typestore, scan_msg, write_bag
+
+    from dashkb.perception.poses import odometry_topic_beside
+    from dashkb.perception.rosbag import read_pose_topic, read_rosbag
+
+    ts = _typestore("rosbag1")
+    recs = [("/scan", 1.0, scan_msg(ts, 1.0, [1.0, 2.0, 3.0, 4.0, 5.0])),
+            ("/odom", 1.0, _pose_msg(ts, ODOM, 1.0, 9.0, 9.0, 0.0)),
+            ("/odometry/filtered", 1.0, _pose_msg(ts, ODOM, 1.0, 0.5, 0.0, 0.0))]
+    bag = write_bag(tmp_path / "b", "rosbag1", {"/scan": LS, "/odom": ODOM, "/odometry/filtered": ODOM}, recs)
+    with pytest.raises(InvalidInputError, match="2 topics of type nav_msgs/msg/Odometry"):
+        read_rosbag(bag)
+    assert odometry_topic_beside(bag, "/odometry/filtered", None) == "/odom"
+    assert odometry_topic_beside(bag, "/odometry/filtered", "/x") == "/x"
+    assert odometry_topic_beside(bag, None, None) is None
+    assert read_rosbag(bag, odom_topic="/odom").meta["odom_topic"] == "/odom"
+    assert read_pose_topic(bag, "/odometry/filtered").poses.tolist() == [[0.5, 0.0, 0.0]]
