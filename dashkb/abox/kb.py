@@ -636,6 +636,26 @@ class KnowledgeBase:
             if self.topology.current_place == n:
                 self.topology.current_place = None
 
+    def move_nodes(self, positions: Mapping[int, object]) -> None:
+        """Move nodes to new positions [m] (``{node: (x, y)}``; what a SLAM correction of the
+        poses they are anchored to asks; :meth:`TopologicalLayer.move_node`), in one update."""
+        moves = {}
+        for n, xy in positions.items():
+            n = self._require_node(n)
+            try:
+                x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))
+            except (TypeError, ValueError):
+                raise InvalidInputError(f"node {n}: xy must be (x [m], y [m]), got {xy!r}") from None
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise InvalidInputError(f"node {n}: xy must be finite, got {(x, y)}")
+            moves[n] = (x, y)
+        keys = {("node", n) for n in moves}
+        for n in moves:
+            keys.update(self._incident(n))
+        with self._tracking(keys):
+            for n, xy in moves.items():
+                self.topology.move_node(n, xy)
+
     def set_current_place(self, place: int | None) -> None:
         """Set the place the robot is at (None: unknown)."""
         if place is not None:
@@ -655,6 +675,7 @@ class KnowledgeBase:
         near = [n for n, d in g.nodes(data=True) if x0 <= d["xy"][0] <= x1 and y0 <= d["xy"][1] <= y1]
         if self.topology.current_place is not None and self.topology.current_place in g:
             near.append(self.topology.current_place)
+        near += self.topology.drive_nodes(robot_xy)  # the cells the robot crossed since its place
         keys = {("robot",)}
         for n in near:
             keys.add(("node", n))

@@ -3,12 +3,18 @@
 One step per processed scan (section 4 of the paper):
 
 1. the scan and the odometry since the last one go into the RBPF
-   (:class:`~dashkb.perception.slam.RbpfSlam`);
+   (:class:`~dashkb.perception.slam.RbpfSlam`), or, with the user's own poses, the scan is
+   integrated at its interpolated pose (:class:`~dashkb.perception.poses.KnownPoseMapper`);
 2. the perceptual layer is the best particle's grid in a 10 x 10 m window around the robot
    (:func:`~dashkb.abox.perceptual.perceptual_layer_from_slam`);
 3. the topological layer is updated from the window (placeholders by MPE of P(E | G), paths by
    navigability, placeholders reached become places) through the knowledge base, so the RDF
-   view follows (:meth:`~dashkb.abox.kb.KnowledgeBase.update_topology`);
+   view follows (:meth:`~dashkb.abox.kb.KnowledgeBase.update_topology`). Every node is
+   anchored to the trajectory pose it was made at (a place promoted from a placeholder: the
+   pose at which the robot reached it), as an offset in that pose's frame; when the SLAM
+   corrects that pose (the RBPF's best particle switches to another history, a pose graph
+   closes a loop) the node moves with it, before the update
+   (:meth:`~dashkb.abox.kb.KnowledgeBase.move_nodes`, written through);
 4. every new place gets its peripersonal polar grid from the window at the place
    (:func:`~dashkb.perception.polar.polar_grid_from_occupancy_map`, visibility on, heading 0 =
    the map's x axis, as in the COLD place dataset the DGSM learns from);
@@ -72,6 +78,9 @@ class MappingConfig:
         flush_every: send the RDF view's changes to the store every this many updates (and at
             the end); queries always see the latest state, since the knowledge base flushes
             before any read.
+        follow_corrections: move every node with the trajectory pose it is anchored to when the
+            SLAM corrects that pose by more than one map cell (``slam.resolution``); False: nodes
+            stay where they were made.
         semantic_unknown: how a new place's category posterior reads the UNKNOWN cells of its
             grid (:func:`~dashkb.abox.semantic.semantics_from_model`): ``"both"`` (default: the
             product of the posterior with UNKNOWN as a value, as the DGSM was trained, and the
@@ -84,6 +93,7 @@ class MappingConfig:
     window_size: float = 10.0
     flush_every: int = 20
     semantic_unknown: str = "both"
+    follow_corrections: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.window_size) and self.window_size > 2 * self.topology.lattice_spacing):
@@ -108,6 +118,9 @@ class MappingResult:
             (SLAM, topological and semantic update together); slam_ms: the filter's share.
         perceptual: the last perceptual layer.
         global_map: the best particle's whole grid as a trinary map (for figures).
+        skipped: with external poses, the scans outside the poses' time span (left out):
+            ``{"scan": index, "time": t [s], "message": str}``; empty otherwise.
+        moved: node moves made to follow SLAM corrections (one per node and correction).
     """
 
     kb: KnowledgeBase
@@ -120,6 +133,8 @@ class MappingResult:
     slam_ms: float
     perceptual: object
     global_map: OccupancyMap
+    skipped: list = field(default_factory=list)
+    moved: int = 0
 
 
 #: The parts of a processed scan that ``Mapper(timings=...)`` times [ms]: ``slam`` the filter
@@ -169,18 +184,25 @@ class Mapper:
         rng: randomness of the particle filter.
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
+        poses: the user's own poses (:class:`~dashkb.perception.poses.PoseTrack`): the scans
+            are then integrated at the poses interpolated to their times
+            (:class:`~dashkb.perception.poses.KnownPoseMapper`, with the update thresholds of
+            ``config.slam``) instead of running the filter; ``rng`` is then unused.
         timings: a dict to fill with the wall-clock time [ms] of every processed scan, split
             into the parts of :data:`TIMING_PARTS` (one list per part, one entry per processed
             scan); None (the default) times nothing. Timing changes no result.
 
     After the first processed scan, :attr:`kb` is the knowledge base and :attr:`layer` the
-    perceptual layer; :meth:`feed` returns the topological layer's
+    perceptual layer; :attr:`anchors` maps each node to ``(k, dx, dy)``: the index of the
+    trajectory pose it is anchored to (among the processed scans) and its offset [m] in that
+    pose's frame; :attr:`moved` counts the node moves made to follow corrections.
+    :meth:`feed` returns the topological layer's
     :class:`~dashkb.abox.topological.UpdateReport` for a processed scan, else None.
     """
 
     def __init__(self, model, *, config: MappingConfig = MappingConfig(), kb_id: str = "kb",
                  rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None,
-                 timings: dict | None = None):
+                 timings: dict | None = None, poses=None):
         from dashkb.abox.semantic import class_keys
 
         if len(getattr(model, "classes_", [])) == 0:
@@ -190,7 +212,12 @@ class Mapper:
         self.kb_id = kb_id
         self.novelty_threshold = novelty_threshold
         self.classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
-        self.slam = RbpfSlam(config.slam, rng)
+        if poses is not None:
+            from dashkb.perception.poses import KnownPoseMapper
+
+            self.slam = KnownPoseMapper(poses, config.slam)
+        else:
+            self.slam = RbpfSlam(config.slam, rng)
         self.kb: KnowledgeBase | None = None
         self.layer = None
         self.updates = 0
@@ -203,6 +230,8 @@ class Mapper:
         if timings is not None:
             for part in TIMING_PARTS:
                 timings.setdefault(part, [])
+        self.anchors: dict[int, tuple[int, float, float]] = {}
+        self.moved = 0
         self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
         self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
 
@@ -250,6 +279,9 @@ class Mapper:
             clock["slam"] = t - t_start + between
         cfg = self.config
         pose = self.slam.best_pose()
+        trajectory = self.slam.best_trajectory()
+        if self.kb is not None and cfg.follow_corrections:
+            self._follow_corrections(trajectory)
         self.layer = perceptual_layer_from_slam(self.slam, size=cfg.window_size, timestamp=msg.timestamp)
         window = self.layer.window
         if timed:
@@ -264,6 +296,7 @@ class Mapper:
                 self.kb.set_novelty_threshold(float(self.novelty_threshold))
         kb = self.kb
         rep = kb.update_topology(window, (pose.x, pose.y))
+        self._anchor(rep.new_places + rep.new_placeholders, len(trajectory) - 1, pose)
         if rep.new_places:
             self.anchor_places(rep.new_places, clock if timed else None)
         kb.set_pose(pose)
@@ -280,6 +313,32 @@ class Mapper:
         if timed:
             self._record(clock, time.perf_counter() - t_start + between)
         return rep
+
+    def _anchor(self, nodes, k: int, pose: Pose2D) -> None:
+        """Anchor nodes to trajectory pose ``k`` (``pose``, the current estimate of it)."""
+        g = self.kb.topology.graph
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        for n in nodes:
+            dx, dy = g.nodes[n]["xy"][0] - pose.x, g.nodes[n]["xy"][1] - pose.y
+            self.anchors[int(n)] = (int(k), c * dx + s * dy, -s * dx + c * dy)
+
+    def _follow_corrections(self, trajectory: np.ndarray) -> None:
+        """Move the nodes whose anchor pose the SLAM has corrected by more than one map cell."""
+        g = self.kb.topology.graph
+        for n in [n for n in self.anchors if n not in g]:
+            del self.anchors[n]
+        if not self.anchors:
+            return
+        nodes = np.fromiter(self.anchors, dtype=np.int64, count=len(self.anchors))
+        a = np.array([self.anchors[int(n)] for n in nodes], dtype=np.float64)
+        p = trajectory[a[:, 0].astype(np.int64)]
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        new = np.column_stack([p[:, 0] + c * a[:, 1] - s * a[:, 2], p[:, 1] + s * a[:, 1] + c * a[:, 2]])
+        cur = np.array([g.nodes[int(n)]["xy"] for n in nodes], dtype=np.float64)
+        moved = np.flatnonzero(np.hypot(*(new - cur).T) > self.config.slam.resolution)
+        if len(moved):
+            self.kb.move_nodes({int(nodes[i]): new[i] for i in moved})
+            self.moved += len(moved)
 
     def _record(self, clock: dict, total: float) -> None:
         """Append this scan's parts [ms] to :attr:`timings` (``kb`` is the remainder of ``total``)."""
@@ -307,12 +366,13 @@ def build_knowledge_base(
     max_scans: int | None = None,
     novelty_threshold: float | None = None,
     timings: dict | None = None,
+    poses=None,
 ) -> MappingResult:
     """Run the mapping loop over a stream (see the module docstring and :class:`Mapper`).
 
     Args:
         stream: scans and odometry in time order (a log, a bag, the simulator).
-        model, config, kb_id, rng, novelty_threshold, timings: see :class:`Mapper`.
+        model, config, kb_id, rng, novelty_threshold, timings, poses: see :class:`Mapper`.
         progress: show a progress bar (scans read) on stderr.
         max_scans: stop after this many scans.
     """
@@ -321,7 +381,7 @@ def build_knowledge_base(
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
     mapper = Mapper(model, config=config, kb_id=kb_id, rng=rng, novelty_threshold=novelty_threshold,
-                    timings=timings)
+                    timings=timings, poses=poses)
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
@@ -342,7 +402,11 @@ def build_knowledge_base(
         bar.close()
     kb = mapper.kb
     if kb is None:
-        raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed, nothing to map")
+        extra = ""
+        if poses is not None:
+            a, b = poses.span
+            extra = f" (every scan lies outside the poses' time span [{a:.6f}, {b:.6f}] s of {poses.source})"
+        raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed{extra}, nothing to map")
     kb.flush()
     wall = time.perf_counter() - t0
     slam = mapper.slam
@@ -357,6 +421,8 @@ def build_knowledge_base(
         slam_ms=1000.0 * slam.slam_s / max(slam.processed, 1),
         perceptual=mapper.layer,
         global_map=mapper.global_map(),
+        skipped=list(getattr(slam, "skipped", [])),
+        moved=mapper.moved,
     )
 
 
@@ -661,18 +727,25 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
               out_dir: str | os.PathLike, data_dir=None, seed: int = 0, route_seed: int | None = None,
               max_scans: int | None = None,
               particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
-              odom_topic: str | None = None, novelty_threshold: float | None = None) -> dict:
+              odom_topic: str | None = None, novelty_threshold: float | None = None,
+              poses: str | None = None, pose_topic: str | None = None) -> dict:
     """Build a knowledge base from a world (the simulator drives a route through every room) or
     a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
     prints and writes with ``--json`` (see the README for the keys).
 
     ``seed`` seeds the laser and odometry noise and the particle filter; ``route_seed`` the
-    simulated route's start (default: ``seed``), so that two noise seeds can drive one route."""
+    simulated route's start (default: ``seed``), so that two noise seeds can drive one route.
+    ``poses`` (a TUM or CSV pose file, :func:`~dashkb.perception.poses.read_pose_file`) or
+    ``pose_topic`` (a topic of the bag ``log``, :func:`~dashkb.perception.rosbag.read_pose_topic`)
+    replace the filter by the user's own poses (with ``log`` only)."""
     from dashkb.perception.sources import open_source
     from dashkb.tbox.dgsm import DGSM
 
     if (world is None) == (log is None):
         raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
+    from dashkb.perception.poses import external_poses, pose_summary
+
+    track = external_poses(log, poses, pose_topic)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -686,7 +759,9 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         route = w.meta.get("route") if w.meta.get("route") is not None else route_through_rooms(w, rng=rs)
         stream = simulate_drive(w, np.asarray(route), laser=LaserConfig(), rng=seed)
     else:
-        stream = open_source(log, scan_topic=scan_topic, odom_topic=odom_topic)
+        from dashkb.perception.poses import odometry_topic_beside
+
+        stream = open_source(log, scan_topic=scan_topic, odom_topic=odometry_topic_beside(log, pose_topic, odom_topic))
     threshold = None
     if model_path is not None:
         model = DGSM.load(model_path)
@@ -703,7 +778,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         config = replace(config, slam=replace(config.slam, particles=int(particles)))
     name = (world or Path(log).name).replace(":", "-").replace("/", "-")
     res = build_knowledge_base(stream, model, config=config, kb_id=kb_id_from_name(name), rng=seed,
-                               progress=progress, max_scans=max_scans, novelty_threshold=threshold)
+                               progress=progress, max_scans=max_scans, novelty_threshold=threshold,
+                               poses=track)
     kb = res.kb
     kb.set_metadata("source", world or str(log))
     kb.set_metadata("model", {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))})
@@ -719,6 +795,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "processed": res.processed,
         "places": len(kb.topology.places()),
         "placeholders": len(kb.topology.placeholders()),
+        "components": len(kb.topology.components()),
+        "moved_nodes": res.moved,
         "update_ms": res.update_ms,
         "slam_ms": res.slam_ms,
         "wall_s": time.perf_counter() - t0,
@@ -728,6 +806,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "figures": figures,
         "model": {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))},
     }
+    if track is not None:
+        summary["poses"] = pose_summary(track, res.skipped)
     if w is not None and w.rooms:
         ev = evaluate_against_world(kb, w)
         summary.update({k: ev[k] for k in ("mean_spacing_m", "coverage", "semantic_accuracy", "novelty")})

@@ -1,7 +1,8 @@
 """The perceptual layer: the occupancy grid of the last few metres, centred on the robot.
 
 DASH's bottom layer (paper, "Perceptual Layer"): laser scans integrated into an occupancy
-grid by a Rao-Blackwellized particle filter (:mod:`dashkb.perception.slam`), cropped to a
+grid by a Rao-Blackwellized particle filter (:mod:`dashkb.perception.slam`), or at the user's
+own poses (:class:`~dashkb.perception.poses.KnownPoseMapper`), cropped to a
 ``size`` x ``size`` window (10 x 10 m) centred on the robot. Global consistency is not
 required, local correctness is; information outside the window is forgotten by the layer,
 which makes it a working memory. Cells never observed stay explicit (unknown).
@@ -164,20 +165,25 @@ def perceptual_layer_from_slam(slam, *, size: float = WINDOW_SIZE, timestamp: fl
     """The perceptual layer of a running filter: its best particle's grid around its pose.
 
     Args:
-        slam: a :class:`~dashkb.perception.slam.RbpfSlam` (after at least one scan).
+        slam: a :class:`~dashkb.perception.slam.RbpfSlam`, or any map source with its estimate
+            interface (``processed``, ``best_pose()``, ``best_crop(...)``, ``config.resolution``,
+            and ``maps.origin`` or ``best_grid()`` for the cell lattice, e.g. :class:`~dashkb.perception.poses.KnownPoseMapper`), after
+            at least one scan.
         size: the window side [m].
         timestamp: time of the last scan [s], if known.
     """
-    from dashkb.perception.slam import RbpfSlam
-
-    if not isinstance(slam, RbpfSlam):
-        raise InvalidInputError(f"slam must be an RbpfSlam, got {type(slam).__name__}")
+    missing = [a for a in ("processed", "best_pose", "best_crop", "config") if not hasattr(slam, a)]
+    if missing:
+        raise InvalidInputError(f"slam must be a SLAM filter or a known-pose mapper (an RbpfSlam, a KnownPoseMapper); "
+                                f"{type(slam).__name__} has no {', '.join(missing)}")
     if slam.processed == 0:
         raise InvalidInputError("the filter has processed no scan yet: there is no map to crop")
     pose = slam.best_pose()
     res = slam.config.resolution
     n = _window_cells(res, size)
-    x0, y0, x1, y1 = _window_bounds(slam.maps.origin, res, pose, n)
+    maps = getattr(slam, "maps", None)
+    origin = maps.origin if maps is not None else slam.best_grid().origin  # the cells to align to
+    x0, y0, x1, y1 = _window_bounds(origin, res, pose, n)
     q = 0.25 * res
     win = slam.best_crop(x0 + q, y0 + q, x1 - q, y1 - q)
     return PerceptualLayer(win, pose, float(size), timestamp)
