@@ -177,12 +177,34 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_dataset_cold(args: argparse.Namespace) -> int:
     import time
 
-    from dashkb.tbox.dataset import build_cold_place_dataset, dataset_counts, save_dataset
+    from dashkb.tbox.dataset import build_cold_place_dataset
 
     root = _cold_root(args.data)
     t0 = time.perf_counter()
-    ds = build_cold_place_dataset(root, args.building, progress=True)
-    seconds = time.perf_counter() - t0
+    if getattr(args, "grids", "map") == "drive":
+        from dashkb.tbox.map_dataset import build_cold_drive_dataset
+
+        ds = build_cold_drive_dataset(root, args.building, progress=True)
+    else:
+        ds = build_cold_place_dataset(root, args.building, progress=True)
+    return _report_dataset(args, ds, time.perf_counter() - t0)
+
+
+def _cmd_dataset_map(args: argparse.Namespace) -> int:
+    import time
+
+    from dashkb.tbox.map_dataset import build_map_place_dataset
+
+    t0 = time.perf_counter()
+    ds = build_map_place_dataset(args.map, args.labels, grids=args.grids, name=args.name,
+                                 ontology=tuple(args.ontology or ()), spacing=args.spacing, rng=args.seed,
+                                 progress=True)
+    return _report_dataset(args, ds, time.perf_counter() - t0)
+
+
+def _report_dataset(args: argparse.Namespace, ds, seconds: float) -> int:
+    from dashkb.tbox.dataset import dataset_counts, save_dataset
+
     out = save_dataset(ds, args.out)
     counts = dataset_counts(ds)
     floors = list(counts["by_floor"])
@@ -203,8 +225,8 @@ def _cmd_dataset_cold(args: argparse.Namespace) -> int:
         print(f"{'':<5} {'':<22} {k:<13}{row}{counts['by_class'][k]:>8}")
     total_row = "".join(f"{sum(counts['by_floor'][f].values()):>9}" for f in floors)
     print(f"{'':<5} {'all':<22} {'':<13}{total_row}{counts['places']:>8}")
-    _write_json(args.json, {**counts, "building": ds.building, "build_seconds": round(seconds, 3),
-                            "out": str(out)})
+    _write_json(args.json, {**counts, "building": ds.building, "grids": ds.params.get("grids", "map"),
+                            "build_seconds": round(seconds, 3), "out": str(out)})
     return 0
 
 
@@ -578,8 +600,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data(p)
     p.add_argument("--building", default="Stockholm", help="COLD building folder (default Stockholm)")
     p.add_argument("--out", required=True, metavar="FILE", help="dataset file to write (.npz)")
+    p.add_argument("--grids", choices=("map", "drive"), default="map",
+                   help="each place's grid from the floor map (default) or from the robot's own map along a "
+                        "simulated drive of its sequence")
     _add_json(p)
     p.set_defaults(func=_cmd_dataset_cold)
+    p = dataset_sub.add_parser("map", help="the place dataset of any labelled map (your own building)")
+    p.add_argument("map", metavar="MAP.yaml", help="a ROS map.yaml (with its image)")
+    p.add_argument("--labels", required=True, metavar="LABELS.json",
+                   help='room polygons: COLD labels.json, or {"rooms": [{"category": NAME_OR_CODE, '
+                        '"polygon": [[x, y], ...]}, ...]}')
+    p.add_argument("--out", required=True, metavar="FILE", help="dataset file to write (.npz)")
+    p.add_argument("--grids", choices=("map", "drive"), default="map",
+                   help="places on the free-space lattice with grids from the map (default), or along a simulated "
+                        "drive with grids from the robot's own map")
+    p.add_argument("--ontology", nargs="+", metavar="EXTRA.ttl", help="Turtle files with your own categories")
+    p.add_argument("--name", help="the building/floor name in the dataset (default: the map folder's name)")
+    p.add_argument("--spacing", type=float, default=0.8, help="lattice spacing in m (default 0.8)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="map: shift the lattice by a random offset; drive: the drive's seed (default 0)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_dataset_map)
 
     def add_dgsm(p: argparse.ArgumentParser) -> None:
         p.add_argument("--hyper", action="append", metavar="KEY=VALUE",

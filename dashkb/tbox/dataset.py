@@ -58,8 +58,7 @@ __all__ = [
     "place_title",
     "place_panels",
     "example_indices",
-    "UNLABELLED_ROOM_ID",
-    "build_world_place_dataset",
+    "with_classes",
 ]
 
 #: The ``format`` entry of a place dataset file.
@@ -263,9 +262,10 @@ def _floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]
     return best
 
 
-def _labeller():
+def _labeller(extra=()):
     """A cached function: COLD category code -> (category label, DGSM class key or ``""``);
-    a code the ontology does not know is its own label, with no class."""
+    a code the ontology (with the ``extra`` Turtle files) does not know is its own label, with
+    no class."""
     from dashkb.tbox.ontology import category_from_code
 
     cache: dict[str, tuple[str, str]] = {}
@@ -273,7 +273,7 @@ def _labeller():
     def label(code: str) -> tuple[str, str]:
         if code not in cache:
             try:
-                cat = category_from_code(code)
+                cat = category_from_code(code, extra)
                 cache[code] = (cat.label, cat.dgsm_class or "")
             except InvalidInputError:
                 cache[code] = (code, "")
@@ -283,8 +283,9 @@ def _labeller():
 
 
 def _dataset_from_rows(cells: np.ndarray, edges: np.ndarray, out: dict, *, building: str,
-                       params: dict) -> PlaceDataset:
-    """A :class:`PlaceDataset` (heading 0) from the per-place lists the builders collect."""
+                       params: dict, class_names=None) -> PlaceDataset:
+    """A :class:`PlaceDataset` (heading 0) from the per-place lists the builders collect
+    (``class_names`` default: the ontology's known classes)."""
     from dashkb.tbox.ontology import known_classes
 
     total = cells.shape[0]
@@ -300,7 +301,7 @@ def _dataset_from_rows(cells: np.ndarray, edges: np.ndarray, out: dict, *, build
         codes=np.array(out["codes"], dtype=str),
         categories=np.array(out["categories"], dtype=str),
         classes=np.array(out["classes"], dtype=str),
-        class_names=known_classes(),
+        class_names=known_classes() if class_names is None else tuple(class_names),
         building=building,
         params=params,
     )
@@ -664,173 +665,61 @@ def example_indices(dataset: PlaceDataset, *, rng: np.random.Generator | int | N
     return out
 
 
-# -- places sampled over worlds (generated floors, any labelled map) ----------------------------
+# -- classes beyond the paper's four ------------------------------------------------------------
 
-#: Room id given to places that lie in no room polygon (the COLD convention).
-UNLABELLED_ROOM_ID: str = "0-UN-0"
-
-
-def _lattice_points(world, spacing: float, clearance: float, offset: tuple[float, float]) -> np.ndarray:
-    """(K, 2) [m] lattice points ``offset + spacing * (i, j)`` that fall on free cells of the
-    world's map with at least ``clearance`` [m] to the nearest non-free cell (cell centres,
-    Euclidean distance transform), sorted by (y, x)."""
-    from scipy import ndimage
-
-    from dashkb.perception.maps import FREE
-
-    grid = world.map
-    res = grid.resolution
-    free = grid.cells == FREE
-    if not free.any():
-        return np.zeros((0, 2))
-    clear = ndimage.distance_transform_edt(free) * res >= clearance
-    rows, cols = np.nonzero(free)
-    (x0, y0) = grid.origin[0] + (cols.min()) * res, grid.origin[1] + rows.min() * res
-    (x1, y1) = grid.origin[0] + (cols.max() + 1) * res, grid.origin[1] + (rows.max() + 1) * res
-    ox, oy = offset
-    ix = np.arange(math.ceil((x0 - ox) / spacing), math.floor((x1 - ox) / spacing) + 1)
-    iy = np.arange(math.ceil((y0 - oy) / spacing), math.floor((y1 - oy) / spacing) + 1)
-    gx, gy = np.meshgrid(ox + ix * spacing, oy + iy * spacing)
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    c = np.floor((pts[:, 0] - grid.origin[0]) / res).astype(np.int64)
-    r = np.floor((pts[:, 1] - grid.origin[1]) / res).astype(np.int64)
-    inside = (r >= 0) & (r < grid.cells.shape[0]) & (c >= 0) & (c < grid.cells.shape[1])
-    keep = np.zeros(len(pts), dtype=bool)
-    keep[inside] = clear[r[inside], c[inside]]
-    pts = pts[keep]
-    return pts[np.lexsort((pts[:, 0], pts[:, 1]))]
-
-
-def _doorway_centres(world) -> np.ndarray:
-    """(D, 2) [m] doorway centres: ``meta["doorways"][k]["centre"]`` when the world lists its
-    doorways (generated floors), else the vertex mean of every ``DW`` room polygon."""
-    doors = world.meta.get("doorways") if isinstance(world.meta, dict) else None
-    if doors:
-        return np.array([d["centre"] for d in doors], dtype=float).reshape(-1, 2)
-    dws = [r.centroid for r in world.rooms if r.code == "DW"]
-    return np.array(dws, dtype=float).reshape(-1, 2)
-
-
-def build_world_place_dataset(
-    worlds,
-    *,
-    spacing: float = 0.8,
-    clearance: float = 0.25,
-    rng: np.random.Generator | int | None = None,
-    visibility: VisibilityParams | None = None,
-    progress: bool = False,
-) -> PlaceDataset:
-    """Places sampled over labelled worlds (generated office floors, COLD floors, any
-    :class:`~dashkb.perception.world.World`), with the polar grid of each, as a dataset.
-
-    Per world, the places are
-
-    * the points of a square lattice of ``spacing`` [m] (the topological layer's 0.8 m by
-      default) that lie on FREE cells at least ``clearance`` [m] from the nearest non-free
-      cell (so no place sits against a wall or in a gap a robot cannot stand in), sorted by
-      (y, x); then
-    * one place at every doorway centre (``World.meta["doorways"]``, else the vertex mean of
-      each ``DW`` polygon), whatever its clearance, so that every doorway is represented
-      (a 0.8 m lattice often misses the 1 m-deep doorway polygons).
-
-    Each place gets the polar grid of the COLD recipe (:func:`build_cold_place_dataset`):
-    visibility from the pose on the world's map, then the polar transform with heading 0 (the
-    map's +x axis). Labels come from the room polygons (:meth:`World.room_at`: doorway
-    polygons win over the rooms they overlap): ``room_ids``, ``codes``, ``categories`` (the
-    ontology's label) and ``classes`` (the known DGSM class or ``""``); a place in no polygon
-    gets the room id ``0-UN-0`` and code ``UN`` (unlabelled, as in COLD). ``floors`` and
-    ``sequences`` hold the world's name (so :func:`leave_one_floor_out` splits leave one
-    *world* out) and ``node_ids`` number the places of each world from 0 (lattice places
-    first, doorway places last).
-
-    Args:
-        worlds: a World or an iterable of Worlds with distinct names.
-        spacing: lattice spacing [m], > 0.
-        clearance: minimum distance [m] from a lattice place to the nearest non-free cell, >= 0.
-        rng: None (the default) puts the lattice through the world origin (points at integer
-            multiples of ``spacing``); an int seed or a Generator shifts each world's lattice
-            by an offset drawn uniformly from ``[0, spacing)^2``.
-        visibility: the visibility parameters (default
-            :data:`~dashkb.perception.visibility.DEFAULT_VISIBILITY`).
-        progress: show a tqdm bar on stderr.
-
-    Returns:
-        The dataset (``building`` = ``"worlds"``; ``params`` records the recipe, the worlds
-        and each world's lattice offset and place counts).
+def with_classes(dataset: PlaceDataset, classes: Iterable[str], *, ontology=()) -> PlaceDataset:
+    """The dataset with other classes: ``class_names`` = ``classes`` (in that order) and each
+    place's class the key its category is trained as
+    (:func:`~dashkb.tbox.ontology.class_key_from_code`: its known class, else its label as a
+    key, e.g. ``meeting_room``) when that key is one of ``classes``, else ``""``: novel.
+    Unlabelled places (code ``UN``) stay unlabelled. A code the ontology (with the
+    ``ontology`` Turtle files) does not know is keyed by its stored category name.
 
     Raises:
-        InvalidInputError: no worlds, a non-World, repeated names, or a bad spacing/clearance.
+        InvalidInputError: fewer than 2 classes, a repeated class, or a class no place has (the
+            message lists the keys the dataset holds).
 
     Examples:
-        >>> from dashkb.perception.generated import tiny_world
-        >>> ds = build_world_place_dataset([tiny_world("office_corridor")], spacing=1.0)
-        >>> len(ds) > 0, sorted(set(ds.classes.tolist())) <= ["corridor", "doorway", "small_office"]
-        (True, True)
+        >>> import numpy as np
+        >>> ds = PlaceDataset(np.zeros((3, 56, 21), np.uint8), ring_edges(), 0.0, np.zeros((3, 2)),
+        ...                   np.array(["4"] * 3), np.array(["s"] * 3), np.arange(3), np.array(["r"] * 3),
+        ...                   np.array(["CR", "MR", "KT"]), np.array(["corridor", "meeting room", "kitchen"]),
+        ...                   np.array(["corridor", "", ""]), ("corridor",))
+        >>> with_classes(ds, ["corridor", "meeting_room"]).classes.tolist()
+        ['corridor', 'meeting_room', '']
     """
-    from tqdm import tqdm
+    from dashkb.tbox.ontology import class_key_from_code, key_from_label
 
-    from dashkb.perception.world import World
+    if not isinstance(dataset, PlaceDataset):
+        raise InvalidInputError(f"with_classes needs a PlaceDataset, got {type(dataset).__name__}")
+    names = tuple(str(c) for c in classes)
+    if len(names) < 2 or len(set(names)) != len(names):
+        raise InvalidInputError(f"classes must be >= 2 distinct class keys, got {list(names)}")
+    keys = {}
+    for code, cat in set(zip(dataset.codes.tolist(), dataset.categories.tolist())):
+        try:
+            keys[code] = class_key_from_code(code, ontology)
+        except InvalidInputError:
+            keys[code] = key_from_label(cat)
+    place_keys = np.array([keys[c] for c in dataset.codes.tolist()], dtype=str) if len(dataset) else \
+        np.zeros(0, dtype="<U1")
+    labelled = ~dataset.is_unlabelled
+    held = sorted(set(place_keys[labelled].tolist()))
+    missing = [c for c in names if c not in held]
+    if missing:
+        raise InvalidInputError(f"classes {missing} have no places in the dataset; its categories as class keys: "
+                                f"{', '.join(held)}")
+    cls = np.where(labelled & np.isin(place_keys, names), place_keys, "")
+    kw = {name: getattr(dataset, name) for name in _PLACE_FIELDS}
+    kw["classes"] = cls
+    return PlaceDataset(ring_edges=dataset.ring_edges, heading=dataset.heading, class_names=names,
+                        building=dataset.building, params={**dataset.params, "classes": list(names)}, **kw)
 
-    if isinstance(worlds, World):
-        worlds = [worlds]
-    worlds = list(worlds)
-    if not worlds:
-        raise InvalidInputError("build_world_place_dataset needs at least one world")
-    for w in worlds:
-        if not isinstance(w, World):
-            raise InvalidInputError(f"worlds must be World objects, got {type(w).__name__}")
-    names = [w.name for w in worlds]
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise InvalidInputError(f"world names must be distinct (they become the 'floors'), repeated: {dup}")
-    spacing = float(spacing)
-    if not (math.isfinite(spacing) and spacing > 0):
-        raise InvalidInputError(f"spacing must be a finite number > 0 [m], got {spacing!r}")
-    clearance = float(clearance)
-    if not (math.isfinite(clearance) and clearance >= 0):
-        raise InvalidInputError(f"clearance must be a finite number >= 0 [m], got {clearance!r}")
-    vis = DEFAULT_VISIBILITY if visibility is None else visibility
-    if not isinstance(vis, VisibilityParams):
-        raise InvalidInputError(f"visibility must be VisibilityParams, got {type(vis).__name__}")
-    gen = None if rng is None else np.random.default_rng(rng)
 
-    plan = []  # (world, offset, lattice points, doorway centres)
-    for w in worlds:
-        offset = (0.0, 0.0) if gen is None else tuple(float(v) for v in gen.uniform(0.0, spacing, 2))
-        plan.append((w, offset, _lattice_points(w, spacing, clearance, offset), _doorway_centres(w)))
-    total = sum(len(p) + len(d) for _, _, p, d in plan)
+def __getattr__(name: str):
+    # the builders over worlds and labelled maps live in dashkb.tbox.map_dataset
+    if name in ("build_world_place_dataset", "UNLABELLED_ROOM_ID"):
+        from dashkb.tbox import map_dataset
 
-    label = _labeller()
-
-    edges = ring_edges()
-    cells = np.empty((total, N_ANGLES, N_RINGS), dtype=np.uint8)
-    out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
-    per_world = {}
-    k = 0
-    with tqdm(total=total, desc="places", unit="place", disable=None if progress else True, leave=False) as bar:
-        for w, offset, lattice, doors in plan:
-            pts = np.concatenate([lattice, doors]) if len(doors) else lattice
-            rooms = w.room_at(pts) if len(pts) else []
-            for j, (xy, room) in enumerate(zip(pts, rooms)):
-                cells[k] = polar_grid_from_occupancy_map(w.map, (float(xy[0]), float(xy[1])), heading=0.0,
-                                                         visibility=vis, edges=edges).cells
-                code = room.code if room is not None else UNLABELLED_CODE
-                name, cls = label(code)
-                out["poses"].append(xy)
-                out["floors"].append(w.name)
-                out["sequences"].append(w.name)
-                out["node_ids"].append(j)
-                out["room_ids"].append(room.id if room is not None else UNLABELLED_ROOM_ID)
-                out["codes"].append(code)
-                out["categories"].append(name)
-                out["classes"].append(cls)
-                k += 1
-                bar.update(1)
-            per_world[w.name] = {"lattice_offset": list(offset), "lattice_places": int(len(lattice)),
-                                 "doorway_places": int(len(doors))}
-    params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
-              "source": "worlds", "spacing": spacing, "clearance": clearance, "heading": 0.0,
-              "worlds": per_world,
-              "source_resolution": sorted({float(w.map.resolution) for w in worlds}),
-              "origin": "the centre of the map pixel holding the place"}
-    return _dataset_from_rows(cells, edges, out, building="worlds", params=params)
+        return getattr(map_dataset, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

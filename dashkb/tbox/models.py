@@ -349,7 +349,7 @@ def training_dataset(spec: TrainingSpec, *, cache_dir=None, progress: bool = Fal
     The COLD dataset is read from (or built into) ``<cache_dir>/datasets/`` when ``cache_dir``
     is given; generated places are built afresh (seconds per floor).
     """
-    from dashkb.tbox.dataset import build_world_place_dataset
+    from dashkb.tbox.map_dataset import build_world_place_dataset
 
     if spec.kind == "cold":
         ds = _cold_dataset(spec, None if cache_dir is None else Path(cache_dir), progress)

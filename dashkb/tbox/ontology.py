@@ -16,6 +16,17 @@ table.
 
 ``KNOWN_CLASSES`` is also available as a module attribute (computed on first access).
 
+**A user's own categories.** Every function takes ``extra``: Turtle files of the user's read
+after ``categories.ttl`` into the same graph (``dashkb dataset map --ontology EXTRA.ttl``). A
+file adds room categories (a ``dash:RoomCategory`` with ``skos:notation`` and ``rdfs:label``),
+may map them to a known class (``dash:dgsmClass``), and may add known classes (a subclass of
+``dash:PlaceCategory`` with ``dash:classKey`` and the next ``dash:classIndex``). The table
+rules are checked on the union, and an error names the file.
+
+**Class keys beyond the four.** :func:`class_key_from_code` is the key a place of a category
+is trained as when a model's classes are chosen (``dashkb train --classes``): its known class
+when it has one, else its label as a key (``meeting room`` -> ``meeting_room``).
+
 Examples:
     >>> known_classes()
     ('corridor', 'doorway', 'small_office', 'large_office')
@@ -45,6 +56,9 @@ __all__ = [
     "known_class",
     "dgsm_class_from_code",
     "dgsm_index_from_code",
+    "category_from_name",
+    "class_key_from_code",
+    "key_from_label",
     "KNOWN_CLASSES",
 ]
 
@@ -120,9 +134,28 @@ class _Table:
     classes: tuple[KnownClass, ...]
 
 
-@functools.lru_cache(maxsize=1)
-def _table() -> _Table:
-    """Parse categories.ttl once and check it is a well-formed table."""
+def _extra_paths(extra) -> tuple[str, ...]:
+    """The user's Turtle files as resolved path strings (the cache key), checked to exist."""
+    if extra is None:
+        return ()
+    if isinstance(extra, (str, Path)):
+        extra = (extra,)
+    out = []
+    for e in extra:
+        p = Path(e)
+        if not p.is_file():
+            raise DataNotFoundError(f"no ontology file {p}")
+        out.append(str(p.resolve()))
+    return tuple(out)
+
+
+def _table(extra=()) -> _Table:
+    return _table_cached(_extra_paths(extra))
+
+
+@functools.lru_cache(maxsize=8)
+def _table_cached(extra: tuple[str, ...]) -> _Table:
+    """Parse categories.ttl (and the user's files) once and check it is a well-formed table."""
     import rdflib
     from rdflib.namespace import OWL, RDF, RDFS
 
@@ -132,6 +165,13 @@ def _table() -> _Table:
         g.parse(path, format="turtle")
     except Exception as exc:  # rdflib raises several parser-specific types
         raise FileFormatError(f"not valid Turtle: {exc}", path=str(path)) from exc
+    for e in extra:
+        try:
+            g.parse(e, format="turtle")
+        except Exception as exc:  # rdflib raises several parser-specific types
+            raise FileFormatError(f"not valid Turtle: {exc}", path=e) from exc
+    if extra:  # errors of the union name every file read
+        path = f"{path} + {' + '.join(extra)}"
     ns_map = {p: str(u) for p, u in g.namespaces()}
     ns = ns_map.get("dash", _DASH)
     dash = rdflib.Namespace(ns)
@@ -192,12 +232,13 @@ def namespace() -> str:
     return _table().namespace
 
 
-def categories() -> dict[str, Category]:
-    """Every room category of the ontology, by code (a new dict; the values are shared)."""
-    return dict(_table().by_code)
+def categories(extra=()) -> dict[str, Category]:
+    """Every room category of the ontology (and of the ``extra`` Turtle files), by code (a new
+    dict; the values are shared)."""
+    return dict(_table(extra).by_code)
 
 
-def category_from_code(code: str) -> Category:
+def category_from_code(code: str, extra=()) -> Category:
     """The room category of a code.
 
     Raises:
@@ -207,7 +248,7 @@ def category_from_code(code: str) -> Category:
         >>> category_from_code("CR").label
         'corridor'
     """
-    table = _table().by_code
+    table = _table(extra).by_code
     try:
         return table[code]
     except (KeyError, TypeError):
@@ -216,14 +257,70 @@ def category_from_code(code: str) -> Category:
             f"{', '.join(sorted(table))}") from None
 
 
-def known_classes() -> tuple[str, ...]:
+def key_from_label(label: str) -> str:
+    """A category label as a class key: lower case, runs of other characters than letters and
+    digits as one ``_``.
+
+    Examples:
+        >>> key_from_label("meeting room"), key_from_label("Professor's office")
+        ('meeting_room', 'professor_s_office')
+    """
+    import re
+
+    return re.sub(r"[^0-9a-z]+", "_", str(label).lower()).strip("_")
+
+
+def category_from_name(name: str, extra=()) -> Category:
+    """The room category given by its code (``MR``), its label (``meeting room``) or its label
+    as a key (``meeting_room``); codes match exactly, labels case-insensitively.
+
+    Raises:
+        InvalidInputError: no category has that code or label (the message lists them, and says
+            how to add one).
+
+    Examples:
+        >>> category_from_name("MR").code, category_from_name("Meeting Room").code, category_from_name("kitchen").code
+        ('MR', 'MR', 'KT')
+    """
+    table = _table(extra).by_code
+    if isinstance(name, str) and name in table:
+        return table[name]
+    key = key_from_label(name) if isinstance(name, str) else ""
+    hits = sorted({c.code for c in table.values() if key and key_from_label(c.label) == key})
+    if len(hits) == 1:
+        return table[hits[0]]
+    if len(hits) > 1:  # e.g. two codes of one label (PT, PA): the first code
+        return table[hits[0]]
+    names = ", ".join(f"{c.code} ({c.label})" for c in sorted(table.values(), key=lambda c: c.code))
+    raise InvalidInputError(
+        f"unknown room category {name!r}: neither a code nor a label of the ontology; known: {names}. "
+        "Add your own category in a Turtle file (a dash:RoomCategory with skos:notation and rdfs:label) "
+        "and pass it with --ontology")
+
+
+def class_key_from_code(code: str, extra=()) -> str:
+    """The class key places of a category are trained as: the known class it maps to, else its
+    label as a key (:func:`key_from_label`).
+
+    Raises:
+        InvalidInputError: the code is not in the ontology.
+
+    Examples:
+        >>> class_key_from_code("1PO"), class_key_from_code("MR"), class_key_from_code("LMR")
+        ('small_office', 'meeting_room', 'large_meeting_room')
+    """
+    cat = category_from_code(code, extra)
+    return cat.dgsm_class if cat.dgsm_class is not None else key_from_label(cat.label)
+
+
+def known_classes(extra=()) -> tuple[str, ...]:
     """Keys of the DGSM's known classes in class-index order (``dash:classIndex``).
 
     Examples:
         >>> known_classes()
         ('corridor', 'doorway', 'small_office', 'large_office')
     """
-    return tuple(c.key for c in _table().classes)
+    return tuple(c.key for c in _table(extra).classes)
 
 
 def known_class(key: str) -> KnownClass:

@@ -106,9 +106,48 @@ def test_table_covers_every_code_in_the_data():
 
 
 def test_parsed_once():
-    ontology._table.cache_clear()
+    ontology._table_cached.cache_clear()
     categories()
     category_from_code("CR")
     known_classes()
-    info = ontology._table.cache_info()
+    info = ontology._table_cached.cache_info()
     assert info.misses == 1 and info.hits >= 2
+
+
+EXTRA_TTL = """@prefix dash: <https://dashkb.org/ontology#> .
+@prefix owl:  <http://www.w3.org/2002/07/owl#> .
+@prefix rdfs: <http://www.w3.org/2000/01/rdf-schema#> .
+@prefix skos: <http://www.w3.org/2004/02/skos/core#> .
+@prefix xsd:  <http://www.w3.org/2001/XMLSchema#> .
+dash:Lounge a owl:Class ; rdfs:subClassOf dash:PlaceCategory ; rdfs:label "lounge"@en ;
+    dash:classKey "lounge" ; dash:classIndex "4"^^xsd:nonNegativeInteger .
+dash:Cat_LNG a dash:RoomCategory ; skos:notation "LNG" ; rdfs:label "staff lounge"@en ; dash:dgsmClass dash:Lounge .
+dash:Cat_SRV a dash:RoomCategory ; skos:notation "SRV" ; rdfs:label "server room"@en .
+"""
+
+
+def test_extra_turtle_adds_categories_and_classes(tmp_path):
+    extra = tmp_path / "mine.ttl"
+    extra.write_text(EXTRA_TTL)
+    assert "SRV" not in categories() and known_classes() == ("corridor", "doorway", "small_office", "large_office")
+    assert category_from_code("SRV", extra).label == "server room"
+    assert ontology.category_from_name("server room", extra).code == "SRV"
+    assert ontology.category_from_name("Server_Room", extra).code == "SRV"
+    assert known_classes(extra)[-1] == "lounge"
+    assert ontology.class_key_from_code("LNG", extra) == "lounge"
+    assert ontology.class_key_from_code("SRV", extra) == "server_room"
+    assert ontology.class_key_from_code("MR") == "meeting_room"
+    with pytest.raises(InvalidInputError, match="--ontology"):
+        ontology.category_from_name("server room")
+    bad = tmp_path / "bad.ttl"
+    bad.write_text("this is not turtle {")
+    from dashkb.errors import DataNotFoundError, FileFormatError
+
+    with pytest.raises(FileFormatError, match="bad.ttl"):
+        categories(bad)
+    with pytest.raises(DataNotFoundError, match="absent.ttl"):
+        categories(tmp_path / "absent.ttl")
+    clash = tmp_path / "clash.ttl"  # a second class with index 3: the table rules hold on the union
+    clash.write_text(EXTRA_TTL.replace('"4"^^', '"3"^^'))
+    with pytest.raises(FileFormatError, match="classIndex"):
+        known_classes(clash)

@@ -1,0 +1,443 @@
+"""Place datasets from labelled maps: generated floors, COLD floors, a user's own building.
+
+A labelled map is an occupancy map (a ROS ``map.yaml``) and room polygons with categories.
+:func:`build_map_place_dataset` turns one into a :class:`~dashkb.tbox.dataset.PlaceDataset`
+(``dashkb dataset map MAP.yaml --labels LABELS.json --out FILE``); the same builders serve the
+generated floors the default model is trained on (:func:`build_world_place_dataset`).
+
+**Labels** (:func:`load_room_categories`) are JSON in one of two forms:
+
+* the COLD ``labels.json``: ``{"rooms": {"<floor>-<CODE>-<n>": {"outline": [segment, ...]}}}``
+  (:func:`dashkb.perception.cold.load_room_labels`), the category code inside the room id;
+* the simpler form::
+
+      {"rooms": [{"id": "kitchen-1", "category": "kitchen", "polygon": [[x, y], ...]}, ...]}
+
+  ``polygon`` is >= 3 vertices [m] in the map's frame (not closed), ``category`` a code of the
+  ontology (``KT``) or its label (``kitchen``, ``Kitchen``, ``meeting_room``), ``id`` optional
+  (default ``0-<CODE>-<n>``).
+
+Every category goes through the ontology (``ontology/categories.ttl`` plus the user's Turtle
+files, ``ontology=``/``--ontology EXTRA.ttl``; see :mod:`dashkb.tbox.ontology`): an unknown
+one is an error naming the file and the room.
+
+**Places and grids** (``grids=``):
+
+* ``"map"``: the points of a 0.8 m lattice on the free space (with a clearance) plus every
+  doorway, each place's polar grid from visibility in the map itself (the recipe of
+  :func:`~dashkb.tbox.dataset.build_cold_place_dataset`);
+* ``"drive"``: the simulated robot drives through every room
+  (:func:`~dashkb.perception.simulator.route_through_rooms`, the project's laser and odometry
+  simulator), maps as it goes (the RBPF, :func:`~dashkb.perception.slam.run_slam`), and a
+  place is each lattice point the robot passed within half a lattice step of; its grid is the
+  polar grid of the robot's own final map at the place (see :func:`drive_place_grids`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.perception.polar import N_ANGLES, N_RINGS, polar_grid_from_occupancy_map, ring_edges
+from dashkb.perception.visibility import DEFAULT_VISIBILITY, VisibilityParams
+from dashkb.tbox.dataset import _PLACE_FIELDS, UNLABELLED_CODE, PlaceDataset, _dataset_from_rows, _labeller
+
+__all__ = [
+    "UNLABELLED_ROOM_ID",
+    "GRIDS",
+    "load_room_categories",
+    "world_from_labelled_map",
+    "build_world_place_dataset",
+    "build_map_place_dataset",
+    "drive_place_grids",
+]
+
+#: Room id given to places that lie in no room polygon (the COLD convention).
+UNLABELLED_ROOM_ID: str = "0-UN-0"
+#: Where a place's grid comes from: the map itself, or the robot's own map along a drive.
+GRIDS: tuple[str, ...] = ("map", "drive")
+
+
+# -- labels -----------------------------------------------------------------------------------
+
+def load_room_categories(path: str | os.PathLike, *, ontology=()) -> list:
+    """Room polygons with categories from a labels file (either form of the module docstring),
+    every category resolved through the ontology.
+
+    Returns:
+        :class:`~dashkb.perception.world.Room` objects, in file order, ``code`` the ontology's code.
+
+    Raises:
+        FileFormatError: not JSON, neither form, a bad polygon, or a category the ontology
+            (with ``ontology``) does not know (the message names the file, the room and the fix).
+
+    Examples:
+        >>> import json, tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "rooms.json"
+        >>> _ = p.write_text(json.dumps({"rooms": [{"category": "meeting room",
+        ...                                         "polygon": [[0, 0], [3, 0], [3, 2], [0, 2]]}]}))
+        >>> [(r.id, r.code, r.area) for r in load_room_categories(p)]
+        [('0-MR-1', 'MR', 6.0)]
+    """
+    from dashkb.perception.cold import load_room_labels
+    from dashkb.perception.world import Room
+    from dashkb.tbox.ontology import categories, category_from_name
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileFormatError("no such labels file", path=str(p))
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"not UTF-8 text: {exc}", path=str(p)) from None
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"not valid JSON: {exc.msg} (column {exc.colno})", path=str(p), line=exc.lineno) from None
+    rooms_field = data.get("rooms") if isinstance(data, dict) else None
+    known = categories(ontology)
+    if isinstance(rooms_field, dict):  # the COLD form
+        rooms = load_room_labels(p)
+        for r in rooms:
+            if r.code not in known:
+                raise FileFormatError(
+                    f"room {r.id!r}: category code {r.code!r} is not in the ontology; add it in a Turtle file "
+                    "(a dash:RoomCategory with skos:notation and rdfs:label) and pass it with --ontology",
+                    path=str(p))
+        return rooms
+    if not isinstance(rooms_field, list):
+        raise FileFormatError('expected {"rooms": [{"category": ..., "polygon": [[x, y], ...]}, ...]} or the COLD '
+                              'labels.json form {"rooms": {room_id: {"outline": [...]}}}', path=str(p))
+    out = []
+    counts: dict[str, int] = {}
+    seen: set[str] = set()
+    for k, entry in enumerate(rooms_field):
+        where = f"rooms[{k}]"
+        if not isinstance(entry, dict):
+            raise FileFormatError(f"{where} must be an object with 'category' and 'polygon'", path=str(p))
+        for key in ("category", "polygon"):
+            if key not in entry:
+                raise FileFormatError(f"{where}: missing field {key!r}", path=str(p))
+        try:
+            cat = category_from_name(entry["category"], ontology)
+        except InvalidInputError as exc:
+            raise FileFormatError(f"{where}: {exc}", path=str(p)) from None
+        try:
+            poly = np.asarray(entry["polygon"], dtype=float)
+        except (TypeError, ValueError):
+            raise FileFormatError(f"{where}: 'polygon' must be a list of [x, y] numbers", path=str(p)) from None
+        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3 or not np.isfinite(poly).all():
+            raise FileFormatError(f"{where}: 'polygon' must be >= 3 finite [x, y] vertices, got shape {poly.shape}",
+                                  path=str(p))
+        counts[cat.code] = counts.get(cat.code, 0) + 1
+        rid = entry.get("id", f"0-{cat.code}-{counts[cat.code]}")
+        if not isinstance(rid, str) or not rid:
+            raise FileFormatError(f"{where}: 'id' must be a non-empty string", path=str(p))
+        if rid in seen:
+            raise FileFormatError(f"{where}: room id {rid!r} is used twice", path=str(p))
+        seen.add(rid)
+        room = Room(rid, cat.code, poly)
+        if not room.area > 0:
+            raise FileFormatError(f"{where} ({rid}): the polygon encloses no area", path=str(p))
+        out.append(room)
+    return out
+
+
+def world_from_labelled_map(map_yaml: str | os.PathLike, labels: str | os.PathLike, *, name: str | None = None,
+                            ontology=()):
+    """A :class:`~dashkb.perception.world.World` from a ``map.yaml`` and a labels file
+    (:func:`load_room_categories`); its name defaults to the map folder's name."""
+    from dashkb.perception.maps import load_map_yaml
+    from dashkb.perception.world import World
+
+    path = Path(map_yaml)
+    if not path.is_file():
+        raise FileFormatError("no such map file", path=str(path))
+    rooms = load_room_categories(labels, ontology=ontology)
+    if not rooms:
+        raise FileFormatError("the labels file holds no rooms", path=str(labels))
+    grid = load_map_yaml(path)
+    return World(name or path.resolve().parent.name or path.stem, grid, tuple(rooms),
+                 {"map_yaml": str(path), "labels": str(labels)})
+
+
+# -- places over worlds -------------------------------------------------------------------------
+
+def _lattice_points(world, spacing: float, clearance: float, offset: tuple[float, float]) -> np.ndarray:
+    """(K, 2) [m] lattice points ``offset + spacing * (i, j)`` that fall on free cells of the
+    world's map with at least ``clearance`` [m] to the nearest non-free cell (cell centres,
+    Euclidean distance transform), sorted by (y, x)."""
+    from scipy import ndimage
+
+    from dashkb.perception.maps import FREE
+
+    grid = world.map
+    res = grid.resolution
+    free = grid.cells == FREE
+    if not free.any():
+        return np.zeros((0, 2))
+    clear = ndimage.distance_transform_edt(free) * res >= clearance
+    rows, cols = np.nonzero(free)
+    (x0, y0) = grid.origin[0] + (cols.min()) * res, grid.origin[1] + rows.min() * res
+    (x1, y1) = grid.origin[0] + (cols.max() + 1) * res, grid.origin[1] + (rows.max() + 1) * res
+    ox, oy = offset
+    ix = np.arange(math.ceil((x0 - ox) / spacing), math.floor((x1 - ox) / spacing) + 1)
+    iy = np.arange(math.ceil((y0 - oy) / spacing), math.floor((y1 - oy) / spacing) + 1)
+    gx, gy = np.meshgrid(ox + ix * spacing, oy + iy * spacing)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    c = np.floor((pts[:, 0] - grid.origin[0]) / res).astype(np.int64)
+    r = np.floor((pts[:, 1] - grid.origin[1]) / res).astype(np.int64)
+    inside = (r >= 0) & (r < grid.cells.shape[0]) & (c >= 0) & (c < grid.cells.shape[1])
+    keep = np.zeros(len(pts), dtype=bool)
+    keep[inside] = clear[r[inside], c[inside]]
+    pts = pts[keep]
+    return pts[np.lexsort((pts[:, 0], pts[:, 1]))]
+
+
+def _doorway_centres(world) -> np.ndarray:
+    """(D, 2) [m] doorway centres: ``meta["doorways"][k]["centre"]`` when the world lists its
+    doorways (generated floors), else the vertex mean of every ``DW`` room polygon."""
+    doors = world.meta.get("doorways") if isinstance(world.meta, dict) else None
+    if doors:
+        return np.array([d["centre"] for d in doors], dtype=float).reshape(-1, 2)
+    dws = [r.centroid for r in world.rooms if r.code == "DW"]
+    return np.array(dws, dtype=float).reshape(-1, 2)
+
+
+def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndarray | None = None,
+                      spacing: float = 0.8, rng: np.random.Generator | int | None = 0,
+                      visibility: VisibilityParams | None = None, edges: np.ndarray | None = None,
+                      progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Places and their grids from the robot's own map along a simulated drive.
+
+    The robot drives ``route`` (default :func:`~dashkb.perception.simulator.route_through_rooms`
+    from a start drawn with ``rng``) in the world's map with the project's laser and odometry
+    simulator (default noise), and the RBPF (:func:`~dashkb.perception.slam.run_slam`, the mapping
+    loop's update thresholds, 0.25 m / 0.25 rad) maps it. The places are ``points`` (true
+    positions [m]), or by default the points of the ``spacing`` lattice (through the world
+    origin) that the true trajectory passed within ``spacing / 2`` of. A place's grid is the
+    polar grid (visibility first) of the robot's final map at the place as the robot's map
+    has it: the true place moved by the error of the SLAM pose of the processed scan nearest
+    to it (so a place sits where the robot thinks it is), column 0 along the world's +x axis
+    as the robot's map has it (its heading corrected by that pose's rotation error).
+
+    Returns:
+        ``(points, cells, info)``: (K, 2) true positions, (K, 56, 21) uint8 grids, and
+        ``info`` (``route_length_m``, ``scans``, ``processed``, ``slam_s``, ``pose_error_m``
+        mean and max at the places, ``map_resolution``).
+    """
+    from dashkb.perception.occupancy import occupancy_map_from_log_odds
+    from dashkb.perception.simulator import LaserConfig, route_through_points, route_through_rooms, simulate_drive
+    from dashkb.perception.slam import SlamConfig, run_slam
+
+    vis = DEFAULT_VISIBILITY if visibility is None else visibility
+    e = ring_edges() if edges is None else edges
+    if route is None:
+        route = route_through_rooms(world, rng=rng)
+    else:
+        route = route_through_points(world.map, np.asarray(route, dtype=float))
+    stream = simulate_drive(world, route, laser=LaserConfig(), rng=rng)
+    res = run_slam(stream, SlamConfig(linear_update=0.25, angular_update=0.25), rng=rng, progress=progress)
+    ref = np.asarray(res.reference, dtype=float)
+    est = np.asarray(res.poses, dtype=float)
+    ok = np.isfinite(ref).all(axis=1)
+    ref, est = ref[ok], est[ok]
+    if len(ref) == 0:
+        raise InvalidInputError(f"world {world.name!r}: the drive processed no scan with a reference pose")
+    if points is None:
+        ox = np.floor(ref[:, :2].min(axis=0) / spacing) * spacing
+        ij = np.unique(np.round((ref[:, :2] - ox) / spacing).astype(np.int64), axis=0)
+        cand = ox + ij * spacing
+    else:
+        cand = np.asarray(points, dtype=float).reshape(-1, 2)
+    from scipy.spatial import cKDTree
+
+    dist, near = cKDTree(ref[:, :2]).query(cand)
+    if points is None:
+        keep = dist <= spacing / 2
+        cand, near = cand[keep], near[keep]
+        cand_order = np.lexsort((cand[:, 0], cand[:, 1]))
+        cand, near = cand[cand_order], near[cand_order]
+    robot_map = occupancy_map_from_log_odds(res.grid)
+    cells = np.empty((len(cand), N_ANGLES, N_RINGS), dtype=np.uint8)
+    errs = np.empty(len(cand))
+    for k, (xy, j) in enumerate(zip(cand, near)):
+        rx, ry, rt = ref[j]
+        ex, ey, et = est[j]
+        dth = math.atan2(math.sin(et - rt), math.cos(et - rt))
+        dx, dy = xy[0] - rx, xy[1] - ry
+        c, s = math.cos(dth), math.sin(dth)
+        pm = (ex + c * dx - s * dy, ey + s * dx + c * dy)
+        errs[k] = math.hypot(pm[0] - xy[0], pm[1] - xy[1])
+        cells[k] = polar_grid_from_occupancy_map(robot_map, pm, heading=dth, visibility=vis, edges=e).cells
+    length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) if len(route) > 1 else 0.0
+    info = {"route_length_m": round(length, 2), "scans": int(res.scans), "processed": int(res.processed),
+            "slam_s": round(float(res.slam_s), 2), "map_resolution": float(robot_map.resolution),
+            "pose_error_m": {"mean": float(errs.mean()) if len(errs) else None,
+                             "max": float(errs.max()) if len(errs) else None}}
+    return cand, cells, info
+
+
+def build_world_place_dataset(
+    worlds,
+    *,
+    spacing: float = 0.8,
+    clearance: float = 0.25,
+    rng: np.random.Generator | int | None = None,
+    visibility: VisibilityParams | None = None,
+    grids: str = "map",
+    ontology=(),
+    progress: bool = False,
+) -> PlaceDataset:
+    """Places sampled over labelled worlds (generated office floors, COLD floors, any
+    :class:`~dashkb.perception.world.World`), with the polar grid of each, as a dataset.
+
+    With ``grids="map"`` (the default), per world, the places are
+
+    * the points of a square lattice of ``spacing`` [m] (the topological layer's 0.8 m by
+      default) that lie on FREE cells at least ``clearance`` [m] from the nearest non-free
+      cell (so no place sits against a wall or in a gap a robot cannot stand in), sorted by
+      (y, x); then
+    * one place at every doorway centre (``World.meta["doorways"]``, else the vertex mean of
+      each ``DW`` polygon), whatever its clearance, so that every doorway is represented
+      (a 0.8 m lattice often misses the 1 m-deep doorway polygons).
+
+    Each place gets the polar grid of the COLD recipe
+    (:func:`~dashkb.tbox.dataset.build_cold_place_dataset`): visibility from the pose on the
+    world's map, then the polar transform with heading 0 (the map's +x axis). With
+    ``grids="drive"`` the places and grids come from a simulated drive and the robot's own map
+    (:func:`drive_place_grids`, seeded by ``rng``, default 0). Labels come from the room polygons
+    (:meth:`World.room_at`: doorway polygons win over the rooms they overlap): ``room_ids``,
+    ``codes``, ``categories`` (the ontology's label) and ``classes`` (the known DGSM class or
+    ``""``); a place in no polygon gets the room id ``0-UN-0`` and code ``UN`` (unlabelled, as
+    in COLD). ``floors`` and ``sequences`` hold the world's name (so
+    :func:`~dashkb.tbox.dataset.leave_one_floor_out` splits leave one *world* out) and
+    ``node_ids`` number the places of each world from 0 (lattice places first, doorway places
+    last).
+
+    Args:
+        worlds: a World or an iterable of Worlds with distinct names.
+        spacing: lattice spacing [m], > 0.
+        clearance: minimum distance [m] from a lattice place to the nearest non-free cell, >= 0.
+        rng: with ``grids="map"``, None (the default) puts the lattice through the world origin
+            (points at integer multiples of ``spacing``); an int seed or a Generator shifts each
+            world's lattice by an offset drawn uniformly from ``[0, spacing)^2``. With
+            ``grids="drive"``: the seed of the drive (start, noise, filter).
+        visibility: the visibility parameters (default
+            :data:`~dashkb.perception.visibility.DEFAULT_VISIBILITY`).
+        grids: ``"map"`` or ``"drive"`` (see above).
+        ontology: the user's Turtle files of categories (see :mod:`dashkb.tbox.ontology`).
+        progress: show a tqdm bar on stderr.
+
+    Returns:
+        The dataset (``building`` = ``"worlds"``; ``params`` records the recipe, the worlds
+        and each world's lattice offset and place counts).
+
+    Raises:
+        InvalidInputError: no worlds, a non-World, repeated names, or a bad spacing/clearance.
+
+    Examples:
+        >>> from dashkb.perception.generated import tiny_world
+        >>> ds = build_world_place_dataset([tiny_world("office_corridor")], spacing=1.0)
+        >>> len(ds) > 0, sorted(set(ds.classes.tolist())) <= ["corridor", "doorway", "small_office"]
+        (True, True)
+    """
+    from tqdm import tqdm
+
+    from dashkb.perception.world import World
+    from dashkb.tbox.ontology import known_classes
+
+    if isinstance(worlds, World):
+        worlds = [worlds]
+    worlds = list(worlds)
+    if not worlds:
+        raise InvalidInputError("build_world_place_dataset needs at least one world")
+    for w in worlds:
+        if not isinstance(w, World):
+            raise InvalidInputError(f"worlds must be World objects, got {type(w).__name__}")
+    names = [w.name for w in worlds]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InvalidInputError(f"world names must be distinct (they become the 'floors'), repeated: {dup}")
+    spacing = float(spacing)
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise InvalidInputError(f"spacing must be a finite number > 0 [m], got {spacing!r}")
+    clearance = float(clearance)
+    if not (math.isfinite(clearance) and clearance >= 0):
+        raise InvalidInputError(f"clearance must be a finite number >= 0 [m], got {clearance!r}")
+    vis = DEFAULT_VISIBILITY if visibility is None else visibility
+    if not isinstance(vis, VisibilityParams):
+        raise InvalidInputError(f"visibility must be VisibilityParams, got {type(vis).__name__}")
+    if grids not in GRIDS:
+        raise InvalidInputError(f"grids must be one of {GRIDS}, got {grids!r}")
+    edges = ring_edges()
+    label = _labeller(ontology)
+    out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
+    per_world = {}
+    blocks = []
+    if grids == "map":
+        gen = None if rng is None else np.random.default_rng(rng)
+        plan = []  # (world, offset, lattice points, doorway centres)
+        for w in worlds:
+            offset = (0.0, 0.0) if gen is None else tuple(float(v) for v in gen.uniform(0.0, spacing, 2))
+            plan.append((w, offset, _lattice_points(w, spacing, clearance, offset), _doorway_centres(w)))
+        total = sum(len(p) + len(d) for _, _, p, d in plan)
+        with tqdm(total=total, desc="places", unit="place", disable=None if progress else True, leave=False) as bar:
+            for w, offset, lattice, doors in plan:
+                pts = np.concatenate([lattice, doors]) if len(doors) else lattice
+                block = np.empty((len(pts), N_ANGLES, N_RINGS), dtype=np.uint8)
+                for j, xy in enumerate(pts):
+                    block[j] = polar_grid_from_occupancy_map(w.map, (float(xy[0]), float(xy[1])), heading=0.0,
+                                                             visibility=vis, edges=edges).cells
+                    bar.update(1)
+                blocks.append((w, pts, block))
+                per_world[w.name] = {"lattice_offset": list(offset), "lattice_places": int(len(lattice)),
+                                     "doorway_places": int(len(doors))}
+    else:
+        gen = np.random.default_rng(0 if rng is None else rng)
+        for w in worlds:
+            pts, block, info = drive_place_grids(w, spacing=spacing, rng=gen, visibility=vis, edges=edges,
+                                                 progress=progress)
+            blocks.append((w, pts, block))
+            per_world[w.name] = {**info, "drive_places": int(len(pts))}
+    for w, pts, _ in blocks:
+        rooms = w.room_at(pts) if len(pts) else []
+        for j, (xy, room) in enumerate(zip(pts, rooms)):
+            code = room.code if room is not None else UNLABELLED_CODE
+            name, cls = label(code)
+            out["poses"].append(xy)
+            out["floors"].append(w.name)
+            out["sequences"].append(w.name)
+            out["node_ids"].append(j)
+            out["room_ids"].append(room.id if room is not None else UNLABELLED_ROOM_ID)
+            out["codes"].append(code)
+            out["categories"].append(name)
+            out["classes"].append(cls)
+    cells = np.concatenate([b for _, _, b in blocks]) if blocks else np.zeros((0, N_ANGLES, N_RINGS), np.uint8)
+    params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
+              "source": "worlds", "grids": grids, "spacing": spacing, "clearance": clearance, "heading": 0.0,
+              "worlds": per_world,
+              "source_resolution": sorted({float(w.map.resolution) for w in worlds}),
+              "origin": "the centre of the map pixel holding the place"}
+    if ontology:
+        params["ontology"] = [str(p) for p in ((ontology,) if isinstance(ontology, (str, Path)) else ontology)]
+    return _dataset_from_rows(cells, edges, out, building="worlds", params=params,
+                              class_names=known_classes(ontology))
+
+
+def build_map_place_dataset(map_yaml: str | os.PathLike, labels: str | os.PathLike, *, grids: str = "map",
+                            name: str | None = None, ontology=(), spacing: float = 0.8, clearance: float = 0.25,
+                            rng: np.random.Generator | int | None = None, progress: bool = False) -> PlaceDataset:
+    """The place dataset of one labelled map (``dashkb dataset map``): the map and labels as a
+    world (:func:`world_from_labelled_map`), then :func:`build_world_place_dataset`. The
+    dataset's ``building`` and ``floors`` are ``name`` (default the map folder's name)."""
+    world = world_from_labelled_map(map_yaml, labels, name=name, ontology=ontology)
+    ds = build_world_place_dataset([world], spacing=spacing, clearance=clearance, rng=rng, grids=grids,
+                                   ontology=ontology, progress=progress)
+    params = {**ds.params, "source": "map", "map_yaml": str(map_yaml), "labels": str(labels)}
+    kw = {f: getattr(ds, f) for f in _PLACE_FIELDS}
+    return PlaceDataset(ring_edges=ds.ring_edges, heading=ds.heading, class_names=ds.class_names,
+                        building=world.name, params=params, **kw)
