@@ -290,71 +290,91 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    import time
+def _train_dataset(args: argparse.Namespace):
+    """The dataset of `dashkb train`, with --classes applied."""
+    from dashkb.tbox.dataset import load_dataset, with_classes
 
+    ds = load_dataset(args.dataset)
+    if args.classes:
+        ds = with_classes(ds, args.classes, ontology=tuple(args.ontology or ()))
+    return ds
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dashkb.errors import InvalidInputError
     from dashkb.perception.io import atomic_write_text
-    from dashkb.tbox.dataset import load_dataset
+    from dashkb.tbox.models import adapt_model, load_trained, train_model
 
-    ds = load_dataset(args.dataset)
+    ds = _train_dataset(args)
     floors = [str(f) for f in args.floors] if args.floors else sorted(set(ds.floors.tolist()))
     missing = sorted(set(floors) - set(ds.floors.tolist()))
     if missing:
         raise InvalidInputError(f"floors {missing} have no places in {args.dataset}; its floors: "
                                 f"{sorted(set(ds.floors.tolist()))}")
-    rows = np.flatnonzero(np.isin(ds.floors, floors) & ds.is_known)
-    labels = ds.labels[rows]
-    if len(np.unique(labels)) < 2:
-        raise InvalidInputError(f"floors {floors} hold known places of fewer than 2 classes")
-    t0 = time.perf_counter()
-    model = _dgsm_factory(args)().fit(ds.cells[rows], labels)
-    seconds = time.perf_counter() - t0
+    pool = np.isin(ds.floors, floors) & ds.is_known
+    if args.rooms:
+        unknown_rooms = sorted(set(args.rooms) - set(ds.room_ids[pool].tolist()))
+        if unknown_rooms:
+            raise InvalidInputError(f"rooms {unknown_rooms} hold no known-class places of {args.dataset} "
+                                    f"(floors {', '.join(floors)})")
+        pool &= np.isin(ds.room_ids, args.rooms)
+    rows = np.flatnonzero(pool)
+    hyper = {"random_state": args.seed, **_hyper(args.hyper)}
+    if args.init:
+        init, init_info = load_trained(args.init)
+        model, meta = adapt_model(init, init_info, ds, rows, method=args.adapt, epochs=args.epochs,
+                                  learning_rate=args.learning_rate, prior_strength=args.prior_strength)
+        what = f"adapted {args.init} ({args.adapt}, {meta['adaptation']['epochs']} epochs) with"
+    else:
+        if len(np.unique(ds.labels[rows])) < 2:
+            raise InvalidInputError(f"floors {floors} hold known places of fewer than 2 classes")
+        model, meta = train_model(ds, rows, hyper)
+        what = "trained a DGSM on"
     model.save(args.out)
-    per_class = {ds.class_names[c]: int((labels == c).sum()) for c in np.unique(labels)}
-    meta = {"model": str(args.out), "class_names": list(ds.class_names), "floors": floors,
-            "dataset": str(args.dataset), "building": ds.building, "n_train": int(len(rows)),
-            "per_class": per_class, "fit_s": round(seconds, 3),
-            "hyper_parameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in model.get_params().items()}}
+    meta.update({"model": str(args.out), "name": Path(args.out).stem, "source": "dashkb train",
+                 "floors": floors, "rooms": list(args.rooms or []), "dataset": str(args.dataset),
+                 "building": ds.building})
     atomic_write_text(str(args.out) + ".meta.json", json.dumps(meta, indent=2) + "\n")
-    print(f"trained a DGSM on {len(rows)} known places of floors {', '.join(floors)} "
-          f"({', '.join(f'{k} {v}' for k, v in per_class.items())}) in {seconds:.1f} s -> {args.out}")
+    per_class = meta["per_class"]
+    print(f"{what} {len(rows)} known places of floors {', '.join(floors)} "
+          f"({', '.join(f'{k} {v}' for k, v in per_class.items())}) in {meta['fit_s']:.1f} s -> {args.out}")
     _write_json(args.json, meta)
     return 0
 
 
 def _cmd_test(args: argparse.Namespace) -> int:
-    from dashkb.tbox.dataset import load_dataset
-    from dashkb.tbox.dgsm import DGSM
+    from dashkb.tbox.dataset import load_dataset, with_classes
     from dashkb.tbox.evaluation import evaluate_model
+    from dashkb.tbox.models import load_trained
 
-    model = DGSM.load(args.model)
+    model, info = load_trained(args.model)
     ds = load_dataset(args.dataset)
     if args.floors:
         import numpy as np
 
         ds = ds.subset(np.isin(ds.floors, [str(f) for f in args.floors]))
-    meta_path = Path(str(args.model) + ".meta.json")
-    names = None
-    if meta_path.is_file():
-        names = json.loads(meta_path.read_text()).get("class_names")
+    names = info.get("class_names")
+    if names and tuple(names) != ds.class_names:  # novelty is relative to the model's classes
+        ds = with_classes(ds, names, ontology=tuple(args.ontology or ()), strict=False)
     result = evaluate_model(model, ds, model_classes=names, novel_codes=args.novel)
-    result["model"] = str(args.model)
+    result["model"] = {"path": str(args.model), "name": info.get("name", Path(args.model).stem),
+                       "source": info.get("source", "file")}
     result["dataset"] = {"path": str(args.dataset), "building": ds.building, "places": len(ds)}
     c = result["counts"]
     print(f"{args.model} on {args.dataset}: {c['known']} known, {c['novel']} novel, {c['excluded']} excluded places")
     acc = result["accuracy"]
-    print(f"  class accuracy: {'-' if acc is None else f'{100 * acc:.1f} %'}")
+    print(f"  class accuracy: {'-' if acc is None else f'{100 * acc:.1f} %'} (mean of per-class recall)")
     auc = result["novelty_auc"]
     print(f"  novelty AUC:    {'-' if auc is None else f'{auc:.3f}'}")
     conf = result["confusion"]
     if conf["matrix"] is not None:
         names = conf["classes"]
-        print("  confusion [%] (row = true class): " + " | ".join(n.replace("_", " ") for n in names))
-        for n, row in zip(names, conf["matrix"]):
-            print(f"    {n.replace('_', ' '):<14}" + "".join("      -" if v is None else f"{100 * v:7.1f}" for v in row))
+        print("  confusion [%] (row = true class; last column: places): " + " | ".join(n.replace("_", " ") for n in names))
+        for n, row, counts in zip(names, conf["matrix"], conf["counts"]):
+            print(f"    {n.replace('_', ' '):<14}" + "".join("      -" if v is None else f"{100 * v:7.1f}" for v in row)
+                  + f"{sum(counts):8d}")
     _write_json(args.json, result)
     return 0
 
@@ -649,9 +669,26 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(p)
     p.set_defaults(func=_cmd_evaluate_cold)
 
-    p = sub.add_parser("train", help="train a DGSM on the known places of chosen floors of a dataset")
+    p = sub.add_parser("train", help="train a DGSM on the known places of chosen floors of a dataset, or adapt "
+                       "a trained one to a few labelled rooms of a new building (--init)")
     p.add_argument("--dataset", required=True, metavar="FILE", help="a place dataset (.npz)")
     p.add_argument("--floors", nargs="+", help="train on these floors (default all)")
+    p.add_argument("--rooms", nargs="+", metavar="ROOM_ID", help="only the places of these rooms (e.g. the few "
+                   "labelled rooms of a new building, with --init)")
+    p.add_argument("--classes", nargs="+", metavar="KEY",
+                   help="the classes to train (default the ontology's four: corridor doorway small_office "
+                        "large_office); a category is trained as its known class or its label as a key, e.g. "
+                        "meeting_room; places of other categories are novel")
+    p.add_argument("--ontology", nargs="+", metavar="EXTRA.ttl", help="Turtle files with your own categories")
+    p.add_argument("--init", metavar="MODEL", help="fine-tune this trained model (a `dashkb train` model or a "
+                   "shipped/cached default model) from its weights instead of training anew")
+    p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em"), default="map_em",
+                   help="with --init: the fine-tuning (default map_em: hard EM with the trained weights as a "
+                        "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood)")
+    p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10)")
+    p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
+    p.add_argument("--prior-strength", type=float, default=None,
+                   help="with --init and map_em: the trained weights' worth in samples per sum (default 50)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (and MODEL.meta.json)")
     add_dgsm(p)
     _add_json(p)
@@ -663,6 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--floors", nargs="+", help="test on these floors only (default all)")
     p.add_argument("--novel", nargs="+", metavar="CODE",
                    help="count only these codes as novel (default: every category the model does not know)")
+    p.add_argument("--ontology", nargs="+", metavar="EXTRA.ttl", help="Turtle files with your own categories")
     _add_json(p)
     p.set_defaults(func=_cmd_test)
 

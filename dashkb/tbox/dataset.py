@@ -667,7 +667,7 @@ def example_indices(dataset: PlaceDataset, *, rng: np.random.Generator | int | N
 
 # -- classes beyond the paper's four ------------------------------------------------------------
 
-def with_classes(dataset: PlaceDataset, classes: Iterable[str], *, ontology=()) -> PlaceDataset:
+def with_classes(dataset: PlaceDataset, classes: Iterable[str], *, ontology=(), strict: bool = True) -> PlaceDataset:
     """The dataset with other classes: ``class_names`` = ``classes`` (in that order) and each
     place's class the key its category is trained as
     (:func:`~dashkb.tbox.ontology.class_key_from_code`: its known class, else its label as a
@@ -676,8 +676,8 @@ def with_classes(dataset: PlaceDataset, classes: Iterable[str], *, ontology=()) 
     ``ontology`` Turtle files) does not know is keyed by its stored category name.
 
     Raises:
-        InvalidInputError: fewer than 2 classes, a repeated class, or a class no place has (the
-            message lists the keys the dataset holds).
+        InvalidInputError: fewer than 2 classes, a repeated class, or (with ``strict``, for
+            training) a class no place has (the message lists the keys the dataset holds).
 
     Examples:
         >>> import numpy as np
@@ -706,7 +706,7 @@ def with_classes(dataset: PlaceDataset, classes: Iterable[str], *, ontology=()) 
     labelled = ~dataset.is_unlabelled
     held = sorted(set(place_keys[labelled].tolist()))
     missing = [c for c in names if c not in held]
-    if missing:
+    if missing and strict:
         raise InvalidInputError(f"classes {missing} have no places in the dataset; its categories as class keys: "
                                 f"{', '.join(held)}")
     cls = np.where(labelled & np.isin(place_keys, names), place_keys, "")

@@ -559,6 +559,86 @@ class DGSM:
         r = FitResult(np.asarray(hist), len(hist), converged, time.perf_counter() - t0, None)
         return [r] * len(self.spns_)
 
+    #: Ways :meth:`adapt` fine-tunes a fitted model.
+    ADAPTATIONS = ("map_em", "gd_cll", "gd_ll", "soft_em")
+
+    def adapt(self, grids, labels, mask=None, *, method: str = "map_em", epochs: int = 10,
+              prior_strength: float = 50.0, learning_rate: float = 0.002, rng=None) -> DGSM:
+        """Fine-tune the fitted model from its weights on a few labelled grids (a new building's
+        rooms), in place; structure, classes and class priors stay.
+
+        Methods:
+
+        * ``"map_em"``: hard EM whose start counts are the trained weights times
+          ``prior_strength`` (a Dirichlet prior centred on the trained model, as MAP adaptation
+          of a universal background model): every epoch ``w = normalise(prior_strength * w0 +
+          counts of the new grids)``, so a sum the new grids visit moves towards them in
+          proportion to how often they do, and the rest keep their trained weights;
+        * ``"gd_cll"``: Adam on the conditional log-likelihood of the classes (all classes
+          jointly), ``learning_rate``, from the trained weights;
+        * ``"gd_ll"``: Adam on each class's log-likelihood of its new grids;
+        * ``"soft_em"``: soft EM of each class from the trained weights (``pseudo_count``).
+
+        Args:
+            grids, mask: as for :meth:`fit`.
+            labels: (N,) labels, each one of ``classes_``.
+            method: see above.
+            epochs: epoch limit (>= 1); EM stops earlier at ``tol``.
+            prior_strength: ``map_em``: the trained weights' worth in samples, per sum (> 0).
+            learning_rate: the gradient methods' Adam step (> 0).
+            rng: the batch order (default from ``random_state``).
+
+        Returns:
+            self, with ``adapt_results_`` (one :class:`~dashkb.tbox.engine.FitResult` per class).
+
+        Raises:
+            InvalidInputError: not fitted, a label that is not one of ``classes_``, or a bad
+                argument.
+        """
+        import torch
+
+        from dashkb.tbox.engine import fit_gradient, fit_hard_em, fit_soft_em
+
+        self._check_fitted()
+        if method not in self.ADAPTATIONS:
+            raise InvalidInputError(f"method must be one of {self.ADAPTATIONS}, got {method!r}")
+        if not isinstance(epochs, (int, np.integer)) or epochs < 1:
+            raise InvalidInputError(f"epochs must be a positive integer, got {epochs!r}")
+        if not (prior_strength > 0 and learning_rate > 0):
+            raise InvalidInputError(f"prior_strength and learning_rate must be > 0, got {prior_strength!r}, "
+                                    f"{learning_rate!r}")
+        cells, shape = self._cells(grids)
+        n = cells.shape[0]
+        y = np.asarray(labels)
+        if y.shape != (n,) or n == 0:
+            raise InvalidInputError(f"labels must be {n} class labels (one per grid, N >= 1), got shape {y.shape}")
+        unknown = sorted(set(y.tolist()) - set(np.asarray(self.classes_).tolist()))
+        if unknown:
+            raise InvalidInputError(f"labels {unknown} are not classes of the model ({np.asarray(self.classes_).tolist()}); "
+                                    "adaptation keeps the trained classes")
+        x, m = self._evidence(cells, self._mask(mask, shape, n))
+        gen = np.random.default_rng(self.random_state if rng is None else rng)
+        results = []
+        if method == "gd_cll":
+            results = self._fit_gd_cll(x, m, y, gen, epochs=int(epochs), learning_rate=float(learning_rate))
+        else:
+            for k, c in enumerate(np.asarray(self.classes_)):
+                idx = torch.as_tensor(np.flatnonzero(y == c))
+                if idx.numel() == 0:
+                    continue
+                spn = self.spns_[k]
+                common = dict(tol=self.tol, max_epochs=int(epochs), batch_size=self.batch_size, rng=gen)
+                if method == "map_em":
+                    start = prior_strength * np.exp(spn.log_weights.detach().double().numpy())
+                    r = fit_hard_em(spn, x[idx], m[idx], counts=start, accumulate=False, **common)
+                elif method == "soft_em":
+                    r = fit_soft_em(spn, x[idx], m[idx], pseudo_count=self.pseudo_count, **common)
+                else:
+                    r = fit_gradient(spn, x[idx], m[idx], objective="ll", learning_rate=float(learning_rate), **common)
+                results.append(r)
+        self.adapt_results_ = results
+        return self
+
     # -- inference --------------------------------------------------------------------------
 
     def _batches(self, n: int):

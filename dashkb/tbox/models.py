@@ -2,15 +2,22 @@
 
 :func:`default_model` returns a fitted :class:`~dashkb.tbox.dgsm.DGSM` and a JSON-able info
 dict for a world name, trained on known-class places only (as the paper: the novel categories
-must stay unseen):
+must stay unseen). **The default rule** (:func:`default_training`) depends on the world's name
+only, never on which folders exist:
 
-* ``cold:<building>-N`` (e.g. ``cold:stockholm-5``): the other floors of that COLD building
-  (leave one floor out, the paper's protocol);
-* any other world (``generated:SEED``, ``tiny:NAME``, a ``map.yaml``, or None), with
-  ``training="auto"``: every floor of COLD-Stockholm when its data is present, else generated
-  office floors;
-* ``training="generated"`` forces generated floors (what ``dashkb demo`` wants: it must run on
-  a fresh machine in minutes), ``training="cold"`` forces COLD-Stockholm.
+* ``generated[:SEED]`` and ``tiny:NAME`` (simulated floors): the **generated-floor model**
+  (``dgsm-generated``: generated office floors, shipped);
+* ``cold:<building>-N`` (e.g. ``cold:stockholm-5``): the **COLD model without that floor**
+  (``dgsm-cold-stockholm-without-5``: the other floors, the paper's leave-one-floor-out
+  protocol, so the robot is never on a floor the model was trained on; trained on first use
+  from the COLD data, which the world needs anyway, and cached);
+* everything else (a ``map.yaml`` of a real building, a log or bag: ``world_name=None``): the
+  **COLD-Stockholm model** (``dgsm-cold-stockholm``: all four floors of COLD-Stockholm, real
+  laser maps, shipped), loaded without the COLD data.
+
+``training="generated"`` or ``"cold"`` overrides the rule (``"cold"`` on a ``cold:`` world still
+leaves its floor out). Every info names the model: ``name`` and ``source`` (``shipped``,
+``cache`` or ``trained``), ``path``, ``description``.
 
 **Generated training worlds** are the floors of seeds :data:`GENERATED_TRAINING_SEEDS`
 (100..107), never the demo's seeds 0..9 (:data:`DEMO_SEEDS`), so a demo or test on
@@ -45,13 +52,17 @@ entry that fails to load (truncated, a changed byte, a missing or mismatched inf
 reported with a warning and retrained. The COLD place dataset (a minute to build) is cached
 the same way under ``datasets/``.
 
-**The shipped model.** ``dashkb/tbox/data/dgsm-generated.dgsm`` (+ ``.json``) is the default
-generated-world model with the default hyper-parameters, trained by this module's own code
-(``python -m dashkb.tbox.models --train-shipped``). When a request's key equals the shipped
-model's key (same generated worlds, recipe, hyper-parameters and versions), it is loaded instead
-of training, so ``dashkb demo`` does not train at all on a fresh machine; when the generated
-worlds change, the keys differ, and the model is retrained (with a warning to re-ship it).
-``tests/tbox/test_models.py`` fails while the shipped model is stale.
+**The shipped models.** ``dashkb/tbox/data/dgsm-generated.dgsm`` and
+``dashkb/tbox/data/dgsm-cold-stockholm.dgsm`` (each + ``.json``, about 1.2 MB each) are the
+default models of their kind with the default hyper-parameters, trained by this module's own
+code (``python -m dashkb.tbox.models --train-shipped generated|cold``, written with
+:func:`save_entry`). When a request's key equals a shipped model's key (same training data,
+recipe, hyper-parameters and versions), it is loaded instead of training, so neither
+``dashkb demo`` nor ``dashkb build --log`` trains on a fresh machine; when the data or code
+change, the keys differ and the model is retrained (with a warning to re-ship it). Without the
+COLD data the COLD model's data part of the key cannot be checked; its ``code_key`` (the key
+without the data's digest) still is. ``tests/tbox/test_models.py`` fails while a shipped model
+is stale.
 
 **Cost** (the DGSM's default recipe, at most 30 hard-EM epochs; process CPU time on 2 shared
 cores, ``benchmarks/train_default_model.py``): the leave-one-floor-out COLD model (2,069 places
@@ -102,8 +113,14 @@ __all__ = [
     "save_entry",
     "load_entry",
     "default_model",
+    "default_training",
+    "model_name",
+    "code_key",
     "shipped_model_path",
     "train_shipped",
+    "load_trained",
+    "copy_model",
+    "adapt_model",
     "main",
 ]
 
@@ -127,6 +144,7 @@ CACHE_FORMAT: str = "dashkb.default_model"
 CACHE_VERSION: int = 2
 
 _TRAININGS = ("auto", "cold", "generated")
+_SHIPPED_KINDS = ("generated", "cold")
 _DEFAULT_BUILDING = "Stockholm"
 
 
@@ -230,6 +248,21 @@ def _cold_spec(cold_root: Path, building: str, held_out: str | None) -> Training
     }, cold_root=cold_root)
 
 
+def default_training(world_name: str | None) -> str:
+    """The default rule (module docstring): ``"generated"`` for ``generated[:SEED]`` and
+    ``tiny:NAME`` worlds, ``"cold"`` for everything else (``cold:`` worlds leave their floor
+    out).
+
+    Examples:
+        >>> [default_training(w) for w in ("generated:3", "tiny:office_corridor", "cold:stockholm-5",
+        ...                                "my/map.yaml", None)]
+        ['generated', 'generated', 'cold', 'cold', 'cold']
+    """
+    if isinstance(world_name, str) and (world_name == "generated" or world_name.startswith(("generated:", "tiny:"))):
+        return "generated"
+    return "cold"
+
+
 def training_spec(world_name: str | None = None, *, training: str = "auto", data_dir=None,
                   generated_seeds=None, spacing: float = 0.8, clearance: float = 0.25) -> TrainingSpec:
     """Which data the default model for a world is trained on (see the module docstring).
@@ -257,16 +290,17 @@ def training_spec(world_name: str | None = None, *, training: str = "auto", data
     if world_name is not None and (not isinstance(world_name, str) or not world_name):
         raise InvalidInputError(f"world_name must be a non-empty string or None, got {world_name!r}")
     root = (Path(data_dir) if data_dir is not None else default_data_dir()) / "cold-graphspn"
+    kind = default_training(world_name) if training == "auto" else training
     cold = _cold_world(world_name) if world_name is not None else None
-    if cold is not None and training != "generated":
+    if cold is not None and kind == "cold":
         building, floor = cold
         if not (root / "groundtruth").is_dir():
             raise DataNotFoundError(f"world {world_name!r} needs the COLD data in {root} (absent)")
         return _cold_spec(root, building, floor)
-    if training == "cold" or (training == "auto" and (root / "groundtruth").is_dir()
-                              and (root / "topomaps").is_dir()):
-        if training == "cold" and not (root / "groundtruth").is_dir():
-            raise DataNotFoundError(f"training='cold' needs the COLD data in {root} (absent)")
+    if kind == "cold":
+        if not (root / "groundtruth").is_dir():
+            raise DataNotFoundError(f"the COLD model's training data {root} is absent (the shipped COLD model "
+                                    "is used without it: see dashkb.tbox.models.default_model)")
         return _cold_spec(root, _DEFAULT_BUILDING, None)
 
     from dashkb.perception.generated import generated_office_floor
@@ -309,6 +343,31 @@ def _versions() -> dict:
 
     return {"dashkb": dashkb.__version__, "dgsm_format": [getattr(dgsm, "_FORMAT", "?"), getattr(dgsm, "_VERSION", 0)],
             "recipe": RECIPE_VERSION, "cache": [CACHE_FORMAT, CACHE_VERSION]}
+
+
+def _code_ident(trained_on: dict) -> dict:
+    """The training data's identity without the data's digests and folder: what the code decides."""
+    return {k: v for k, v in trained_on.items() if k not in ("data", "source_sha256", "worlds_sha256")}
+
+
+def code_key(trained_on: dict, hyper: dict | None = None, *, novelty_quantile: float = NOVELTY_QUANTILE) -> str:
+    """The part of a model's key the code decides (the training data's description without its
+    digests, the hyper-parameters, the novelty quantile, :func:`_versions`): a shipped model
+    whose recorded ``code_key`` differs is stale even where its data cannot be read."""
+    text = json.dumps({"data": _code_ident(trained_on), "hyper": _hyper(hyper),
+                       "novelty_quantile": float(novelty_quantile), "versions": _versions()}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def model_name(trained_on: dict) -> str:
+    """The model's name: ``dgsm-generated`` (the default seeds; else with the seeds),
+    ``dgsm-cold-<building>`` (all floors) or ``dgsm-cold-<building>-without-<floor>``."""
+    if trained_on.get("kind") == "cold":
+        base = f"dgsm-cold-{str(trained_on['building']).lower()}"
+        return base if trained_on.get("held_out") is None else f"{base}-without-{trained_on['held_out']}"
+    seeds = list(trained_on.get("seeds", []))
+    return "dgsm-generated" if seeds == list(GENERATED_TRAINING_SEEDS) else \
+        "dgsm-generated-" + "-".join(map(str, seeds))
 
 
 def model_key(spec: TrainingSpec, hyper: dict | None = None, *, novelty_quantile: float = NOVELTY_QUANTILE) -> str:
@@ -502,15 +561,22 @@ def load_entry(model_path, key: str | None = None):
     return model, info
 
 
-def shipped_model_path() -> Path:
-    """The model file the repository ships: ``dashkb/tbox/data/dgsm-generated.dgsm``."""
-    return Path(__file__).resolve().parent / "data" / "dgsm-generated.dgsm"
+def shipped_model_path(kind: str = "generated") -> Path:
+    """A model file the repository ships: ``dashkb/tbox/data/dgsm-generated.dgsm`` (``kind``
+    ``"generated"``) or ``dashkb/tbox/data/dgsm-cold-stockholm.dgsm`` (``"cold"``)."""
+    if kind not in _SHIPPED_KINDS:
+        raise InvalidInputError(f"kind must be one of {_SHIPPED_KINDS}, got {kind!r}")
+    name = "dgsm-generated" if kind == "generated" else f"dgsm-cold-{_DEFAULT_BUILDING.lower()}"
+    return Path(__file__).resolve().parent / "data" / f"{name}.dgsm"
 
 
 def _is_default_request(spec: TrainingSpec, hyper: dict | None, novelty_quantile: float) -> bool:
-    return (spec.kind == "generated" and spec.trained_on["seeds"] == list(GENERATED_TRAINING_SEEDS)
-            and spec.trained_on["spacing"] == 0.8 and spec.trained_on["clearance"] == 0.25
-            and _hyper(hyper) == _hyper(None) and novelty_quantile == NOVELTY_QUANTILE)
+    t = spec.trained_on
+    if _hyper(hyper) != _hyper(None) or novelty_quantile != NOVELTY_QUANTILE:
+        return False
+    if spec.kind == "cold":
+        return t["building"].lower() == _DEFAULT_BUILDING.lower() and t["held_out"] is None
+    return (t["seeds"] == list(GENERATED_TRAINING_SEEDS) and t["spacing"] == 0.8 and t["clearance"] == 0.25)
 
 
 def default_model(world_name: str | None = None, *, training: str = "auto", data_dir=None, cache_dir=None,
@@ -543,16 +609,33 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
         DataNotFoundError: COLD data needed and absent; InvalidInputError: bad arguments.
     """
     t_start = time.perf_counter()
-    spec = training_spec(world_name, training=training, data_dir=data_dir, generated_seeds=generated_seeds,
-                         spacing=spacing, clearance=clearance)
-    key = model_key(spec, hyper, novelty_quantile=novelty_quantile)
-    folder = (Path(cache_dir) if cache_dir is not None else default_cache_dir())
-    model_path, _ = _entry_paths(folder / "models", key)
 
     def finish(model, info, source, path):
         info = dict(info)
         info.update(source=source, path=str(path), world=world_name, load_s=round(time.perf_counter() - t_start, 3))
+        info.setdefault("name", model_name(info.get("trained_on", {})))
         return model, info
+
+    kind = default_training(world_name) if training == "auto" else training
+    try:
+        spec = training_spec(world_name, training=training, data_dir=data_dir, generated_seeds=generated_seeds,
+                             spacing=spacing, clearance=clearance)
+    except DataNotFoundError:
+        # the COLD-Stockholm model without its data: the shipped one, its code part checked
+        shipped = shipped_model_path("cold")
+        if not (kind == "cold" and _cold_world(world_name) is None and use_shipped and shipped.is_file()
+                and _hyper(hyper) == _hyper(None) and novelty_quantile == NOVELTY_QUANTILE):
+            raise
+        model, info = load_entry(shipped)
+        if info.get("code_key") != code_key(info.get("trained_on", {})):
+            warnings.warn(f"the shipped model {shipped} was trained by other code (its code_key differs); "
+                          "re-ship it with `python -m dashkb.tbox.models --train-shipped cold` where the COLD "
+                          "data is", stacklevel=2)
+        info["data_checked"] = False
+        return finish(model, info, "shipped", shipped)
+    key = model_key(spec, hyper, novelty_quantile=novelty_quantile)
+    folder = (Path(cache_dir) if cache_dir is not None else default_cache_dir())
+    model_path, _ = _entry_paths(folder / "models", key)
 
     if model_path.exists() or model_path.with_suffix(".json").exists():
         try:
@@ -560,8 +643,8 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
             return finish(model, info, "cache", model_path)
         except (FileFormatError, OSError) as exc:
             warnings.warn(f"the cached default model {model_path} is corrupt ({exc}); retraining it", stacklevel=2)
-    shipped = shipped_model_path()
-    if use_shipped and spec.kind == "generated" and shipped.is_file():
+    shipped = shipped_model_path(spec.kind)
+    if use_shipped and shipped.is_file() and (spec.kind == "generated" or spec.trained_on["held_out"] is None):
         try:
             model, info = load_entry(shipped)
         except (FileFormatError, OSError) as exc:
@@ -572,14 +655,15 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
             if _is_default_request(spec, hyper, novelty_quantile):
                 warnings.warn(f"the shipped model {shipped} was trained on other data or code (key "
                               f"{info.get('key')} != {key}): training one now; re-ship it with "
-                              "`python -m dashkb.tbox.models --train-shipped`", stacklevel=2)
+                              f"`python -m dashkb.tbox.models --train-shipped {spec.kind}`", stacklevel=2)
 
     if progress:
         print(f"training the default DGSM on {spec.describe()} (cached in {folder})", file=sys.stderr)
     ds, rows = training_dataset(spec, cache_dir=folder, progress=progress)
     model, info = train_model(ds, rows, hyper, novelty_quantile=novelty_quantile, progress=progress)
     info.update(format=CACHE_FORMAT, version=CACHE_VERSION, key=key, trained_on=spec.trained_on,
-                description=spec.describe(), versions=_versions(),
+                code_key=code_key(spec.trained_on, hyper, novelty_quantile=novelty_quantile),
+                name=model_name(spec.trained_on), description=spec.describe(), versions=_versions(),
                 created=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     save_entry(model, info, model_path)
     info = json.loads(model_path.with_suffix(".json").read_text())
@@ -643,37 +727,149 @@ class ClassKeyModel:
 
 # -- the shipped model and the command line ------------------------------------------------------------
 
-def train_shipped(out=None, *, progress: bool = True) -> dict:
-    """Train the default generated-world model (default seeds, lattice and hyper-parameters)
-    and write it with its info where :func:`shipped_model_path` says (or to ``out``), in the
-    portable ``torch.save`` format. Returns the info."""
-    spec = training_spec(None, training="generated")
+def train_shipped(kind: str = "generated", out=None, *, data_dir=None, progress: bool = True) -> dict:
+    """Train a default model with the default hyper-parameters (``kind`` ``"generated"``: the
+    default generated floors; ``"cold"``: all floors of COLD-Stockholm, from ``data_dir``) and
+    write it with its info (:func:`save_entry`, the portable ``torch.save`` format) where
+    :func:`shipped_model_path` says (or to ``out``). Returns the info."""
+    if kind not in _SHIPPED_KINDS:
+        raise InvalidInputError(f"kind must be one of {_SHIPPED_KINDS}, got {kind!r}")
+    spec = training_spec(None, training=kind, data_dir=data_dir)
     key = model_key(spec, None)
     if progress:
         print(f"training the shipped DGSM on {spec.describe()}", file=sys.stderr)
     ds, rows = training_dataset(spec, progress=progress)
     model, info = train_model(ds, rows, None, progress=progress)
-    info.update(format=CACHE_FORMAT, version=CACHE_VERSION, key=key, trained_on=spec.trained_on,
+    trained_on = dict(spec.trained_on)
+    trained_on.pop("data", None)  # no machine's path in a shipped file
+    info.update(format=CACHE_FORMAT, version=CACHE_VERSION, key=key, trained_on=trained_on,
+                code_key=code_key(trained_on), name=model_name(trained_on),
                 description=spec.describe(), versions=_versions(), created=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                trained_by="python -m dashkb.tbox.models --train-shipped")
-    path = Path(out) if out is not None else shipped_model_path()
+                trained_by=f"python -m dashkb.tbox.models --train-shipped {kind}")
+    path = Path(out) if out is not None else shipped_model_path(kind)
     save_entry(model, info, path, portable=True)
     return json.loads(path.with_suffix(".json").read_text())
+
+
+# -- trained model files and adaptation ---------------------------------------------------------------
+
+def load_trained(path):
+    """A trained model file and its info: ``(model, info)``.
+
+    The info is the one beside the model: ``MODEL.meta.json`` (``dashkb train``) or
+    ``MODEL minus suffix .json`` (a default-model entry or a shipped model, checked by
+    :func:`load_entry`); without either, ``{}`` plus the path. ``info["class_names"]`` defaults to
+    the ontology's known classes; ``name`` to the file's stem.
+
+    Raises:
+        DataNotFoundError: no model file; FileFormatError: the model or its info is malformed.
+    """
+    from dashkb.tbox.dgsm import DGSM
+    from dashkb.tbox.ontology import known_classes
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataNotFoundError(f"no model file {path}")
+    meta = Path(str(path) + ".meta.json")
+    entry = path.with_suffix(".json")
+    if meta.is_file():
+        model = DGSM.load(path)
+        try:
+            info = json.loads(meta.read_text())
+        except json.JSONDecodeError as exc:
+            raise FileFormatError(f"not JSON: {exc.msg}", path=str(meta), line=exc.lineno) from None
+        if not isinstance(info, dict):
+            raise FileFormatError("expected a JSON object", path=str(meta))
+    elif entry.is_file():
+        model, info = load_entry(path)
+    else:
+        model, info = DGSM.load(path), {}
+    info = dict(info)
+    info.setdefault("class_names", list(known_classes()))
+    info.setdefault("name", path.stem)
+    info.setdefault("source", "file")
+    info["path"] = str(path)
+    return model, info
+
+
+def copy_model(model):
+    """An independent copy of a fitted DGSM (through its file format: a compiled network is not
+    deep-copyable)."""
+    import tempfile
+
+    from dashkb.tbox.dgsm import DGSM
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "model.dgsm"
+        with _without_safetensors():
+            model.save(path)
+        return DGSM.load(path)
+
+
+def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, epochs: int | None = None,
+                learning_rate: float | None = None, prior_strength: float | None = None):
+    """Fine-tune a trained model (from :func:`load_trained`) on a few labelled places of a new
+    building (:meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`), on a copy.
+
+    The places' classes are read against the model's class names (``info["class_names"]``);
+    the class priors, the novelty threshold and the temperature stay the trained model's (a
+    few rooms say nothing about how often each class occurs, and the threshold was chosen on
+    the training places).
+
+    Args:
+        model, info: the trained model and its info.
+        dataset: a :class:`~dashkb.tbox.dataset.PlaceDataset` (any building).
+        rows: the adaptation places (each of one of the model's classes).
+        method, epochs, learning_rate, prior_strength: :meth:`DGSM.adapt`'s (defaults
+            ``map_em``, 10 epochs, 0.002, 50).
+
+    Returns:
+        ``(adapted model, info)``: info as the trained model's with ``n_train``, ``per_class``,
+        ``fit_s`` of the adaptation and ``adaptation`` (``init``, ``method``, ``epochs``,
+        ``learning_rate``, ``prior_strength``, ``n_places``, ``rooms``).
+    """
+    from dashkb.tbox.dataset import with_classes
+
+    names = list(info.get("class_names") or dataset.class_names)
+    if tuple(names) != dataset.class_names:
+        dataset = with_classes(dataset, names, strict=False)
+    rows = np.asarray(rows, dtype=np.int64)
+    labels = dataset.labels[rows]
+    if rows.size == 0 or (labels < 0).any():
+        raise InvalidInputError(f"adaptation needs places of the model's classes {names} "
+                                f"({int((labels < 0).sum())} of {rows.size} are not)")
+    method = method or "map_em"
+    epochs = 10 if epochs is None else int(epochs)
+    lr = 0.002 if learning_rate is None else float(learning_rate)
+    strength = 50.0 if prior_strength is None else float(prior_strength)
+    adapted = copy_model(model)
+    t0 = time.perf_counter()
+    adapted.adapt(dataset.cells[rows], labels, method=method, epochs=epochs, learning_rate=lr,
+                  prior_strength=strength)
+    fit_s = time.perf_counter() - t0
+    out = {k: v for k, v in info.items() if k not in ("path", "model_sha256", "key", "load_s")}
+    out.update(n_train=int(rows.size), per_class={names[c]: int((labels == c).sum()) for c in np.unique(labels)},
+               fit_s=round(fit_s, 3), class_names=names,
+               adaptation={"init": info.get("path"), "init_name": info.get("name"), "method": method,
+                           "epochs": epochs, "learning_rate": lr, "prior_strength": strength,
+                           "n_places": int(rows.size), "rooms": sorted(set(dataset.room_ids[rows].tolist()))})
+    return adapted, out
 
 
 def main(argv=None) -> int:
     """``python -m dashkb.tbox.models --train-shipped | --show WORLD``."""
     p = argparse.ArgumentParser(prog="python -m dashkb.tbox.models", description=__doc__.split("\n")[0])
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--train-shipped", action="store_true",
-                   help=f"train the default generated-world model and write it to {shipped_model_path()}")
+    g.add_argument("--train-shipped", choices=_SHIPPED_KINDS, metavar="KIND",
+                   help=f"train a shipped default model ({' or '.join(_SHIPPED_KINDS)}) and write it to "
+                        f"{shipped_model_path().parent}")
     g.add_argument("--show", metavar="WORLD", help="get the default model for WORLD (cached) and print its info")
     p.add_argument("--out", help="with --train-shipped: write here instead")
     p.add_argument("--training", choices=_TRAININGS, default="auto", help="with --show: the training data rule")
     p.add_argument("--cache-dir", help="with --show: the cache folder")
     args = p.parse_args(argv)
     if args.train_shipped:
-        info = train_shipped(args.out)
+        info = train_shipped(args.train_shipped, args.out)
     else:
         _, info = default_model(args.show, training=args.training, cache_dir=args.cache_dir)
     print(json.dumps(info, indent=2, sort_keys=True))

@@ -38,8 +38,8 @@ def _grid_from_ranges(r):
     return g
 
 
-def synthetic_grids(n_per_class, rng, noise=0.03):
-    """Three place classes seen from the robot: corridor, small room, large room."""
+def synthetic_grids(n_per_class, rng, noise=0.03, small=(2.4, 3.4), large=(6.0, 9.0)):
+    """Three place classes seen from the robot: corridor, small room, large room (sides [m])."""
     theta = np.arange(N_ANGLES) * 2 * np.pi / N_ANGLES
     grids, labels = [], []
     for label in range(3):
@@ -52,7 +52,7 @@ def synthetic_grids(n_per_class, rng, noise=0.03):
                     a, b = rng.uniform(0.6, 1.2, size=2)
                     r = np.where(s > 1e-9, a / s, np.where(s < -1e-9, b / -s, np.inf))
                 else:               # rectangular room, robot inside
-                    w, h = (rng.uniform(2.4, 3.4, 2) if label == 1 else rng.uniform(6.0, 9.0, 2))
+                    w, h = (rng.uniform(*small, 2) if label == 1 else rng.uniform(*large, 2))
                     x0, y0 = rng.uniform(0.25, 0.75) * w, rng.uniform(0.25, 0.75) * h
                     rx = np.where(c > 1e-9, (w - x0) / c, np.where(c < -1e-9, x0 / -c, np.inf))
                     ry = np.where(s > 1e-9, (h - y0) / s, np.where(s < -1e-9, y0 / -s, np.inf))
@@ -331,3 +331,34 @@ def test_temperature_scaling_softens_the_posterior_and_is_fitted_by_likelihood(m
         return -model.predict_log_proba(xte, temperature=temp)[np.arange(y.size), y].mean()
 
     assert nll(t) <= min(nll(1.0), nll(1e4), nll(t * 2), nll(t / 2)) + 1e-9
+
+
+def test_adapt_fine_tunes_from_the_trained_weights(model):
+    """A building whose small rooms are larger (4-5 m instead of 2.4-3.4 m): a few labelled grids
+    of it move the model towards it; a prior worth very many samples leaves it as it was."""
+    from dashkb.tbox.models import copy_model
+
+    gen = np.random.default_rng(1)
+    xb, yb = synthetic_grids(8, gen, small=(4.0, 5.0))
+    xt, yt = synthetic_grids(30, gen, small=(4.0, 5.0))
+    before = (model.predict(xt) == yt).mean()
+    ll_before = model.score_samples(xt).mean()
+    adapted = copy_model(model).adapt(xb, yb, method="map_em", prior_strength=5.0, epochs=10)
+    assert (adapted.predict(xt) == yt).mean() >= before + 0.08
+    assert adapted.score_samples(xt).mean() > ll_before + 50
+    assert adapted.classes_.tolist() == model.classes_.tolist()
+    np.testing.assert_array_equal(adapted.class_prior_, model.class_prior_)
+    assert len(adapted.adapt_results_) == 3
+    # the original is untouched (copy_model), and a huge prior keeps the trained weights
+    assert model.score_samples(xt).mean() == pytest.approx(ll_before)
+    stiff = copy_model(model).adapt(xb, yb, method="map_em", prior_strength=1e9, epochs=2)
+    for a, b in zip(stiff.spns_, model.spns_):
+        np.testing.assert_allclose(torch.exp(a.log_weights).numpy(), torch.exp(b.log_weights).numpy(), atol=1e-6)
+    cll = copy_model(model).adapt(xb, yb, method="gd_cll", learning_rate=0.01, epochs=10)
+    assert (cll.predict(xt) == yt).mean() > before
+    with pytest.raises(InvalidInputError, match="not classes"):
+        copy_model(model).adapt(xb, np.full(len(xb), 7))
+    with pytest.raises(InvalidInputError, match="method"):
+        copy_model(model).adapt(xb, yb, method="sgd")
+    with pytest.raises(InvalidInputError, match="fitted"):
+        DGSM(**SMALL).adapt(xb, yb)
