@@ -55,6 +55,8 @@ __all__ = [
     "build_world_place_dataset",
     "build_map_place_dataset",
     "drive_place_grids",
+    "route_along_points",
+    "build_cold_drive_dataset",
 ]
 
 #: Room id given to places that lie in no room polygon (the COLD convention).
@@ -207,10 +209,46 @@ def _doorway_centres(world) -> np.ndarray:
     return np.array(dws, dtype=float).reshape(-1, 2)
 
 
+def route_along_points(world, points, *, snap_m: float = 0.6, path_grid=None) -> tuple[np.ndarray, int]:
+    """A drivable route (K, 2) [m] through points in their order (a COLD sequence's nodes): each
+    point snapped to the nearest cell with the robot's clearance within ``snap_m`` [m], legs by
+    :func:`~dashkb.perception.simulator.grid_path`; a point with no such cell or no path from
+    the route so far is skipped. Returns ``(route, skipped)``."""
+    from dashkb.errors import NoPathError
+    from dashkb.perception.simulator import grid_path, path_grid_from_map
+
+    pg = path_grid if path_grid is not None else path_grid_from_map(world.map, robot_radius=0.2, resolution=0.1)
+    route: list[np.ndarray] = []
+    skipped = 0
+    last = None
+    for xy in np.asarray(points, dtype=float).reshape(-1, 2):
+        nd = pg.node_at(xy)
+        if nd < 0:
+            nd = pg.nearest_node(xy, snap_m, component=None if last is None else int(pg.component[pg.node_at(last)]))
+        if nd < 0:
+            skipped += 1
+            continue
+        target = xy if pg.node_at(xy) == nd else pg.centres([nd])[0]
+        if last is None:
+            route.append(target[None])
+            last = target
+            continue
+        try:
+            leg = grid_path(pg, last, target)
+        except NoPathError:
+            skipped += 1
+            continue
+        route.append(leg[1:])
+        last = target
+    if not route:
+        raise InvalidInputError(f"world {world.name!r}: no point of the sequence is drivable")
+    return np.vstack(route), skipped
+
+
 def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndarray | None = None,
                       spacing: float = 0.8, rng: np.random.Generator | int | None = 0,
                       visibility: VisibilityParams | None = None, edges: np.ndarray | None = None,
-                      progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+                      slam=None, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
     """Places and their grids from the robot's own map along a simulated drive.
 
     The robot drives ``route`` (default :func:`~dashkb.perception.simulator.route_through_rooms`
@@ -224,13 +262,25 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
     to it (so a place sits where the robot thinks it is), column 0 along the world's +x axis
     as the robot's map has it (its heading corrected by that pose's rotation error).
 
+    Args:
+        world: the world (its map is what the laser sees; its rooms give the default route).
+        points: the places' true positions (default: the lattice points along the drive).
+        route: the waypoints to drive (e.g. :func:`route_along_points`).
+        spacing: the default places' lattice [m].
+        rng: the drive's randomness (start, laser and odometry noise, the filter).
+        visibility, edges: the polar recipe's.
+        slam: the filter's :class:`~dashkb.perception.slam.SlamConfig` (default the mapping
+            loop's: GMapping's with 0.25 m / 0.25 rad update thresholds).
+        progress: tqdm bars.
+
     Returns:
         ``(points, cells, info)``: (K, 2) true positions, (K, 56, 21) uint8 grids, and
         ``info`` (``route_length_m``, ``scans``, ``processed``, ``slam_s``, ``pose_error_m``
-        mean and max at the places, ``map_resolution``).
+        mean and max at the places, ``trajectory_distance_m`` mean and max (place to the
+        nearest processed scan), ``map_resolution``).
     """
     from dashkb.perception.occupancy import occupancy_map_from_log_odds
-    from dashkb.perception.simulator import LaserConfig, route_through_points, route_through_rooms, simulate_drive
+    from dashkb.perception.simulator import LaserConfig, route_through_rooms, simulate_drive
     from dashkb.perception.slam import SlamConfig, run_slam
 
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
@@ -238,9 +288,10 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
     if route is None:
         route = route_through_rooms(world, rng=rng)
     else:
-        route = route_through_points(world.map, np.asarray(route, dtype=float))
+        route = np.asarray(route, dtype=float)
     stream = simulate_drive(world, route, laser=LaserConfig(), rng=rng)
-    res = run_slam(stream, SlamConfig(linear_update=0.25, angular_update=0.25), rng=rng, progress=progress)
+    config = SlamConfig(linear_update=0.25, angular_update=0.25) if slam is None else slam
+    res = run_slam(stream, config, rng=rng, progress=progress)
     ref = np.asarray(res.reference, dtype=float)
     est = np.asarray(res.poses, dtype=float)
     ok = np.isfinite(ref).all(axis=1)
@@ -258,9 +309,9 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
     dist, near = cKDTree(ref[:, :2]).query(cand)
     if points is None:
         keep = dist <= spacing / 2
-        cand, near = cand[keep], near[keep]
+        cand, near, dist = cand[keep], near[keep], dist[keep]
         cand_order = np.lexsort((cand[:, 0], cand[:, 1]))
-        cand, near = cand[cand_order], near[cand_order]
+        cand, near, dist = cand[cand_order], near[cand_order], dist[cand_order]
     robot_map = occupancy_map_from_log_odds(res.grid)
     cells = np.empty((len(cand), N_ANGLES, N_RINGS), dtype=np.uint8)
     errs = np.empty(len(cand))
@@ -275,9 +326,12 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
         cells[k] = polar_grid_from_occupancy_map(robot_map, pm, heading=dth, visibility=vis, edges=e).cells
     length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) if len(route) > 1 else 0.0
     info = {"route_length_m": round(length, 2), "scans": int(res.scans), "processed": int(res.processed),
+            "particles": int(config.particles), "linear_update": float(config.linear_update),
             "slam_s": round(float(res.slam_s), 2), "map_resolution": float(robot_map.resolution),
             "pose_error_m": {"mean": float(errs.mean()) if len(errs) else None,
-                             "max": float(errs.max()) if len(errs) else None}}
+                             "max": float(errs.max()) if len(errs) else None},
+            "trajectory_distance_m": {"mean": float(dist.mean()) if len(dist) else None,
+                                      "max": float(dist.max()) if len(dist) else None}}
     return cand, cells, info
 
 
@@ -441,3 +495,125 @@ def build_map_place_dataset(map_yaml: str | os.PathLike, labels: str | os.PathLi
     kw = {f: getattr(ds, f) for f in _PLACE_FIELDS}
     return PlaceDataset(ring_edges=ds.ring_edges, heading=ds.heading, class_names=ds.class_names,
                         building=world.name, params=params, **kw)
+
+
+def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stockholm", *, sequences=None,
+                             max_places_per_sequence: int | None = None, rng: int = 0,
+                             visibility: VisibilityParams | None = None, cache_dir: str | os.PathLike | None = None,
+                             slam=None, progress: bool = False) -> PlaceDataset:
+    """The COLD place dataset with each place's grid from the robot's own map
+    (``dashkb dataset cold --grids drive``), as COLD-PlaceScans made its grids from the robot's
+    local maps along its sequences.
+
+    Per topological map sequence, the simulated robot drives through the sequence's places in
+    file order (the order the real robot met them; :func:`route_along_points`) on the floor's
+    map, maps with the RBPF, and each place's grid is the polar grid of the robot's final map
+    at the place (:func:`drive_place_grids`; drive seed ``rng`` + the sequence's index). The
+    places and labels are those of :func:`~dashkb.tbox.dataset.build_cold_place_dataset` (every
+    non-placeholder node), so the two datasets differ in their grids only. ``cache_dir`` keeps
+    each sequence's grids (``<sequence>-drive-r<rng>-<slam digest>.npz``) so that a long build
+    can resume; ``slam`` is the filter's configuration (default the mapping loop's).
+
+    Cost: the simulated drive and the filter take about 105 s of CPU for a sequence of 150 m with
+    the default filter (30 particles, 0.25 m updates), about 20 s with 10 particles and 0.5 m.
+    """
+    import logging
+    import warnings
+
+    from tqdm import tqdm
+
+    from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
+    from dashkb.perception.simulator import path_grid_from_map
+    from dashkb.tbox.dataset import _cold_dirs, _floor_key, _floor_of_sequence
+
+    root = Path(cold_root)
+    vis = DEFAULT_VISIBILITY if visibility is None else visibility
+    bdir, floors = _cold_dirs(root, building)
+    seq_dirs = list_topomaps(root, building)
+    if sequences is not None:
+        wanted = sorted(set(sequences))
+        missing = [q for q in wanted if q not in seq_dirs]
+        if missing:
+            raise InvalidInputError(f"COLD building {bdir.name}: no sequence {', '.join(map(repr, missing))}")
+        seq_dirs = {q: seq_dirs[q] for q in wanted}
+    plan = []
+    for seq, folder in seq_dirs.items():
+        topo = load_topomap(folder)
+        rows = np.flatnonzero(~topo.placeholder)
+        if max_places_per_sequence is not None:
+            rows = rows[: int(max_places_per_sequence)]
+        plan.append((seq, _floor_of_sequence(seq, topo.floor, floors), topo, rows))
+    import dataclasses
+    import hashlib
+
+    from dashkb.perception.slam import SlamConfig
+
+    cache = None if cache_dir is None else Path(cache_dir)
+    slam = SlamConfig(linear_update=0.25, angular_update=0.25) if slam is None else slam
+    slam_tag = hashlib.sha256(json.dumps(dataclasses.asdict(slam), sort_keys=True, default=str).encode()
+                              ).hexdigest()[:8]
+    label = _labeller()
+    edges = ring_edges()
+    out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
+    blocks = {}
+    per_seq = {}
+    maps_log = logging.getLogger("dashkb.perception.maps")
+    index = {seq: i for i, (seq, *_rest) in enumerate(plan)}
+    bar = tqdm(total=len(plan), desc=f"drives {bdir.name}", unit="sequence", disable=None if progress else True,
+               leave=False)
+    for floor in sorted({f for _, f, _, _ in plan}, key=_floor_key):
+        world = pg = None
+        for seq, f, topo, rows in plan:
+            if f != floor:
+                continue
+            tag = f"{seq}-drive-r{rng}-{slam_tag}" + ("" if max_places_per_sequence is None
+                                                       else f"-n{max_places_per_sequence}")
+            hit = None if cache is None else cache / f"{tag}.npz"
+            if hit is not None and hit.is_file():
+                with np.load(hit, allow_pickle=False) as z:
+                    blocks[seq] = z["cells"]
+                    per_seq[seq] = json.loads(str(z["info"]))
+                bar.update(1)
+                continue
+            if world is None:
+                level = maps_log.level
+                maps_log.setLevel(logging.ERROR)
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        world = cold_floor_world(root, bdir.name, floors[floor].name)
+                finally:
+                    maps_log.setLevel(level)
+                pg = path_grid_from_map(world.map, robot_radius=0.2, resolution=0.1)
+            pts = topo.poses[rows]
+            route, skipped = route_along_points(world, pts, path_grid=pg)
+            _, cells, info = drive_place_grids(world, pts, route=route, rng=int(rng) + index[seq], visibility=vis,
+                                               edges=edges, slam=slam, progress=progress)
+            info["skipped_points"] = int(skipped)
+            blocks[seq] = cells
+            per_seq[seq] = info
+            if cache is not None:
+                cache.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(cache / f"{tag}.npz", cells=cells, info=np.array(json.dumps(info)))
+            bar.update(1)
+    bar.close()
+    for seq, floor, topo, rows in plan:
+        for r in rows:
+            code = str(topo.codes[r])
+            name, cls = label(code)
+            out["poses"].append(topo.poses[r])
+            out["floors"].append(floor)
+            out["sequences"].append(seq)
+            out["node_ids"].append(int(topo.node_ids[r]))
+            out["room_ids"].append(str(topo.room_ids[r]))
+            out["codes"].append(code)
+            out["categories"].append(name)
+            out["classes"].append(cls)
+    cells = np.concatenate([blocks[seq] for seq, *_ in plan]) if plan else np.zeros((0, N_ANGLES, N_RINGS), np.uint8)
+    params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
+              "heading": 0.0, "source": "cold-graphspn", "grids": "drive", "drive_seed": int(rng),
+              "slam": {"particles": int(slam.particles), "linear_update": float(slam.linear_update),
+                       "angular_update": float(slam.angular_update)},
+              "sequences": per_seq,
+              "origin": "the node pose moved by the robot's pose error at the nearest processed scan"}
+    return _dataset_from_rows(cells, edges, out, building=bdir.name, params=params)

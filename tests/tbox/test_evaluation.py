@@ -266,3 +266,42 @@ def test_cli_train_and_test_with_a_small_dgsm(synthetic, tmp_path, capsys):
     assert r["counts"]["novel"] == int((on3 & np.isin(ds.codes, ["MR", "PT"])).sum())
     # a bad floor is refused with a clear message
     assert main(["train", "--dataset", str(path), "--floors", "9", "--out", str(model)]) == 2
+
+
+def test_cli_train_more_classes_then_adapt_to_a_few_rooms(synthetic, tmp_path, capsys):
+    from dashkb.cli import main
+    from dashkb.tbox.dgsm import DGSM
+
+    _, _, ds, path = synthetic
+    small = ["--hyper", "n_view_components=2", "--hyper", "view_mixtures=1", "--hyper", "place_decomps=1",
+             "--hyper", "place_mixtures=1", "--hyper", "max_epochs=1"]
+    five = ["corridor", "doorway", "small_office", "large_office", "meeting_room"]
+    m5 = tmp_path / "m5.dgsm"
+    assert main(["train", "--dataset", str(path), "--floors", "1", "2", "--classes", *five, "--out", str(m5),
+                 *small]) == 0
+    meta = json.loads((tmp_path / "m5.dgsm.meta.json").read_text())
+    assert meta["class_names"] == five and meta["per_class"]["meeting_room"] == int(
+        (np.isin(ds.floors, ["1", "2"]) & (ds.codes == "MR")).sum())
+    assert meta["name"] == "m5" and "novelty_threshold" in meta
+    out = tmp_path / "t5.json"
+    assert main(["test", "--model", str(m5), "--dataset", str(path), "--floors", "3", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    on3 = ds.floors == "3"
+    assert r["confusion"]["classes"] == five and "meeting_room" in r["per_class_recall"]
+    # novelty relative to the trained classes: meeting rooms are known now, printer areas still novel
+    assert r["counts"]["known"] == int((on3 & (ds.is_known | (ds.codes == "MR"))).sum())
+    assert r["counts"]["novel"] == int((on3 & (ds.codes == "PT")).sum())
+    assert r["model"]["name"] == "m5"
+    # adaptation: two labelled rooms of floor 3, from the trained weights
+    ma = tmp_path / "ma.dgsm"
+    rooms = ["3-1PO-1", "3-CR-1"]
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--floors", "3", "--rooms", *rooms,
+                 "--epochs", "2", "--out", str(ma)]) == 0
+    am = json.loads((tmp_path / "ma.dgsm.meta.json").read_text())
+    assert am["adaptation"]["init"] == str(m5) and am["adaptation"]["method"] == "map_em"
+    assert am["n_train"] == int((on3 & np.isin(ds.room_ids, rooms)).sum()) and am["class_names"] == five
+    assert am["novelty_threshold"] == meta["novelty_threshold"]
+    g = ds.cells[on3 & (ds.codes == "1PO")]
+    assert not np.allclose(DGSM.load(ma).score_samples(g), DGSM.load(m5).score_samples(g))
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--rooms", "9-XX-1", "--out", str(ma)]) == 2
+    assert "9-XX-1" in capsys.readouterr().err

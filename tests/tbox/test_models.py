@@ -354,3 +354,80 @@ def test_cold_floor_model_trains_on_the_other_floors(tmp_path, monkeypatch):
     _, info7 = models.default_model("cold:stockholm-7", cache_dir=tmp_path, hyper=SMALL, progress=False)
     assert info7["key"] != info["key"] and info7["trained_on"]["floors"] == ["4", "5", "6"]
     assert calls == ["Stockholm"]
+
+
+# -- the default rule and the shipped COLD model ------------------------------------------------------
+
+def test_the_default_rule_depends_on_the_world_name_only(tmp_path, monkeypatch):
+    empty = tmp_path / "no-data"
+    empty.mkdir()
+    monkeypatch.setenv("DASHKB_DATA", str(empty))
+    assert [models.default_training(w) for w in ("generated", "generated:7", "tiny:office_corridor")] == \
+        ["generated"] * 3
+    assert [models.default_training(w) for w in ("cold:stockholm-4", "/x/map.yaml", None)] == ["cold"] * 3
+    # generated floors get the generated model whether or not the COLD data is there
+    assert models.training_spec("generated:2").kind == "generated"
+    with pytest.raises(DataNotFoundError):
+        models.training_spec(None)  # the COLD model's data is absent: only its shipped file can serve
+    with pytest.raises(DataNotFoundError):
+        models.default_model("cold:stockholm-5", cache_dir=tmp_path, progress=False)
+    assert models.model_name({"kind": "cold", "building": "Stockholm", "held_out": "5"}) == \
+        "dgsm-cold-stockholm-without-5"
+    assert models.model_name({"kind": "generated", "seeds": list(models.GENERATED_TRAINING_SEEDS)}) == "dgsm-generated"
+
+
+def _shipped_cold_info():
+    path = models.shipped_model_path("cold")
+    if not path.is_file():
+        pytest.skip("no shipped COLD model (python -m dashkb.tbox.models --train-shipped cold)")
+    return path, json.loads(path.with_suffix(".json").read_text())
+
+
+def test_shipped_cold_model_is_not_stale():
+    path, info = _shipped_cold_info()
+    assert info["name"] == "dgsm-cold-stockholm" and info["trained_on"]["floors"] == ["4", "5", "6", "7"]
+    assert info["trained_on"]["held_out"] is None and "data" not in info["trained_on"]
+    # the code's part of the key (recipe, hyper-parameters, versions) holds without the data ...
+    assert info["code_key"] == models.code_key(info["trained_on"]), \
+        "stale: re-run python -m dashkb.tbox.models --train-shipped cold"
+    assert path.stat().st_size < 2_000_000 and path.read_bytes()[:2] == b"PK"
+    # ... and with the data, the whole key (the data's digest too)
+    if (default_data_dir() / "cold-graphspn" / "groundtruth").is_dir():
+        spec = models.training_spec(None, training="cold")
+        assert info["key"] == models.model_key(spec, None), \
+            "stale: re-run python -m dashkb.tbox.models --train-shipped cold"
+
+
+def test_build_log_and_a_map_world_use_the_shipped_cold_model_without_the_data(tmp_path, monkeypatch, capsys):
+    _shipped_cold_info()
+    src = default_data_dir()
+    log_src = src / "carmen-radish-corrected" / "aces-corrected.log.gz"
+    floor = src / "cold-graphspn" / "groundtruth" / "Stockholm" / "floor5"
+    if not log_src.is_file() or not floor.is_dir():
+        pytest.skip("the real data to copy is absent")
+    import shutil
+
+    log = tmp_path / "aces.log.gz"
+    shutil.copy(log_src, log)
+    (tmp_path / "f5").mkdir()
+    for f in ("map.yaml", "map.png", "labels.json"):
+        shutil.copy(floor / f, tmp_path / "f5" / f)
+    empty = tmp_path / "no-data"
+    empty.mkdir()
+    monkeypatch.setenv("DASHKB_DATA", str(empty))
+    monkeypatch.setenv("DASHKB_CACHE", str(tmp_path / "cache"))
+    from dashkb.cli import main
+
+    js = tmp_path / "b.json"
+    assert main(["build", "--log", str(log), "--max-scans", "15", "--particles", "3", "--out", str(tmp_path / "b"),
+                 "--json", str(js)]) == 0
+    m = json.loads(js.read_text())["model"]
+    assert m["name"] == "dgsm-cold-stockholm" and m["source"] == "shipped"
+    # explore loads its model the same way for a real building's map (a COLD floor as a map.yaml)
+    import dashkb.planning.explore as ex
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a stale shipped model would warn
+        _, info = ex._load_model(str(tmp_path / "f5" / "map.yaml"), None, None, tmp_path / "cache", False)
+    assert info["name"] == "dgsm-cold-stockholm" and info["source"] == "shipped" and info["data_checked"] is False
+    assert not (tmp_path / "cache" / "models").exists()  # nothing was trained

@@ -1,0 +1,163 @@
+"""Benchmark: adapting a trained DGSM to a new building with one labelled room per class.
+
+Three experiments, each per test floor, before and after adaptation (``dashkb train --init``,
+:func:`dashkb.tbox.models.adapt_model`):
+
+* ``cold``: leave-one-floor-out within COLD-Stockholm: the default model of the other three
+  floors (``cold:stockholm-F``'s default model) adapted with one labelled room per known class
+  of floor F (drawn at random among the floor's rooms of that class), tested on the rest of
+  floor F (the adaptation rooms left out of the test before and after);
+* ``generated-to-cold``: the shipped generated-floor model, adapted and tested the same way on
+  each COLD floor;
+* ``cold-to-generated``: the shipped COLD-Stockholm model (all four floors), adapted with one
+  room per class of a generated floor the models never saw (``--generated-seeds``, default the
+  demo's 0..4), tested on the rest of that floor.
+
+Figures: class accuracy (mean of per-class recall, the paper's), per-class recall, novelty ROC
+AUC (known test places vs the novel ones: the authors' novel codes on COLD, every labelled
+non-class place on generated floors), before and after; means over the test floors and the room
+draws (``--draws``, seeds 0..D-1).
+
+Usage::
+
+    .venv/bin/python benchmarks/adaptation.py --cold-dataset /tmp/cold.npz [--draws 3] \\
+        [--method map_em] [--prior-strength 50] [--epochs 10] [--learning-rate 0.002] \\
+        [--experiments cold generated-to-cold cold-to-generated] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def one_room_per_class(ds, floor_mask, rng) -> list[str]:
+    """One room id per known class among the rooms of the masked places (none of ``0-UN-0``)."""
+    rooms = []
+    for c in ds.class_names:
+        ids = sorted(set(ds.room_ids[floor_mask & (ds.classes == c)].tolist()) - {"0-UN-0"})
+        if ids:
+            rooms.append(str(rng.choice(ids)))
+    return rooms
+
+
+def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
+    from dashkb.tbox.evaluation import evaluate_model
+    from dashkb.tbox.models import adapt_model
+
+    rooms = one_room_per_class(ds, floor_mask, rng)
+    in_rooms = np.isin(ds.room_ids, rooms)
+    adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
+    test = ds.subset(floor_mask & ~in_rooms)
+    names = info["class_names"]
+    before = evaluate_model(model, test, model_classes=names, novel_codes=novel_codes)
+    t0 = time.perf_counter()
+    adapted, meta = adapt_model(model, info, ds, adapt_rows, method=args.method, epochs=args.epochs,
+                                learning_rate=args.learning_rate, prior_strength=args.prior_strength)
+    seconds = time.perf_counter() - t0
+    after = evaluate_model(adapted, test, model_classes=names, novel_codes=novel_codes)
+    keep = ("accuracy", "per_class_recall", "novelty_auc", "counts")
+    return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "adapt_per_class": meta["per_class"],
+            "adapt_s": round(seconds, 2), "before": {k: before[k] for k in keep},
+            "after": {k: after[k] for k in keep}}
+
+
+def summarise(rows: list[dict]) -> dict:
+    def mean(key, when):
+        v = [r[when][key] for r in rows if r[when][key] is not None]
+        return float(np.mean(v)) if v else None
+
+    out = {when: {"accuracy": mean("accuracy", when), "novelty_auc": mean("novelty_auc", when)}
+           for when in ("before", "after")}
+    if out["before"]["accuracy"] is not None:
+        out["gain_points"] = round(100 * (out["after"]["accuracy"] - out["before"]["accuracy"]), 2)
+    return out
+
+
+def main(argv=None) -> int:
+    from dashkb.perception.io import atomic_write_text, default_data_dir
+    from dashkb.tbox import models
+    from dashkb.tbox.dataset import build_cold_place_dataset, load_dataset, save_dataset
+    from dashkb.tbox.evaluation import AUTHORS_NOVEL_CODES
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--cold-dataset", help="the COLD place dataset (built and written here if absent)")
+    p.add_argument("--data", default=None, help="the shared data folder")
+    p.add_argument("--experiments", nargs="+", default=["cold", "generated-to-cold", "cold-to-generated"])
+    p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"])
+    p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
+    p.add_argument("--method", default="map_em")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--learning-rate", type=float, default=0.002)
+    p.add_argument("--prior-strength", type=float, default=50.0)
+    p.add_argument("--json", metavar="FILE")
+    args = p.parse_args(argv)
+
+    data = Path(args.data) if args.data else default_data_dir()
+    t_start = time.perf_counter()
+    result: dict = {"method": args.method, "epochs": args.epochs, "learning_rate": args.learning_rate,
+                    "prior_strength": args.prior_strength, "draws": args.draws, "experiments": {}}
+    ds = None
+    if {"cold", "generated-to-cold"} & set(args.experiments):
+        path = Path(args.cold_dataset) if args.cold_dataset else None
+        if path is not None and path.is_file():
+            ds = load_dataset(path)
+        else:
+            ds = build_cold_place_dataset(data / "cold-graphspn", progress=True)
+            if path is not None:
+                save_dataset(ds, path)
+    for exp in args.experiments:
+        rows_out = []
+        if exp in ("cold", "generated-to-cold"):
+            init = None
+            if exp == "generated-to-cold":
+                init = models.default_model("generated:0", training="generated", progress=True)
+            for floor in args.floors:
+                model, info = init if init is not None else models.default_model(
+                    f"cold:stockholm-{floor}", data_dir=data, progress=True)
+                for d in range(args.draws):
+                    r = run_split(model, info, ds, ds.floors == floor, AUTHORS_NOVEL_CODES,
+                                  np.random.default_rng(d), args)
+                    r.update(test_floor=floor, draw=d, model=info.get("name"))
+                    rows_out.append(r)
+                    print(f"{exp} floor {floor} draw {d}: {100 * r['before']['accuracy']:.1f} -> "
+                          f"{100 * r['after']['accuracy']:.1f} %  AUC {r['before']['novelty_auc']} -> "
+                          f"{r['after']['novelty_auc']}  rooms {r['rooms']}", flush=True)
+        elif exp == "cold-to-generated":
+            from dashkb.perception.generated import generated_office_floor
+            from dashkb.tbox.map_dataset import build_world_place_dataset
+
+            model, info = models.default_model(None, data_dir=data, progress=True)
+            gen_ds = build_world_place_dataset([generated_office_floor(s) for s in args.generated_seeds],
+                                               progress=True)
+            for floor in sorted(set(gen_ds.floors.tolist())):
+                for d in range(args.draws):
+                    r = run_split(model, info, gen_ds, gen_ds.floors == floor, None, np.random.default_rng(d), args)
+                    r.update(test_floor=floor, draw=d, model=info.get("name"))
+                    rows_out.append(r)
+                    print(f"{exp} {floor} draw {d}: {100 * r['before']['accuracy']:.1f} -> "
+                          f"{100 * r['after']['accuracy']:.1f} %  AUC {r['before']['novelty_auc']} -> "
+                          f"{r['after']['novelty_auc']}", flush=True)
+        else:
+            p.error(f"unknown experiment {exp!r}")
+        result["experiments"][exp] = {"splits": rows_out, "mean": summarise(rows_out)}
+        m = result["experiments"][exp]["mean"]
+        print(f"== {exp}: class accuracy {100 * m['before']['accuracy']:.1f} -> {100 * m['after']['accuracy']:.1f} % "
+              f"({m['gain_points']:+.1f} points), novelty AUC {m['before']['novelty_auc']} -> "
+              f"{m['after']['novelty_auc']}", flush=True)
+    result["wall_s"] = round(time.perf_counter() - t_start, 1)
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
