@@ -46,6 +46,7 @@ def main(argv=None) -> int:
     p.add_argument("--map-dataset", help="the map-grid dataset file (read, or written when absent)")
     p.add_argument("--drive-dataset", help="the drive-grid dataset file (read, or written when absent)")
     p.add_argument("--sources", nargs="+", default=["map", "drive"])
+    p.add_argument("--sequences", nargs="+", help="only these sequences (both sources; default all 42)")
     p.add_argument("--particles", type=int, default=30)
     p.add_argument("--linear-update", type=float, default=0.25)
     p.add_argument("--angular-update", type=float, default=0.25)
@@ -66,11 +67,15 @@ def main(argv=None) -> int:
         else:
             slam = SlamConfig(particles=args.particles, linear_update=args.linear_update,
                               angular_update=args.angular_update)
-            ds = build_cold_drive_dataset(root, rng=args.seed, cache_dir=args.cache, slam=slam, progress=True)
+            ds = build_cold_drive_dataset(root, rng=args.seed, cache_dir=args.cache, slam=slam, progress=True,
+                                          sequences=args.sequences)
         if file is not None and not file.is_file():
             save_dataset(ds, file)
+        if args.sequences:
+            ds = ds.subset(np.isin(ds.sequences, args.sequences))
+        entry_sequences = sorted(set(ds.sequences.tolist()))
         build_s = time.perf_counter() - t0
-        entry = {"places": len(ds), "build_s": round(build_s, 1), "params": {k: v for k, v in ds.params.items()
+        entry = {"places": len(ds), "sequences": entry_sequences, "build_s": round(build_s, 1), "params": {k: v for k, v in ds.params.items()
                                                                               if k != "sequences"}}
         if source == "drive":
             seqs = ds.params.get("sequences", {})

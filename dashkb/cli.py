@@ -264,8 +264,21 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
     root = _cold_root(args.data)
     if args.dataset:
         ds = load_dataset(args.dataset)
+        if args.grids and ds.params.get("grids", "map") != args.grids:
+            from dashkb.errors import InvalidInputError
+
+            raise InvalidInputError(f"--grids {args.grids}: the dataset {args.dataset} has grids from the "
+                                    f"{ds.params.get('grids', 'map')}")
+    elif args.grids == "drive":
+        from dashkb.tbox.map_dataset import build_cold_drive_dataset
+
+        ds = build_cold_drive_dataset(root, args.building, progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
+    if args.classes:
+        from dashkb.tbox.dataset import with_classes
+
+        ds = with_classes(ds, args.classes)
     novel = None if args.novel == ["all"] else (args.novel or list(AUTHORS_NOVEL_CODES))
     svm_grid = (args.svm_C, args.svm_gamma) if args.svm_C or args.svm_gamma else None
     if svm_grid is not None:
@@ -280,7 +293,8 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
     result = evaluate_cold(ds, cold_root=root, make_model=_dgsm_factory(args), floors=args.floors,
                            novel_codes=novel, svm_grid=svm_grid, ocsvm_grid=oc_grid,
                            completion_rng=args.seed, figures_dir=args.figures, progress=True)
-    result["dataset"] = {"path": args.dataset, "building": ds.building, "places": len(ds)}
+    result["dataset"] = {"path": args.dataset, "building": ds.building, "places": len(ds),
+                         "grids": ds.params.get("grids", "map"), "classes": list(ds.class_names)}
     print(format_table(result))
     print(f"(SVM and one-class SVM parameters chosen on each test split, as in the paper; "
           f"wall time {result['wall_s']:.1f} s)")
@@ -656,6 +670,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data(p)
     p.add_argument("--dataset", metavar="FILE", help="a place dataset (default: built from --data)")
     p.add_argument("--building", default="Stockholm", help="COLD building when building the dataset")
+    p.add_argument("--grids", choices=("map", "drive"), default=None,
+                   help="when building the dataset: grids from the floor map (default) or from the robot's own "
+                        "map along simulated drives (slow: minutes per sequence)")
+    p.add_argument("--classes", nargs="+", metavar="KEY", help="the classes (default the four known ones; "
+                   "e.g. add meeting_room)")
     p.add_argument("--figures", metavar="DIR", help="write the figures (confusion, ROC, prototypes, completions) there")
     p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"], help="floors of the splits (default 4 5 6 7)")
     p.add_argument("--novel", nargs="+", metavar="CODE",
