@@ -210,38 +210,39 @@ def _doorway_centres(world) -> np.ndarray:
 
 
 def route_along_points(world, points, *, snap_m: float = 0.6, path_grid=None) -> tuple[np.ndarray, int]:
-    """A drivable route (K, 2) [m] through points in their order (a COLD sequence's nodes): each
-    point snapped to the nearest cell with the robot's clearance within ``snap_m`` [m], legs by
-    :func:`~dashkb.perception.simulator.grid_path`; a point with no such cell or no path from
-    the route so far is skipped. Returns ``(route, skipped)``."""
+    """A drivable route (K, 2) [m] through points in their order (a COLD sequence's nodes).
+
+    Each point is snapped to the nearest cell with the robot's clearance within ``snap_m`` [m];
+    the route keeps the points of the free region that holds most of them (a robot drives in
+    one region), joined by :func:`~dashkb.perception.simulator.grid_path` legs. Points with no
+    such cell or in another region are skipped. Returns ``(route, skipped)``.
+    """
     from dashkb.errors import NoPathError
     from dashkb.perception.simulator import grid_path, path_grid_from_map
 
     pg = path_grid if path_grid is not None else path_grid_from_map(world.map, robot_radius=0.2, resolution=0.1)
-    route: list[np.ndarray] = []
-    skipped = 0
-    last = None
-    for xy in np.asarray(points, dtype=float).reshape(-1, 2):
-        nd = pg.node_at(xy)
-        if nd < 0:
-            nd = pg.nearest_node(xy, snap_m, component=None if last is None else int(pg.component[pg.node_at(last)]))
-        if nd < 0:
-            skipped += 1
-            continue
-        target = xy if pg.node_at(xy) == nd else pg.centres([nd])[0]
-        if last is None:
-            route.append(target[None])
-            last = target
-            continue
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    nodes = np.array([pg.node_at(xy) for xy in pts], dtype=np.int64)
+    for k in np.flatnonzero(nodes < 0):
+        nodes[k] = pg.nearest_node(pts[k], snap_m)
+    ok = nodes >= 0
+    if not ok.any():
+        raise InvalidInputError(f"world {world.name!r}: no point of the sequence is drivable")
+    comps = np.where(ok, pg.component[np.maximum(nodes, 0)], -1)
+    main_comp = np.bincount(comps[ok]).argmax()
+    keep = ok & (comps == main_comp)
+    targets = [pts[k] if pg.node_at(pts[k]) == nodes[k] else pg.centres([nodes[k]])[0] for k in np.flatnonzero(keep)]
+    route = [targets[0][None]]
+    skipped = int((~keep).sum())
+    last = targets[0]
+    for t in targets[1:]:
         try:
-            leg = grid_path(pg, last, target)
-        except NoPathError:
+            leg = grid_path(pg, last, t)
+        except NoPathError:  # pragma: no cover - one region: every leg has a path
             skipped += 1
             continue
         route.append(leg[1:])
-        last = target
-    if not route:
-        raise InvalidInputError(f"world {world.name!r}: no point of the sequence is drivable")
+        last = t
     return np.vstack(route), skipped
 
 

@@ -146,3 +146,39 @@ def test_with_classes_beyond_the_four():
         with_classes(ds, ["corridor", "elevator_lobby"])
     with pytest.raises(InvalidInputError, match="distinct"):
         with_classes(ds, ["corridor"])
+
+
+def test_drive_grids_come_from_the_robots_own_map():
+    from dashkb.perception.polar import polar_grid_from_occupancy_map
+
+    world = tiny_world("office_corridor")
+    ds = build_world_place_dataset([world], grids="drive", rng=0)
+    info = ds.params["worlds"][world.name]
+    assert ds.params["grids"] == "drive" and info["drive_places"] == len(ds) > 5
+    assert info["processed"] > 10 and info["pose_error_m"]["mean"] < 0.3
+    for i in range(len(ds)):
+        assert ds.codes[i] == _brute_code(world, ds.poses[i])
+    # the robot's map is not the floor map, but it maps the same walls
+    same = [(ds.cells[i] == polar_grid_from_occupancy_map(world.map, ds.poses[i], heading=0.0).cells).mean()
+            for i in range(len(ds))]
+    assert 0.6 < float(np.mean(same)) < 1.0
+
+
+def test_cold_drive_dataset_has_the_map_datasets_places(cold_root):
+    from dashkb.perception.slam import SlamConfig
+    from dashkb.tbox.dataset import build_cold_place_dataset
+    from dashkb.tbox.map_dataset import build_cold_drive_dataset
+
+    kw = dict(sequences=["floor5_cloudy_a1"], max_places_per_sequence=6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        drive = build_cold_drive_dataset(cold_root, slam=SlamConfig(particles=5, linear_update=0.5,
+                                                                     angular_update=0.5), **kw)
+        ref = build_cold_place_dataset(cold_root, **kw)
+    for f in ("poses", "codes", "room_ids", "node_ids", "classes"):
+        np.testing.assert_array_equal(getattr(drive, f), getattr(ref, f))
+    seq = drive.params["sequences"]["floor5_cloudy_a1"]
+    # the sequence starts in the elevator, whose door the map leaves too narrow for the robot: those
+    # nodes are off the route (their grids still come from the robot's map, seen from the corridor)
+    assert drive.params["grids"] == "drive" and seq["processed"] > 0 and seq["skipped_points"] == 2
+    assert 0.6 < float((drive.cells == ref.cells).mean()) < 1.0
