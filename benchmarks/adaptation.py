@@ -21,7 +21,7 @@ draws (``--draws``, seeds 0..D-1).
 Usage::
 
     .venv/bin/python benchmarks/adaptation.py --cold-dataset /tmp/cold.npz [--draws 3] \\
-        [--method map_em] [--prior-strength 50] [--epochs 10] [--learning-rate 0.002] \\
+        [--method map_em] [--prior-strength S] [--epochs 10] [--learning-rate 0.002] \\
         [--experiments cold generated-to-cold cold-to-generated] [--json FILE]
 """
 
@@ -97,7 +97,8 @@ def main(argv=None) -> int:
     p.add_argument("--method", default="map_em")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--learning-rate", type=float, default=0.002)
-    p.add_argument("--prior-strength", type=float, default=50.0)
+    p.add_argument("--prior-strength", type=float, default=None, help="map_em (default: per class, its "
+                   "number of adaptation places)")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
 

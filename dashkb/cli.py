@@ -707,7 +707,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10)")
     p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None,
-                   help="with --init and map_em: the trained weights' worth in samples per sum (default 50)")
+                   help="with --init and map_em: the trained weights' worth in samples per sum (default: each "
+                        "class's number of adaptation places)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (and MODEL.meta.json)")
     add_dgsm(p)
     _add_json(p)

@@ -563,7 +563,7 @@ class DGSM:
     ADAPTATIONS = ("map_em", "gd_cll", "gd_ll", "soft_em")
 
     def adapt(self, grids, labels, mask=None, *, method: str = "map_em", epochs: int = 10,
-              prior_strength: float = 50.0, learning_rate: float = 0.002, rng=None) -> DGSM:
+              prior_strength: float | None = None, learning_rate: float = 0.002, rng=None) -> DGSM:
         """Fine-tune the fitted model from its weights on a few labelled grids (a new building's
         rooms), in place; structure, classes and class priors stay.
 
@@ -584,7 +584,9 @@ class DGSM:
             labels: (N,) labels, each one of ``classes_``.
             method: see above.
             epochs: epoch limit (>= 1); EM stops earlier at ``tol``.
-            prior_strength: ``map_em``: the trained weights' worth in samples, per sum (> 0).
+            prior_strength: ``map_em``: the trained weights' worth in samples, per sum (> 0);
+                default (None) each class's number of new grids, so that the trained model
+                and the new grids weigh the same.
             learning_rate: the gradient methods' Adam step (> 0).
             rng: the batch order (default from ``random_state``).
 
@@ -604,7 +606,7 @@ class DGSM:
             raise InvalidInputError(f"method must be one of {self.ADAPTATIONS}, got {method!r}")
         if not isinstance(epochs, (int, np.integer)) or epochs < 1:
             raise InvalidInputError(f"epochs must be a positive integer, got {epochs!r}")
-        if not (prior_strength > 0 and learning_rate > 0):
+        if not ((prior_strength is None or prior_strength > 0) and learning_rate > 0):
             raise InvalidInputError(f"prior_strength and learning_rate must be > 0, got {prior_strength!r}, "
                                     f"{learning_rate!r}")
         cells, shape = self._cells(grids)
@@ -629,7 +631,8 @@ class DGSM:
                 spn = self.spns_[k]
                 common = dict(tol=self.tol, max_epochs=int(epochs), batch_size=self.batch_size, rng=gen)
                 if method == "map_em":
-                    start = prior_strength * np.exp(spn.log_weights.detach().double().numpy())
+                    strength = float(idx.numel() if prior_strength is None else prior_strength)
+                    start = strength * np.exp(spn.log_weights.detach().double().numpy())
                     r = fit_hard_em(spn, x[idx], m[idx], counts=start, accumulate=False, **common)
                 elif method == "soft_em":
                     r = fit_soft_em(spn, x[idx], m[idx], pseudo_count=self.pseudo_count, **common)

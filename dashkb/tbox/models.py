@@ -69,7 +69,12 @@ cores, ``benchmarks/train_default_model.py``): the leave-one-floor-out COLD mode
 of three floors) 90 s, the generated-world model (2,120 known places of 8 floors) 60 s plus
 about 40 s to make its places; the authors' recipe (``DGSM.PAPER_RECIPE``, 100 epochs) takes
 about 4 and 5 minutes. Loading a cached or shipped model takes seconds (its structure is
-regenerated from its seed). Hence the shipped model for ``dashkb demo``.
+regenerated from its seed). Hence the shipped models. The shipped COLD-Stockholm model (2,693
+known places of four floors) took 208 s of wall time to fit on the shared machine.
+
+**Adaptation** (:func:`adapt_model`, ``dashkb train --init MODEL --rooms ...``): a trained
+model fine-tuned on a few labelled rooms of a new building, from its weights
+(:meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`); ``benchmarks/adaptation.py`` measures it.
 
 Examples:
     >>> spec = training_spec("generated:3", training="generated", generated_seeds=(100,))
@@ -821,7 +826,7 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         dataset: a :class:`~dashkb.tbox.dataset.PlaceDataset` (any building).
         rows: the adaptation places (each of one of the model's classes).
         method, epochs, learning_rate, prior_strength: :meth:`DGSM.adapt`'s (defaults
-            ``map_em``, 10 epochs, 0.002, 50).
+            ``map_em``, 10 epochs, 0.002, each class's number of adaptation places).
 
     Returns:
         ``(adapted model, info)``: info as the trained model's with ``n_train``, ``per_class``,
@@ -841,7 +846,7 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     method = method or "map_em"
     epochs = 10 if epochs is None else int(epochs)
     lr = 0.002 if learning_rate is None else float(learning_rate)
-    strength = 50.0 if prior_strength is None else float(prior_strength)
+    strength = None if prior_strength is None else float(prior_strength)
     adapted = copy_model(model)
     t0 = time.perf_counter()
     adapted.adapt(dataset.cells[rows], labels, method=method, epochs=epochs, learning_rate=lr,
