@@ -139,7 +139,8 @@ def test_world_dataset_rejects_bad_input():
 def test_training_spec_without_cold_data(tmp_path):
     spec = models.training_spec("generated:0", data_dir=tmp_path, generated_seeds=(100,))
     assert spec.kind == "generated" and spec.trained_on["seeds"] == [100]
-    assert models.training_spec(None, data_dir=tmp_path, generated_seeds=(100,)).kind == "generated"
+    with pytest.raises(DataNotFoundError, match="shipped COLD model"):  # the rule never falls back silently
+        models.training_spec(None, data_dir=tmp_path, generated_seeds=(100,))
     with pytest.raises(DataNotFoundError, match="COLD"):
         models.training_spec("cold:stockholm-5", data_dir=tmp_path)
     with pytest.raises(DataNotFoundError):
@@ -156,7 +157,8 @@ def test_training_spec_with_cold_data():
     spec = models.training_spec("cold:stockholm-5")
     assert spec.kind == "cold" and spec.trained_on["floors"] == ["4", "6", "7"]
     assert spec.trained_on["held_out"] == "5" and spec.trained_on["building"] == "Stockholm"
-    every = models.training_spec("generated:0")
+    assert models.training_spec("generated:0").kind == "generated"  # whatever folders exist
+    every = models.training_spec(None)
     assert every.kind == "cold" and every.trained_on["floors"] == ["4", "5", "6", "7"]
     assert every.trained_on["source_sha256"] == spec.trained_on["source_sha256"]
     forced = models.training_spec("generated:0", training="generated", generated_seeds=(100,))
