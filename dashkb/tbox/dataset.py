@@ -20,6 +20,10 @@ orientation; column 0 of every grid looks along +x, column 14 along +y). Each pl
   except those with the code ``UN`` (no annotated room), which are *unlabelled*: neither
   known nor novel (see :attr:`PlaceDataset.is_known`, :attr:`PlaceDataset.is_novel`).
 
+Datasets from other labelled maps (generated floors, a user's own building, COLD floors as
+plain maps) and from the robot's own maps along simulated drives (``--grids drive``) are built
+by :mod:`dashkb.tbox.map_dataset`; :func:`with_classes` chooses other classes than the four.
+
 File format (``save_dataset`` / ``load_dataset``): a compressed ``.npz`` without pickled
 objects, with ``format = "dashkb.place_dataset"`` and ``version = 1`` and one array per field
 of :class:`PlaceDataset` (strings as fixed-width unicode arrays, ``params`` as JSON text).
