@@ -668,7 +668,6 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     ``seed`` seeds the laser and odometry noise and the particle filter; ``route_seed`` the
     simulated route's start (default: ``seed``), so that two noise seeds can drive one route."""
     from dashkb.perception.sources import open_source
-    from dashkb.tbox.dgsm import DGSM
 
     if (world is None) == (log is None):
         raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
@@ -688,8 +687,9 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         stream = open_source(log, scan_topic=scan_topic, odom_topic=odom_topic)
     threshold = None
     if model_path is not None:
-        model = DGSM.load(model_path)
-        model_info = {"path": str(model_path)}
+        from dashkb.tbox.models import load_trained
+
+        model, model_info = load_trained(model_path)  # its info (name, threshold) from MODEL.meta.json or MODEL.json
     else:
         from dashkb.tbox.models import default_model
 

@@ -852,10 +852,16 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     adapted.adapt(dataset.cells[rows], labels, method=method, epochs=epochs, learning_rate=lr,
                   prior_strength=strength)
     fit_s = time.perf_counter() - t0
-    out = {k: v for k, v in info.items() if k not in ("path", "model_sha256", "key", "load_s")}
-    out.update(n_train=int(rows.size), per_class={names[c]: int((labels == c).sum()) for c in np.unique(labels)},
+    # what still holds of the trained model: its classes, threshold, temperature, hyper-parameters
+    kept = ("class_names", "novelty_threshold", "novelty_quantile", "novelty_rule", "temperature",
+            "temperature_rule", "hyper_parameters", "versions")
+    out = {k: info[k] for k in kept if k in info}
+    out.update(description=f"{info.get('name', 'a model')} adapted to {rows.size} places of "
+                           f"{len(set(dataset.room_ids[rows].tolist()))} rooms ({method})",
+               n_train=int(rows.size), per_class={names[c]: int((labels == c).sum()) for c in np.unique(labels)},
                fit_s=round(fit_s, 3), class_names=names,
-               adaptation={"init": info.get("path"), "init_name": info.get("name"), "method": method,
+               adaptation={"init": info.get("path"), "init_name": info.get("name"),
+                           "init_trained_on": info.get("trained_on"), "method": method,
                            "epochs": epochs, "learning_rate": lr, "prior_strength": strength,
                            "n_places": int(rows.size), "rooms": sorted(set(dataset.room_ids[rows].tolist()))})
     return adapted, out
