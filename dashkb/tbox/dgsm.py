@@ -215,6 +215,14 @@ class DGSM:
     14.7 m2 and 3.1 m across y, against 2.3-2.7 m for the other small offices; ``6-MPO-1``,
     3.4 m, and ``7-2PO-1``, 2.7 m, against 3.5-4.9 m for the other large offices): 52, 14 and
     21 % of their places right; without them in the test sets the default reaches 89.5 %.
+    **Grids from the robot's own map** (as COLD-PlaceScans made theirs; ``dashkb dataset cold
+    --grids drive``: each sequence driven with the laser simulator, mapped by the RBPF with 10
+    particles and 0.5 m / 0.5 rad updates, ``benchmarks/cold_grid_sources.py``) do not close the
+    gap: on the same 966 places of the sequences ``floor*_cloudy_a1`` and ``floor*_cloudy_b``
+    the four splits give 81.9 / 90.8 / 71.7 / 86.1 % (82.6 +- 7.1 %, AUC 0.822, completion
+    78.1 %) with grids from the floor map and 76.1 / 88.8 / 69.1 / 83.4 % (79.4 +- 7.4 %, AUC
+    0.843, completion 76.9 %) with grids from the robot's map (UNKNOWN 36.8 % of the cells
+    against 31.9 %); on the ``a1`` sequences alone (481 places) 80.7 +- 7.4 % and 79.4 +- 8.3 %.
 
     Args (hyper-parameters, stored as given):
         n_view_components: sums at the top of each view (the view descriptor's values).
