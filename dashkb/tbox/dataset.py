@@ -226,7 +226,7 @@ class PlaceDataset:
 
 # -- building the COLD dataset -----------------------------------------------------------------
 
-def _cold_dirs(cold_root: Path, building: str) -> tuple[Path, dict[str, Path]]:
+def cold_floor_dirs(cold_root: Path, building: str) -> tuple[Path, dict[str, Path]]:
     """The building's groundtruth folder and its floor folders (floor label -> folder)."""
     gt = cold_root / "groundtruth"
     if not gt.is_dir():
@@ -354,7 +354,7 @@ def build_cold_place_dataset(
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
     if not isinstance(vis, VisibilityParams):
         raise InvalidInputError(f"visibility must be VisibilityParams, got {type(vis).__name__}")
-    bdir, floors = _cold_dirs(root, building)
+    bdir, floors = cold_floor_dirs(root, building)
     seq_dirs = list_topomaps(root, building)
     if not seq_dirs:
         raise DataNotFoundError(f"COLD building {bdir.name}: no topological map sequences under {root / 'topomaps'}")

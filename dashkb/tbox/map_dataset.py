@@ -395,8 +395,8 @@ def build_world_place_dataset(
         InvalidInputError: no worlds, a non-World, repeated names, or a bad spacing/clearance.
 
     Examples:
-        >>> from dashkb.perception.generated import tiny_world
-        >>> ds = build_world_place_dataset([tiny_world("office_corridor")], spacing=1.0)
+        >>> from dashkb.perception.world import world_from_name
+        >>> ds = build_world_place_dataset([world_from_name("tiny:office_corridor")], spacing=1.0)
         >>> len(ds) > 0, sorted(set(ds.classes.tolist())) <= ["corridor", "doorway", "small_office"]
         (True, True)
     """
@@ -525,11 +525,11 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
 
     from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
     from dashkb.perception.simulator import path_grid_from_map
-    from dashkb.tbox.dataset import _cold_dirs, _floor_key, _floor_of_sequence
+    from dashkb.tbox.dataset import _floor_key, _floor_of_sequence, cold_floor_dirs
 
     root = Path(cold_root)
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
-    bdir, floors = _cold_dirs(root, building)
+    bdir, floors = cold_floor_dirs(root, building)
     seq_dirs = list_topomaps(root, building)
     if sequences is not None:
         wanted = sorted(set(sequences))

@@ -232,9 +232,9 @@ def _cold_world(world_name: str) -> tuple[str, str] | None:
 
 
 def _cold_spec(cold_root: Path, building: str, held_out: str | None) -> TrainingSpec:
-    from dashkb.tbox.dataset import _cold_dirs
+    from dashkb.tbox.dataset import cold_floor_dirs
 
-    bdir, floors = _cold_dirs(cold_root, building)
+    bdir, floors = cold_floor_dirs(cold_root, building)
     if held_out is not None:
         hits = [f for f in floors if f.lower() == str(held_out).lower()]
         if not hits:

@@ -9,8 +9,9 @@ import pytest
 
 from dashkb.cli import main
 from dashkb.errors import FileFormatError, InvalidInputError
-from dashkb.perception.generated import generated_office_floor, tiny_world
+from dashkb.perception.generated import generated_office_floor
 from dashkb.perception.maps import save_map_yaml
+from dashkb.perception.world import world_from_name
 from dashkb.tbox.dataset import load_dataset, with_classes
 from dashkb.tbox.map_dataset import (
     build_map_place_dataset,
@@ -111,7 +112,7 @@ def test_labels_errors_name_the_file_and_room(tmp_path):
 
 
 def test_user_category_from_an_extra_ontology_reaches_the_dataset(tmp_path):
-    world = tiny_world("office_corridor")
+    world = world_from_name("tiny:office_corridor")
     yaml_path = save_map_yaml(world.map, tmp_path / "t" / "map.yaml")
     rooms = [{"category": category_from_code(r.code).label if r.code != "1PO" else "server room",
               "polygon": r.polygon.tolist()} for r in world.rooms]
@@ -151,7 +152,7 @@ def test_with_classes_beyond_the_four():
 def test_drive_grids_come_from_the_robots_own_map():
     from dashkb.perception.polar import polar_grid_from_occupancy_map
 
-    world = tiny_world("office_corridor")
+    world = world_from_name("tiny:office_corridor")
     ds = build_world_place_dataset([world], grids="drive", rng=0)
     info = ds.params["worlds"][world.name]
     assert ds.params["grids"] == "drive" and info["drive_places"] == len(ds) > 5
