@@ -425,11 +425,11 @@ def test_build_log_and_a_map_world_use_the_shipped_cold_model_without_the_data(t
                  "--json", str(js)]) == 0
     m = json.loads(js.read_text())["model"]
     assert m["name"] == "dgsm-cold-stockholm" and m["source"] == "shipped"
-    # explore loads its model the same way for a real building's map (a COLD floor as a map.yaml)
-    import dashkb.planning.explore as ex
-
+    # explore asks default_model for its world's model the same way: a real building's map (a COLD
+    # floor as a plain map.yaml) gets the shipped COLD model too
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a stale shipped model would warn
-        _, info = ex._load_model(str(tmp_path / "f5" / "map.yaml"), None, None, tmp_path / "cache", False)
+        _, info = models.default_model(str(tmp_path / "f5" / "map.yaml"), cache_dir=tmp_path / "cache",
+                                       progress=False)
     assert info["name"] == "dgsm-cold-stockholm" and info["source"] == "shipped" and info["data_checked"] is False
     assert not (tmp_path / "cache" / "models").exists()  # nothing was trained
