@@ -426,7 +426,8 @@ def _cmd_map(args: argparse.Namespace) -> int:
                  "linear_update": args.linear_update, "angular_update": args.angular_update,
                  "kernel_size": args.kernel}
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    from dashkb.perception.poses import external_poses, map_with_poses, odometry_topic_beside, pose_summary
+    from dashkb.perception.poses import map_with_poses, pose_summary
+    from dashkb.perception.sources import external_poses, odometry_topic_beside
 
     track = external_poses(args.path, args.poses, args.pose_topic)
     odom_topic = odometry_topic_beside(args.path, args.pose_topic, args.odom_topic)

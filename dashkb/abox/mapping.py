@@ -742,7 +742,8 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
 
     if (world is None) == (log is None):
         raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
-    from dashkb.perception.poses import external_poses, pose_summary
+    from dashkb.perception.poses import pose_summary
+    from dashkb.perception.sources import external_poses
 
     track = external_poses(log, poses, pose_topic)
     out = Path(out_dir)
@@ -758,7 +759,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         route = w.meta.get("route") if w.meta.get("route") is not None else route_through_rooms(w, rng=rs)
         stream = simulate_drive(w, np.asarray(route), laser=LaserConfig(), rng=seed)
     else:
-        from dashkb.perception.poses import odometry_topic_beside
+        from dashkb.perception.sources import odometry_topic_beside
 
         stream = open_source(log, scan_topic=scan_topic, odom_topic=odometry_topic_beside(log, pose_topic, odom_topic))
     threshold = None

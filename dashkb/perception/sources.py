@@ -20,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dashkb.errors import FileFormatError
+from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.perception.poses import PoseTrack, read_pose_file
 from dashkb.perception.sensors import LaserScan, Odometry, SensorStream
 
-__all__ = ["source_format", "open_source", "summarize"]
+__all__ = ["source_format", "open_source", "summarize", "external_poses", "odometry_topic_beside"]
 
 
 def source_format(path: str | os.PathLike) -> str:
@@ -123,3 +124,39 @@ def summarize(stream: SensorStream) -> dict:
         "problems": [{"line": int(p["line"]), "message": str(p["message"])} for p in stream.problems],
         "meta": meta,
     }
+
+
+def external_poses(source: str | os.PathLike | None, poses: str | os.PathLike | None = None,
+                   pose_topic: str | None = None) -> PoseTrack | None:
+    """The user's poses for a recorded ``source`` (what ``--poses`` / ``--pose-topic`` give):
+    a pose file (:func:`read_pose_file`), or a topic of the bag ``source``
+    (:func:`~dashkb.perception.rosbag.read_pose_topic`); None when neither is given.
+
+    Raises:
+        InvalidInputError: both given, no recorded source, or a pose topic for a CARMEN log.
+    """
+    if poses is None and pose_topic is None:
+        return None
+    if poses is not None and pose_topic is not None:
+        raise InvalidInputError("give at most one of a pose file (--poses) and a pose topic (--pose-topic)")
+    if source is None:
+        raise InvalidInputError("external poses (--poses, --pose-topic) go with a recorded log or bag, not a world")
+    if poses is not None:
+        return read_pose_file(poses)
+    if source_format(source) == "carmen":
+        raise InvalidInputError(f"--pose-topic needs a ROS bag; {source} is a CARMEN log (give its poses with --poses)")
+    from dashkb.perception.rosbag import read_pose_topic
+
+    return read_pose_topic(source, pose_topic)
+
+
+def odometry_topic_beside(source: str | os.PathLike, pose_topic: str | None, odom_topic: str | None) -> str | None:
+    """The odometry topic to read from a bag beside a pose topic: ``odom_topic`` if named;
+    else, when the pose topic is itself a ``nav_msgs/Odometry`` topic (a filter's output beside
+    the wheel odometry), the bag's only other one (None: let the reader choose)."""
+    if odom_topic is not None or pose_topic is None:
+        return odom_topic
+    from dashkb.perception.rosbag import ODOMETRY_TYPE, bag_topics
+
+    others = [t for t, typ in bag_topics(source).items() if typ == ODOMETRY_TYPE and t != pose_topic]
+    return others[0] if len(others) == 1 else None

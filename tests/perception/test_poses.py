@@ -351,7 +351,7 @@ def test_map_command_with_poses(intel, tmp_path):
 def test_external_poses_picks_the_file_or_the_bag_topic(tmp_path):
     from test_rosbag import LS, _typestore, scan_msg, write_bag
 
-    from dashkb.perception.poses import external_poses
+    from dashkb.perception.sources import external_poses
 
     ts = _typestore("rosbag2-mcap")
     recs = [("/scan", 1.0, scan_msg(ts, 1.0, [1.0, 2.0, 3.0, 4.0, 5.0])),
@@ -373,7 +373,7 @@ def test_external_poses_picks_the_file_or_the_bag_topic(tmp_path):
 def test_odometry_topic_beside_an_odometry_pose_topic(tmp_path):
     from test_rosbag import LS, ODOM, _typestore, scan_msg, write_bag
 
-    from dashkb.perception.poses import odometry_topic_beside
+    from dashkb.perception.sources import odometry_topic_beside
     from dashkb.perception.rosbag import read_pose_topic, read_rosbag
 
     ts = _typestore("rosbag1")
