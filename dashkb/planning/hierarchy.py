@@ -50,7 +50,7 @@ from dashkb.abox.placement import PlacementParams, navigability
 from dashkb.errors import InvalidInputError
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
-from dashkb.planning.problems import place_facts
+from dashkb.planning.problems import place_facts, unreachable_targets
 from dashkb.planning.solve import (
     DEFAULT_PLANNER,
     VALIDATE_MAX_NODES,
@@ -63,6 +63,7 @@ from dashkb.planning.solve import (
     _summary,
     diagnose,
     installed_planners,
+    left_out_reason,
     run_planner,
     solve_flat,
     validate_plan,
@@ -130,6 +131,10 @@ def _merge(view: PlanningView, goal: Goal, planner: str, parts: list[PlanResult]
                       segments=tuple(len(p.steps) for p in parts))
 
 
+def _n_targets(view: PlanningView, goal: Goal) -> int:
+    return view.n_placeholders if goal.kind == "explore" else len(view.novel)
+
+
 def solve_hierarchical(
     view: PlanningView,
     goal: str | Goal,
@@ -180,6 +185,20 @@ def solve_hierarchical(
         raise InvalidInputError(f"goal {goal}: node {goal.node} is not in the planning view")
     if int(workers) < 1:
         raise InvalidInputError(f"workers must be >= 1, got {workers!r}")
+    left_out = unreachable_targets(view, goal)
+    if left_out:  # explore / ask: plan for the reachable targets on the robot's connected part
+        if len(left_out) < _n_targets(view, goal):
+            part = restrict_view(view, sorted(view.reachable()))
+            res = solve_hierarchical(part, goal, planner=planner, timeout=timeout, costs=costs, assume=assume,
+                                     max_region_places=max_region_places, max_region_hops=max_region_hops,
+                                     workers=workers, grid=grid, search=search, validate=validate,
+                                     max_segments=max_segments)
+            if res.solved:
+                extra = left_out_reason(view, goal, left_out)
+                res = replace(res, reason="; ".join(x for x in (res.reason, extra) if x))
+            return replace(res, left_out=left_out)
+        # nothing of it reachable: unsolvable, with the reason and the targets left out
+        return solve_flat(view, goal, planner=planner, timeout=timeout, costs=costs, assume=assume, search=search)
     graph = room_graph if room_graph is not None else room_graph_from_view(
         view, costs, max_region_places=max_region_places, max_region_hops=max_region_hops)
     if goal.node is not None and goal.node not in graph.region_of:

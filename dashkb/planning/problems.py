@@ -25,6 +25,11 @@ reads; the plans are the same):
   and ``(novel n)``, ``(novel-answer c)`` + ``answer-cost``, for P >= ``min_probability``;
 * ``ask``: the novel places and the answers.
 
+``explore`` and ``ask`` mean the *reachable* placeholders and novel places: those not connected
+to the robot by known paths are left out of the goal (:func:`unreachable_targets`, listed in
+``ProblemFacts.left_out`` and in a plan's ``left_out``), so that there is a plan while anything
+is reachable.
+
 Examples:
     >>> from dashkb.planning.view import planning_view
     >>> v = planning_view(places={0: (0, 0), 1: (0.8, 0)}, paths=[(0, 1, 1.0, 0.8)], robot=0)
@@ -67,6 +72,7 @@ from dashkb.planning.view import PlanningView, node_name
 
 __all__ = [
     "ProblemFacts",
+    "unreachable_targets",
     "domains_dir",
     "domain_path",
     "place_facts",
@@ -105,6 +111,8 @@ class ProblemFacts:
         goals: goal atoms (a conjunction; empty: the goal holds already).
         costs: whether the problem minimises action costs (False: plan length, for planners
             without action costs; ``values`` is then empty).
+        left_out: node ids of an ``explore`` / ``ask`` goal's targets left out of the goal
+            because the robot cannot reach them (:func:`unreachable_targets`).
     """
 
     domain: str
@@ -115,6 +123,7 @@ class ProblemFacts:
     goals: list[tuple[str, ...]]
     costs: bool = True
     value_of: dict = field(default=None, repr=False, compare=False)
+    left_out: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.value_of is None:
@@ -131,6 +140,35 @@ class ProblemFacts:
 
 def _problem_name(goal: Goal) -> str:
     return "dash-" + re.sub(r"[^a-z0-9-]+", "-", str(goal).lower()).strip("-")
+
+
+def unreachable_targets(view: PlanningView, goal: str | Goal, reach: set[int] | None = None) -> tuple[int, ...]:
+    """The targets of an ``explore`` goal (placeholders) or an ``ask`` goal (novel places) that
+    the robot cannot reach over known paths, sorted; ``()`` for every other goal.
+
+    Args:
+        view: the planning view.
+        goal: the goal.
+        reach: :meth:`PlanningView.reachable` of the view, when known.
+
+    Examples:
+        >>> from dashkb.planning.view import planning_view
+        >>> v = planning_view(places={0: (0, 0)}, placeholders={1: (0.8, 0), 2: (5, 5)},
+        ...                   paths=[(0, 1, 0.9)], robot=0)
+        >>> unreachable_targets(v, "explore"), unreachable_targets(v, "at:1")
+        ((2,), ())
+    """
+    goal = parse_goal(goal)
+    if goal.kind == "explore":
+        targets = [int(h) for h in view.placeholders()]
+    elif goal.kind == "ask" and goal.node is None:
+        targets = sorted(int(v) for v in view.novel)
+    else:
+        return ()
+    if not targets:
+        return ()
+    reach = view.reachable() if reach is None else reach
+    return tuple(sorted(t for t in targets if t not in reach))
 
 
 def place_facts(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(), *,
@@ -154,6 +192,7 @@ def place_facts(view: PlanningView, goal: str | Goal, costs: CostModel = CostMod
         raise InvalidInputError(f"goal {goal}: node {goal.node} is not in the planning view "
                                 f"({view.n_places} places, {view.n_placeholders} placeholders)")
     kind = goal.kind
+    left_out = unreachable_targets(view, goal)
     semantic_place = not prune or kind == "find-place"
     semantic_room = not prune or kind == "find-room"
     gaps = not prune or kind in ("find-place", "find-room")
@@ -223,17 +262,19 @@ def place_facts(view: PlanningView, goal: str | Goal, costs: CostModel = CostMod
         goals = [("found-room", goal.category)]
         cats.add(goal.category)
     elif kind == "explore":
-        goals = [("explored", nm) for nm, h in zip(names, ph) if h]
+        lost = set(left_out)
+        goals = [("explored", node_name(v)) for v, h in zip(view.nodes.tolist(), ph) if h and v not in lost]
     elif goal.node is not None:  # ask:PLACE
         goals = [("asked", node_name(goal.node))]
     else:
-        goals = [("asked", node_name(v)) for v in sorted(view.novel)]
+        goals = [("asked", node_name(v)) for v in sorted(view.novel) if v not in set(left_out)]
     objects = {"node": names}
     if cats:
         objects["category"] = sorted(cats)
     if rooms:
         objects["room"] = rooms
-    return ProblemFacts("dash-places", _problem_name(goal), objects, atoms, values, goals, with_costs)
+    return ProblemFacts("dash-places", _problem_name(goal), objects, atoms, values, goals, with_costs,
+                        left_out=left_out)
 
 
 def _atom(t: tuple[str, ...]) -> str:

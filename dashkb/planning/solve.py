@@ -67,6 +67,7 @@ __all__ = [
     "run_planner",
     "solve_flat",
     "diagnose",
+    "left_out_reason",
     "validate_plan",
 ]
 
@@ -153,6 +154,8 @@ class PlanResult:
         grid_paths: per move or exploration step, the grid-level path (K, 2) [m], when a
             grid was given to the hierarchy.
         pddl: the problem text, when asked for.
+        left_out: the targets of an ``explore`` / ``ask`` goal the robot cannot reach, left
+            out of the goal (:func:`~dashkb.planning.problems.unreachable_targets`).
     """
 
     status: PlanStatus
@@ -175,6 +178,7 @@ class PlanResult:
     complete: bool = True
     grid_paths: tuple | None = None
     pddl: str | None = None
+    left_out: tuple[int, ...] = ()
 
     @property
     def solved(self) -> bool:
@@ -196,6 +200,7 @@ class PlanResult:
             "installed": list(self.installed), "timings": dict(self.timings),
             "room_actions": [str(s) for s in self.room_steps], "segments": list(self.segments),
             "unrefined": [str(s) for s in self.unrefined], "complete": self.complete,
+            "left_out": list(self.left_out),
         }
 
 
@@ -444,6 +449,16 @@ def _bets(assumptions, asked, view: PlanningView) -> str:
     return "; ".join(parts)
 
 
+def left_out_reason(view: PlanningView, goal: Goal, left_out) -> str:
+    """The words a plan's reason has for the unreachable targets it leaves out ("" for none)."""
+    if not left_out:
+        return ""
+    what = "placeholders" if goal.kind == "explore" else "novel places"
+    total = view.n_placeholders if goal.kind == "explore" else len(view.novel)
+    return (f"{len(left_out)} of {total} {what} are not reachable from {node_name(view.robot)} and are left out: "
+            + " ".join(node_name(v) for v in left_out[:20]) + (" ..." if len(left_out) > 20 else ""))
+
+
 def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(), *,
              assume: bool = True) -> str:
     """Why a goal has no plan in a view, in words (for ``unsolvable`` results).
@@ -552,8 +567,8 @@ def solve_flat(
     facts = place_facts(view, goal, costs, assume=assume, prune=prune)
     text = pddl_from_facts(facts) if (keep_pddl or (planner in FD_SEARCH and route != "up")) else None
     t1 = time.perf_counter()
-    if not facts.goals:
-        run = PlannerRun(PlanStatus.SOLVED, ())
+    if not facts.goals:  # nothing left to do, or nothing of it reachable (left_out: unsolvable)
+        run = PlannerRun(PlanStatus.UNSOLVABLE if facts.left_out else PlanStatus.SOLVED, ())
     else:
         run = run_planner(facts, planner, timeout=timeout, search=search, route=route, text=text)
     t2 = time.perf_counter()
@@ -565,7 +580,7 @@ def solve_flat(
             reason = diagnose(view, goal, costs, assume=assume)
         timings["total_s"] = time.perf_counter() - t0
         return PlanResult(run.status, goal, planner, reason, installed=installed, timings=timings,
-                          pddl=text if keep_pddl else None)
+                          pddl=text if keep_pddl else None, left_out=facts.left_out)
     steps = _steps(run.lines, facts)
     places, paths, explored, assumptions, asked = _summary(steps)
     do_validate = validate is True or (validate == "auto" and view.n_nodes <= VALIDATE_MAX_NODES)
@@ -575,7 +590,8 @@ def solve_flat(
         validated = validate_plan(facts, steps)
         timings["validate_s"] = time.perf_counter() - t3
     timings["total_s"] = time.perf_counter() - t0
-    return PlanResult(PlanStatus.SOLVED, goal, planner, _bets(assumptions, asked, view), steps=tuple(steps),
+    reason = "; ".join(x for x in (_bets(assumptions, asked, view), left_out_reason(view, goal, facts.left_out)) if x)
+    return PlanResult(PlanStatus.SOLVED, goal, planner, reason, steps=tuple(steps),
                       cost=sum(s.cost for s in steps), places=(view.robot, *places), paths=paths,
                       explored=explored, assumptions=assumptions, asked=asked, validated=validated,
-                      timings=timings, pddl=text if keep_pddl else None)
+                      timings=timings, pddl=text if keep_pddl else None, left_out=facts.left_out)

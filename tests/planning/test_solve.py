@@ -167,3 +167,23 @@ def test_the_validator_rejects_a_broken_plan():
     assert validate_plan(facts, r.steps)
     assert not validate_plan(facts, r.steps[1:])            # starts from a place the robot is not at
     assert not validate_plan(facts, r.steps[:-1])           # stops before the goal holds
+
+
+def test_explore_and_ask_plan_for_the_reachable_targets_and_list_the_rest():
+    # robot at 0; placeholder 1 and novel place 3 reachable; placeholder 2 and novel place 4 in
+    # a part no path reaches
+    v = planning_view(places={0: (0, 0), 3: (0, 0.8), 4: (6, 6)}, placeholders={1: (0.8, 0), 2: (5, 5)},
+                      paths=[(0, 1, 0.9), (0, 3, 0.9), (4, 2, 0.9)], robot=0, novel=[3, 4])
+    facts = place_facts(v, "explore")
+    assert facts.goals == [("explored", "n1")] and facts.left_out == (2,)
+    r = solve_flat(v, "explore")
+    assert r.solved and r.explored == (1,) and r.left_out == (2,) and "left out: n2" in r.reason
+    r = solve_flat(v, "ask")
+    assert r.solved and [q[0] for q in r.asked] == [3] and r.left_out == (4,)
+    assert r.to_dict()["left_out"] == [4]
+    # nothing of the goal reachable: unsolvable, with the reason and what was left out
+    w = planning_view(places={0: (0, 0), 4: (6, 6)}, placeholders={2: (5, 5)}, paths=[(4, 2, 0.9)], robot=0)
+    r = solve_flat(w, "explore")
+    assert r.status is PlanStatus.UNSOLVABLE and r.left_out == (2,) and "not reachable" in r.reason
+    # goals of one node are not filtered: an unreachable at: goal stays unsolvable
+    assert place_facts(w, "at:2").left_out == () and not solve_flat(w, "at:2").solved
