@@ -68,8 +68,15 @@ def _run(args: tuple) -> dict:
                   novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)))
     return {"start": [round(float(v), 3) for v in start], "seed": seed, "expectations": expectations, "status": res.status,
             "reason": res.reason, "distance_m": round(float(res.distance_m), 3), "steps": res.steps,
+            "decisions": dict(res.to_dict()["decisions"]), "planning_s": res.to_dict()["planning_s"],
             **true_outcome(world, goal, res), "wall_s": round(time.perf_counter() - t0, 1),
             "actions": [[e["action"], e["outcome"], e["true_pose"]] for e in res.events if e["event"] == "action"]}
+
+
+def _share(run: dict) -> float:
+    d = run["decisions"]
+    n = d["planner"] + d["fallback"]
+    return d["planner"] / n if n else 1.0
 
 
 def summarise(runs: list[dict]) -> dict:
@@ -82,6 +89,9 @@ def summarise(runs: list[dict]) -> dict:
             "true_finds": sum(r["goal_true"] is True for r in rs),
             "false_successes": sum(r["status"] == "succeeded" and r["goal_true"] is False for r in rs),
             "other": sum(r["status"] != "succeeded" for r in rs),
+            # per run, the share of decisions from the planner (the rest: the frontier fallback)
+            "planner_share_min": min((_share(r) for r in rs), default=None),
+            "decisions": {k: sum(r["decisions"][k] for r in rs) for k in ("planner", "fallback")},
         }
     pairs = []
     for r in runs:

@@ -461,6 +461,11 @@ def _print_explore(summary: dict) -> None:
     print(f"  distance {summary['distance_m']:.1f} m, {summary['steps']} actions, {summary['replans']} replans, "
           f"planning {mean} s mean / {mx} s max per plan ({summary['planner_calls']} planner calls), "
           f"{summary['places']} places, {summary['wall_s']:.0f} s")
+    d = summary.get("decisions") or {}
+    if d:
+        why = ", ".join(f"{k} {v}" for k, v in (summary.get("fallback_for") or {}).items())
+        print(f"  decisions: {d['planner']} from the planner, {d['fallback']} from the frontier fallback"
+              + (f" ({why})" if why else ""))
     if summary["novel_places"]:
         n_aff = sum(1 for a in summary["ask_affordances"] if a["affordance"])
         print(f"  novel places {summary['novel_places']} ({n_aff} with a human-interaction affordance)")

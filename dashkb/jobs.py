@@ -151,9 +151,9 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
         sem, near = (summary, s2) if cfg.expectations else (s2, summary)
         summary["compare"] = {
             "expectations": {k: sem[k] for k in ("status", "reason", "distance_m", "replans", "steps", "planning_s",
-                                                  "final_true_room", "goal_true")},
+                                                  "decisions", "final_true_room", "goal_true")},
             "nearest_placeholder": {k: near[k] for k in ("status", "reason", "distance_m", "replans", "steps",
-                                                          "planning_s", "final_true_room", "goal_true")},
+                                                          "planning_s", "decisions", "final_true_room", "goal_true")},
             "distance_ratio": (sem["distance_m"] / near["distance_m"]) if near["distance_m"] else None,
             "out": s2["kb"].rsplit("/kb", 1)[0],
         }

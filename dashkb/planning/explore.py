@@ -146,6 +146,8 @@ class ExploreLoop:
         self.events: list[dict] = []
         self.planning_s: list[float] = []
         self.planner_calls = 0
+        self.decisions = {"planner": 0, "fallback": 0}
+        self.fallback_for: dict[str, int] = {}
         self.plans = 0
         self.steps = 0
         self.failed_actions = 0
@@ -349,6 +351,12 @@ class ExploreLoop:
         if choice.failure is None:
             self.plan_steps = choice.steps
             self.plan_source = choice.source
+        if choice.decision is not None:
+            self.decisions[choice.decision] += 1
+            ev["decision"] = choice.decision
+            if choice.decision == "fallback":
+                why = str(ev.get("fallback_for", "unknown"))
+                self.fallback_for[why] = self.fallback_for.get(why, 0) + 1
         self._event(ev)
         return choice.failure
 
@@ -471,7 +479,7 @@ class ExploreLoop:
         return ExploreResult(
             status=status, reason=reason, goal=self.goal, distance_m=float(self.distance_m), steps=self.steps,
             replans=max(0, self.plans - 1), planning_s=tuple(self.planning_s), planner_calls=self.planner_calls,
-            places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
+            decisions=dict(self.decisions), fallback_for=dict(self.fallback_for), places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
             novel_places=tuple(novel), ask_affordances=affordances, asked=tuple(self.asked.items()),
             failed_actions=self.failed_actions, trajectory=traj,
             true_trajectory=np.array(self.travel.true_positions, dtype=float).reshape(-1, 2), events=tuple(self.events),

@@ -43,6 +43,11 @@ class ExploreResult:
             planner; not the writing of the problem file), in order.
         planner_calls: planning calls that ran the planner (the others were proved unsolvable
             by :func:`goal_achievable`).
+        decisions: ``{"planner": n, "fallback": n}``: the choices of steps made from a
+            planner's plan and from the frontier fallback (``decision`` of the ``plan`` events).
+        fallback_for: why the fallback was taken, counted: ``relaxed`` (the relaxed test found
+            the goal unreachable under the model, no planner ran) or the planner's status
+            (``unsolvable``, ``timeout``).
         places, placeholders: counts in the final knowledge base.
         novel_places: ids of the novel places.
         ask_affordances: per novel place, ``{"place", "affordance"}`` (the IRI of its
@@ -83,6 +88,8 @@ class ExploreResult:
     kb: KnowledgeBase | None = None
     expectations: Mapping = field(default_factory=dict)
     answers: tuple[dict, ...] = ()
+    decisions: Mapping = field(default_factory=lambda: {"planner": 0, "fallback": 0})
+    fallback_for: Mapping = field(default_factory=dict)
 
     @property
     def succeeded(self) -> bool:
@@ -101,6 +108,9 @@ class ExploreResult:
             "planning_s": {"mean": float(np.mean(ps)) if ps else None, "max": float(np.max(ps)) if ps else None,
                            "n": len(ps), "total": float(np.sum(ps)) if ps else 0.0},
             "planner_calls": int(self.planner_calls),
+            "decisions": {"planner": int(self.decisions.get("planner", 0)),
+                          "fallback": int(self.decisions.get("fallback", 0))},
+            "fallback_for": {str(k): int(v) for k, v in sorted(self.fallback_for.items())},
             "places": int(self.places),
             "placeholders": int(self.placeholders),
             "novel_places": [int(v) for v in self.novel_places],

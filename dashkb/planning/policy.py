@@ -35,14 +35,25 @@ __all__ = ["ProblemFiles", "PlanChoice", "choose_steps", "door_placeholders", "k
 
 @dataclass(frozen=True)
 class PlanChoice:
-    """What :func:`choose_steps` chose: the steps (may be []), their source (``planner`` or
-    ``frontier``), a failure reason (the run ends) or None, and the planning time [s] (the
-    relaxed test, the problem and the planner; not the writing of the problem file)."""
+    """What :func:`choose_steps` chose: the steps (may be []), their source (``planner``,
+    ``frontier`` or ``none``), a failure reason (the run ends) or None, and the planning time [s]
+    (the relaxed test, the problem and the planner; not the writing of the problem file).
+
+    :attr:`decision` names the choice for the loop's count: ``planner``, ``fallback`` (frontier
+    steps) or None (no steps were chosen by the frontier, or the run ends)."""
 
     steps: list[PlanStep]
     source: str
     failure: str | None
     planning_s: float
+
+    @property
+    def decision(self) -> str | None:
+        if self.failure is not None:
+            return None
+        if self.source == "planner":
+            return "planner"
+        return "fallback" if self.source == "frontier" and self.steps else None
 
 
 def unknown_find_goal(goal: Goal, classes: Iterable) -> bool:
@@ -135,6 +146,8 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
     else:
         ev.update(status="unsolvable", reason="no action reachable achieves the goal (relaxed test)",
                   source="relaxed")
+    # why the planner's plan was not taken: the relaxed test, or the planner's status
+    ev["fallback_for"] = "relaxed" if res is None else res.status.value
     # no plan: frontier exploration, room-aware with expectations on
     avoid: set[int] = set()
     if c.expectations and known_find_goal(goal, classes):

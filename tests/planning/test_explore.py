@@ -184,6 +184,20 @@ def test_the_loop_writes_every_problem_and_a_log_line_per_event(office_run):
     assert (out / "pddl" / "domain-places.pddl").is_file()
 
 
+def test_every_decision_records_its_source_and_the_result_counts_them(office_run):
+    _, loop, res, _ = office_run
+    plans = [e for e in res.events if e["event"] == "plan"]
+    counted = {"planner": 0, "fallback": 0}
+    for e in plans:
+        if "decision" in e:
+            counted[e["decision"]] += 1
+            assert (e["decision"] == "planner") == (e["source"] == "planner")
+            if e["decision"] == "fallback":
+                assert e["source"] == "frontier" and e["frontier"] and e["fallback_for"] in ("relaxed", "unsolvable")
+    assert counted == res.decisions == res.to_dict()["decisions"] and counted["planner"] >= 1
+    assert sum(res.to_dict()["fallback_for"].values()) == counted["fallback"]
+
+
 class _ChangesItsMind(GeometryModel):
     """GeometryModel until ``flipped``; then every small office it would see is a large office."""
 
@@ -318,6 +332,7 @@ def test_without_expectations_it_explores_the_nearest_placeholder():
     plans = [e for e in res.events if e["event"] == "plan"]
     assert plans and all(p["source"] == "frontier" and p["frontier"][-1].startswith("(explore") for p in plans)
     assert res.planner_calls == 0 and res.status == "failed" and res.steps == 2
+    assert res.decisions == {"planner": 0, "fallback": 2} and res.fallback_for == {"relaxed": 2}
 
 
 def test_a_novel_place_carries_the_ask_affordance_and_a_person_is_asked():
