@@ -184,6 +184,36 @@ def test_the_loop_writes_every_problem_and_a_log_line_per_event(office_run):
     assert (out / "pddl" / "domain-places.pddl").is_file()
 
 
+def test_an_exported_decision_given_to_fast_downward_outside_dashkb_gives_the_same_first_action(office_run, tmp_path):
+    """The files the loop wrote for a decision (``domain-places.pddl``, ``NNN-problem.pddl``),
+    copied elsewhere and given to the Fast Downward driver by hand (a plain subprocess, the
+    search configuration the loop used), give the plan's first action."""
+    import shutil
+    import subprocess
+    import sys
+
+    from dashkb.planning.solve import FD_SEARCH, fast_downward_driver
+
+    driver = fast_downward_driver()
+    if driver is None:
+        pytest.skip("up-fast-downward is not installed")
+    _, loop, res, out = office_run
+    solved = [e for e in res.events if e["event"] == "plan" and e.get("problem") and e["status"] == "solved"
+              and e["actions"]]
+    assert solved
+    for k, e in enumerate(solved[:2]):
+        d = tmp_path / f"d{k}"
+        d.mkdir()
+        shutil.copyfile(out / "pddl" / "domain-places.pddl", d / "domain.pddl")
+        shutil.copyfile(out / "pddl" / e["problem"], d / "problem.pddl")
+        proc = subprocess.run([sys.executable, str(driver), "--plan-file", "plan", "domain.pddl", "problem.pddl",
+                               "--search", FD_SEARCH["fast-downward"]], cwd=d, capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 0, proc.stdout[-2000:]
+        lines = [x.strip() for x in (d / "plan").read_text().splitlines() if x.strip() and not x.startswith(";")]
+        assert lines[0] == e["actions"][0], (e["problem"], lines, e["actions"])
+
+
 def test_every_decision_records_its_source_and_the_result_counts_them(office_run):
     _, loop, res, _ = office_run
     plans = [e for e in res.events if e["event"] == "plan"]
