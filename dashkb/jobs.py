@@ -26,6 +26,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.io import atomic_write_text, json_default
 from dashkb.perception.world import world_from_name
 from dashkb.planning.explore import ExploreResult
+from dashkb.planning.goal_tests import with_named_places
 from dashkb.planning.goals import parse_goal
 from dashkb.planning.hierarchy import plan as plan_fn
 from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
@@ -168,7 +169,8 @@ def run_plan(kb_path, goal: str, *, planner: str = DEFAULT_PLANNER, pddl_out=Non
 
     The view is the knowledge base's (its current place is the robot's, unless ``robot``), with
     the expectations a plan-and-explore run stored in its metadata (``expectations``) when
-    ``expectations`` is on. The domain and problem PDDL go to ``pddl_out`` (``domain.pddl``,
+    ``expectations`` is on, and the answers a person gave in that run (``explore.asked``) as
+    facts (:func:`~dashkb.planning.goal_tests.with_named_places`). The domain and problem PDDL go to ``pddl_out`` (``domain.pddl``,
     ``problem.pddl``). Returns the result and the JSON summary.
     """
     kb = KnowledgeBase.load(kb_path, verify_rdf=False)
@@ -180,6 +182,9 @@ def run_plan(kb_path, goal: str, *, planner: str = DEFAULT_PLANNER, pddl_out=Non
     exp = {k: v for k, v in exp.items() if k in holders}
     kwargs = {} if robot is None else {"robot": int(robot)}
     view = planning_view_from_kb(kb, expectations=exp, **kwargs)
+    # what a person named during a run is a fact (the place and its room are of that category)
+    asked = {int(k): v for k, v in ((kb.metadata.get("explore") or {}).get("asked") or {}).items()}
+    view = with_named_places(view, asked)
     extra = {"keep_pddl": True} if method == "flat" or (method == "auto" and view.n_nodes < 400) else {}
     res = plan_fn(view, goal_v, method=method, planner=planner, timeout=timeout, assume=expectations, **extra)
     summary = {"kb": str(kb_path), "nodes": view.n_nodes, "places": view.n_places,

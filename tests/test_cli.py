@@ -41,7 +41,7 @@ def test_info_on_a_missing_file_is_a_clear_error(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
-def _kb_with_unreachable_parts(folder):
+def _kb_with_unreachable_parts(folder, asked=None):
     """A saved knowledge base: the robot's part (places 0-2, place 2 novel, placeholder 3) and a
     part no known path reaches (place 4 novel, placeholder 5)."""
     from dashkb.abox.kb import KnowledgeBase
@@ -58,8 +58,23 @@ def _kb_with_unreachable_parts(folder):
     kb.set_semantics(c, [0.1, 0.1, 0.4, 0.4], -100.0)     # novel: below the threshold
     kb.set_semantics(far, [0.1, 0.1, 0.4, 0.4], -100.0)   # novel, unreachable
     kb.set_current_place(a)
+    if asked is not None:
+        kb.set_metadata("explore", {"asked": {str(k): v for k, v in asked.items()}})
     kb.save(folder)
     return (a, b, c, h, far, far_h)
+
+
+def test_plan_takes_a_persons_answer_as_a_fact(tmp_path):
+    """A run's answer (the knowledge base's ``explore.asked``): the novel place a person named a
+    server room is one, and ``plan --goal find-place:server_room`` goes back there."""
+    a, b, c, h, far, far_h = _kb_with_unreachable_parts(tmp_path / "plain")
+    js = tmp_path / "plan.json"
+    assert main(["plan", str(tmp_path / "plain"), "--goal", "find-place:server_room", "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["status"] == "unsolvable"
+    _kb_with_unreachable_parts(tmp_path / "named", asked={c: "server room", b: None})
+    assert main(["plan", str(tmp_path / "named"), "--goal", "find-place:server_room", "--json", str(js)]) == 0
+    p = json.loads(js.read_text())
+    assert p["status"] == "solved" and p["actions"] == [f"(move n{a} n{c})", f"(recognise-place n{c} server_room)"]
 
 
 @pytest.mark.parametrize("method", ["flat", "hierarchical"])

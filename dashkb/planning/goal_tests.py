@@ -10,7 +10,9 @@
   placeholder is left; ``ask`` every reachable novel place has been asked (``ask:N``: N has);
 * :func:`goal_achievable`: a relaxed reachability test that proves most unsolvable problems
   so without calling the planner;
-* :func:`answered_places`: the places a person's answers cover.
+* :func:`answered_places`: the places a person's answers cover;
+* :func:`with_named_places`: a person's answers as facts of the view (the named place is of
+  the named category with P = 1, and so is its room).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import (PlanningView, category_key, default_novel_answers, planning_view_from_kb,
                                   restrict_view)
 
-__all__ = ["loop_view", "goal_holds", "goal_achievable", "answered_places", "room_of"]
+__all__ = ["loop_view", "goal_holds", "goal_achievable", "answered_places", "room_of", "with_named_places"]
 
 
 def room_of(rooms, place: int):
@@ -61,6 +63,37 @@ def answered_places(view: PlanningView, asked: Iterable[int], rooms=(), *, hops:
     return out
 
 
+def with_named_places(view: PlanningView, asked: Mapping[int, str | None]) -> PlanningView:
+    """The view with a person's answers as facts: a place where a person named category C
+    (``asked``: place -> answer; None, "don't know", states nothing) is of category C with
+    P = 1 and not novel, and so is the semantic room holding it (the answers in a room share
+    its distribution when a person named several of its places). The planner can then plan to
+    go back to a named place (``recognise-place`` / ``recognise-room`` at cost 1), as the goal
+    test accepts it there.
+
+    Examples:
+        >>> from dashkb.planning.view import planning_view
+        >>> v = planning_view(places={0: (0, 0), 1: (0.8, 0)}, paths=[(0, 1, 0.9)], robot=0, novel=[1])
+        >>> w = with_named_places(v, {1: "Server room", 0: None})
+        >>> dict(w.categories[1]), sorted(w.novel)
+        ({'server_room': 1.0}, [])
+    """
+    named = {int(q): category_key(a) for q, a in asked.items() if a is not None and int(q) in view}
+    named = {q: a for q, a in named.items() if not view.placeholder[view.index(q)]}
+    if not named:
+        return view
+    cats = {int(k): dict(v) for k, v in view.categories.items()}
+    for q, a in named.items():
+        cats[q] = {a: 1.0}
+    rooms = []
+    for r in view.rooms:
+        said = [named[q] for q in r.places if q in named]
+        if said:
+            r = replace(r, categories={a: said.count(a) / len(said) for a in sorted(set(said))}, novel=False)
+        rooms.append(r)
+    return replace(view, categories=cats, rooms=tuple(rooms), novel=frozenset(v for v in view.novel if v not in named))
+
+
 def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, blocked: Iterable = (),
               asked: Mapping[int, str | None] | None = None, ask_person: bool = True,
               rooms=None, answer_hops: int = 2, ask_all: bool = False) -> PlanningView:
@@ -76,6 +109,7 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
       out of the novel set (``asked``: place -> answer); with ``ask_person`` False, every one;
     * with ``ask_all`` (and ``ask_person``), every place not covered by an answer in the novel
       set (may be asked about), with :func:`~dashkb.planning.view.default_novel_answers`;
+    * a person's answers as facts (:func:`with_named_places`);
     * cut to the nodes the robot can reach over the remaining paths (a placeholder no path
       leads to is not left to explore).
     """
@@ -116,6 +150,7 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
             gone = answered_places(view, asked, rooms, hops=answer_hops)
             changes["novel"] = frozenset(v for v in view.novel if v not in gone)
     view = replace(view, **changes) if changes else view
+    view = with_named_places(view, asked)
     reach = view.reachable()
     if len(reach) < view.n_nodes:  # plan on the robot's connected part (unreachable goals make no plan)
         view = restrict_view(view, sorted(reach))

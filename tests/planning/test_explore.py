@@ -88,6 +88,26 @@ def test_loop_view_filters_what_the_goal_test_would_not_accept():
     assert goal_holds(kb, "explore", loop_view(kb, "explore", blocked=[(a, h), (b, h2)]))
 
 
+def test_a_persons_answer_is_a_fact_of_the_loops_view():
+    from dashkb.planning.costs import path_cost
+    from dashkb.planning.solve import solve_flat
+
+    kb, (a, b, c, h, h2) = _small_kb()
+    v = loop_view(kb, "find-place:server_room", asked={c: "server room"})
+    assert dict(v.categories[c]) == {"server_room": 1.0} and c not in v.novel
+    assert goal_achievable(v, "find-place:server_room")
+    r = solve_flat(v, "find-place:server_room")
+    assert r.solved and r.places[-1] == c and r.steps[-1].action == "recognise-place"
+    assert r.cost == path_cost(0.9, 0.8) + 1                       # the answer's fact costs the floor, 1
+    # a person named another category: the goal's category is not believed there any more
+    v = loop_view(kb, "find-room:small_office", asked={b: "kitchen"})
+    assert dict(v.categories[b]) == {"kitchen": 1.0}
+    assert all("small_office" not in r.categories for r in v.rooms if b in r.places)
+    # "don't know" states nothing
+    assert dict(loop_view(kb, "find-room:small_office", asked={c: None}).categories[c]) == dict(
+        loop_view(kb, "find-room:small_office").categories[c])
+
+
 def test_a_goal_the_model_cannot_recognise_may_be_asked_anywhere_not_yet_answered():
     kb, (a, b, c, h, h2) = _small_kb()
     plain = loop_view(kb, "find-room:meeting_room")
