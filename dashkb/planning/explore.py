@@ -59,7 +59,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default
 from dashkb.perception.sensors import Pose2D
 from dashkb.planning.changes import kb_changes, kb_snapshot
-from dashkb.planning.frontier import expectations_from_window
+from dashkb.planning.frontier import door_bet_probability, expectations_from_window, room_prior
 from dashkb.planning.goal_tests import goal_holds, loop_view
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
@@ -300,7 +300,20 @@ class ExploreLoop:
             return
         new = self._window_expectations(holders)
         lo = self.config.min_expectation
-        self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
+        kept = {n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()}
+        if self.config.door_bets:  # the bet at or through each placeholder (ExploreConfig.door_bets)
+            c = self.goal.category
+            prior = room_prior(self.model, self._classes())
+            for n, d in new.items():
+                p = door_bet_probability(d, c, prior)
+                if p >= self.config.costs.min_probability:
+                    kept[n][c] = p
+                    if "doorway" in kept[n]:  # the doorway's mass that leads to C moved to C
+                        kept[n]["doorway"] = d["doorway"] * (1.0 - prior.get(c, 0.0))
+                    total = sum(kept[n].values())
+                    if total > 1.0:
+                        kept[n] = {k: v / total for k, v in kept[n].items()}
+        self.expectations.update(kept)
 
     def _window_expectations(self, holders: Mapping[int, tuple]) -> dict:
         """The calibrated expectations (node -> category key -> P, before

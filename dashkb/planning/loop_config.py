@@ -116,6 +116,15 @@ class ExploreConfig:
             Rooms are entered through doors; along a corridor the nearest placeholder is as
             often the next corridor cell, which leads on past the doors. 5 m is half the
             perceptual window, chosen before measuring.
+        door_bets: the room behind a door as an assumptive bet in the planning model (issue
+            16, off by default: not yet measured against the frontier on the benchmark): for a
+            find goal of category C the DGSM knows, each placeholder in the window is given to
+            the planner as a bet on C with P = P(C | n) + P(doorway | n) * P(C | a room)
+            (:func:`~dashkb.planning.frontier.door_bet_probability`, the room prior learned by
+            the DGSM, :func:`~dashkb.planning.frontier.room_prior`), kept from the cost
+            model's ``min_probability`` on rather than from ``min_expectation``: doors are
+            preferred through their cost ``-ln P``, and the planner decides where the
+            doors-first frontier did.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -139,6 +148,7 @@ class ExploreConfig:
     explore_max_drops: int | None = 2
     confirm_look_around: float = 2 * math.pi
     door_margin_m: float = 5.0
+    door_bets: bool = False
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
