@@ -59,7 +59,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default
 from dashkb.perception.sensors import Pose2D
 from dashkb.planning.changes import kb_changes, kb_snapshot
-from dashkb.planning.frontier import expectations_from_window
+from dashkb.planning.frontier import door_bet_probability, expectations_from_window, room_prior
 from dashkb.planning.goal_tests import goal_holds, loop_view
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
@@ -146,6 +146,8 @@ class ExploreLoop:
         self.events: list[dict] = []
         self.planning_s: list[float] = []
         self.planner_calls = 0
+        self.decisions = {"planner": 0, "fallback": 0}
+        self.fallback_for: dict[str, int] = {}
         self.plans = 0
         self.steps = 0
         self.failed_actions = 0
@@ -298,7 +300,20 @@ class ExploreLoop:
             return
         new = self._window_expectations(holders)
         lo = self.config.min_expectation
-        self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
+        kept = {n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()}
+        if self.config.door_bets:  # the bet at or through each placeholder (ExploreConfig.door_bets)
+            c = self.goal.category
+            prior = room_prior(self.model, self._classes())
+            for n, d in new.items():
+                p = door_bet_probability(d, c, prior)
+                if p >= self.config.costs.min_probability:
+                    kept[n][c] = p
+                    if "doorway" in kept[n]:  # the doorway's mass that leads to C moved to C
+                        kept[n]["doorway"] = d["doorway"] * (1.0 - prior.get(c, 0.0))
+                    total = sum(kept[n].values())
+                    if total > 1.0:
+                        kept[n] = {k: v / total for k, v in kept[n].items()}
+        self.expectations.update(kept)
 
     def _window_expectations(self, holders: Mapping[int, tuple]) -> dict:
         """The calibrated expectations (node -> category key -> P, before
@@ -349,6 +364,12 @@ class ExploreLoop:
         if choice.failure is None:
             self.plan_steps = choice.steps
             self.plan_source = choice.source
+        if choice.decision is not None:
+            self.decisions[choice.decision] += 1
+            ev["decision"] = choice.decision
+            if choice.decision == "fallback":
+                why = str(ev.get("fallback_for", "unknown"))
+                self.fallback_for[why] = self.fallback_for.get(why, 0) + 1
         self._event(ev)
         return choice.failure
 
@@ -471,7 +492,7 @@ class ExploreLoop:
         return ExploreResult(
             status=status, reason=reason, goal=self.goal, distance_m=float(self.distance_m), steps=self.steps,
             replans=max(0, self.plans - 1), planning_s=tuple(self.planning_s), planner_calls=self.planner_calls,
-            places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
+            decisions=dict(self.decisions), fallback_for=dict(self.fallback_for), places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
             novel_places=tuple(novel), ask_affordances=affordances, asked=tuple(self.asked.items()),
             failed_actions=self.failed_actions, trajectory=traj,
             true_trajectory=np.array(self.travel.true_positions, dtype=float).reshape(-1, 2), events=tuple(self.events),

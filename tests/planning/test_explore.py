@@ -88,6 +88,26 @@ def test_loop_view_filters_what_the_goal_test_would_not_accept():
     assert goal_holds(kb, "explore", loop_view(kb, "explore", blocked=[(a, h), (b, h2)]))
 
 
+def test_a_persons_answer_is_a_fact_of_the_loops_view():
+    from dashkb.planning.costs import path_cost
+    from dashkb.planning.solve import solve_flat
+
+    kb, (a, b, c, h, h2) = _small_kb()
+    v = loop_view(kb, "find-place:server_room", asked={c: "server room"})
+    assert dict(v.categories[c]) == {"server_room": 1.0} and c not in v.novel
+    assert goal_achievable(v, "find-place:server_room")
+    r = solve_flat(v, "find-place:server_room")
+    assert r.solved and r.places[-1] == c and r.steps[-1].action == "recognise-place"
+    assert r.cost == path_cost(0.9, 0.8) + 1                       # the answer's fact costs the floor, 1
+    # a person named another category: the goal's category is not believed there any more
+    v = loop_view(kb, "find-room:small_office", asked={b: "kitchen"})
+    assert dict(v.categories[b]) == {"kitchen": 1.0}
+    assert all("small_office" not in r.categories for r in v.rooms if b in r.places)
+    # "don't know" states nothing
+    assert dict(loop_view(kb, "find-room:small_office", asked={c: None}).categories[c]) == dict(
+        loop_view(kb, "find-room:small_office").categories[c])
+
+
 def test_a_goal_the_model_cannot_recognise_may_be_asked_anywhere_not_yet_answered():
     kb, (a, b, c, h, h2) = _small_kb()
     plain = loop_view(kb, "find-room:meeting_room")
@@ -182,6 +202,50 @@ def test_the_loop_writes_every_problem_and_a_log_line_per_event(office_run):
         text = (out / "pddl" / name).read_text()
         assert text.startswith("(define (problem") and "(:domain dash-places)" in text
     assert (out / "pddl" / "domain-places.pddl").is_file()
+
+
+def test_an_exported_decision_given_to_fast_downward_outside_dashkb_gives_the_same_first_action(office_run, tmp_path):
+    """The files the loop wrote for a decision (``domain-places.pddl``, ``NNN-problem.pddl``),
+    copied elsewhere and given to the Fast Downward driver by hand (a plain subprocess, the
+    search configuration the loop used), give the plan's first action."""
+    import shutil
+    import subprocess
+    import sys
+
+    from dashkb.planning.solve import FD_SEARCH, fast_downward_driver
+
+    driver = fast_downward_driver()
+    if driver is None:
+        pytest.skip("up-fast-downward is not installed")
+    _, loop, res, out = office_run
+    solved = [e for e in res.events if e["event"] == "plan" and e.get("problem") and e["status"] == "solved"
+              and e["actions"]]
+    assert solved
+    for k, e in enumerate(solved[:2]):
+        d = tmp_path / f"d{k}"
+        d.mkdir()
+        shutil.copyfile(out / "pddl" / "domain-places.pddl", d / "domain.pddl")
+        shutil.copyfile(out / "pddl" / e["problem"], d / "problem.pddl")
+        proc = subprocess.run([sys.executable, str(driver), "--plan-file", "plan", "domain.pddl", "problem.pddl",
+                               "--search", FD_SEARCH["fast-downward"]], cwd=d, capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 0, proc.stdout[-2000:]
+        lines = [x.strip() for x in (d / "plan").read_text().splitlines() if x.strip() and not x.startswith(";")]
+        assert lines[0] == e["actions"][0], (e["problem"], lines, e["actions"])
+
+
+def test_every_decision_records_its_source_and_the_result_counts_them(office_run):
+    _, loop, res, _ = office_run
+    plans = [e for e in res.events if e["event"] == "plan"]
+    counted = {"planner": 0, "fallback": 0}
+    for e in plans:
+        if "decision" in e:
+            counted[e["decision"]] += 1
+            assert (e["decision"] == "planner") == (e["source"] == "planner")
+            if e["decision"] == "fallback":
+                assert e["source"] == "frontier" and e["frontier"] and e["fallback_for"] in ("relaxed", "unsolvable")
+    assert counted == res.decisions == res.to_dict()["decisions"] and counted["planner"] >= 1
+    assert sum(res.to_dict()["fallback_for"].values()) == counted["fallback"]
 
 
 class _ChangesItsMind(GeometryModel):
@@ -318,6 +382,7 @@ def test_without_expectations_it_explores_the_nearest_placeholder():
     plans = [e for e in res.events if e["event"] == "plan"]
     assert plans and all(p["source"] == "frontier" and p["frontier"][-1].startswith("(explore") for p in plans)
     assert res.planner_calls == 0 and res.status == "failed" and res.steps == 2
+    assert res.decisions == {"planner": 0, "fallback": 2} and res.fallback_for == {"relaxed": 2}
 
 
 def test_a_novel_place_carries_the_ask_affordance_and_a_person_is_asked():
@@ -471,3 +536,24 @@ def test_step_returns_the_command_under_way_until_its_outcome_comes():
     loop3, robot3, _ = _loop(world, "find-room:small_office", GeometryModel(), start=(2.5, 1.0, 0.0), rng=0)
     with pytest.raises(InvalidInputError, match="no person"):
         loop3.run(robot3)
+
+
+def test_door_bets_let_the_planner_decide_where_the_frontier_did():
+    """``ExploreConfig.door_bets``: from the far end of the tiny office corridor the default
+    loop takes frontier steps (no expectation of the office reaches ``min_expectation``); with
+    the bet through doors every decision comes from the planner, and the office is found."""
+    from dashkb.planning.frontier import door_bet_probability, room_prior
+
+    runs = {}
+    for on in (False, True):
+        runs[on] = explore(tiny_world("office_corridor"), "find-room:small_office", GeometryModel(),
+                           start=(0.8, 1.0, 3.14), config=_config(max_steps=30, door_bets=on), rng=0)
+    assert runs[False].decisions["fallback"] >= 1 and runs[False].fallback_for.get("relaxed", 0) >= 1
+    assert runs[True].status == "succeeded" and runs[True].decisions["fallback"] == 0
+    assert runs[True].decisions["planner"] >= 1
+    bets = [a for e in runs[True].events if e["event"] == "plan" for a in e.get("assumptions", [])]
+    assert bets and all(c == "small_office" for _, c in bets)
+    # the probability: the place is of C, or it is a doorway and the room behind it is
+    prior = room_prior(GeometryModel(), ["corridor", "doorway", "small_office", "large_office"])
+    assert prior == {"small_office": 0.5, "large_office": 0.5}
+    assert door_bet_probability({"doorway": 0.8, "corridor": 0.2}, "small_office", prior) == pytest.approx(0.4)
