@@ -424,7 +424,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     summary = run_build(world=args.world, log=args.log, model_path=args.model, out_dir=args.out,
                         data_dir=args.data, seed=args.seed, route_seed=args.route_seed, max_scans=args.max_scans,
                         particles=args.particles, scan_topic=args.scan_topic, odom_topic=args.odom_topic,
-                        novelty_threshold=args.novelty_threshold)
+                        novelty_threshold=args.novelty_threshold, record=args.record)
     print(f"{summary['source']}: {summary['scans']} scans ({summary['processed']} processed), "
           f"{summary['places']} places, {summary['placeholders']} placeholders, "
           f"{summary['update_ms']:.0f} ms per update, {summary['wall_s']:.1f} s")
@@ -442,7 +442,25 @@ def _cmd_build(args: argparse.Namespace) -> int:
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")
+    if "recording" in summary:
+        print(f"  recording: {summary['recording']['path']}")
     _write_json(args.json, summary)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# dashkb export (a saved knowledge base as an MCAP ROS 2 bag; topics in the README)
+# ---------------------------------------------------------------------------------------------
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from dashkb.abox.recording import export_kb
+
+    res = export_kb(args.kb, args.mcap, map_path=args.map, events_path=args.events,
+                    trajectory_path=args.trajectory, overwrite=True)
+    print(f"{args.kb} -> {res['out']}: " + ", ".join(f"{t} {n}" for t, n in sorted(res["topics"].items())))
+    for key in ("map", "trajectory", "events"):
+        print(f"  {key}: {res[key] or 'none found beside the knowledge base'}")
+    _write_json(args.json, res)
     return 0
 
 
@@ -676,9 +694,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log-likelihood below which a place is novel (default: the model's, chosen on its training data)")
     p.add_argument("--scan-topic", default=None, help="bag topic of the laser scans")
     p.add_argument("--odom-topic", default=None, help="bag topic of the odometry")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="also record the run as a ROS 2 bag: FILE.mcap one MCAP file, else a rosbag2 folder")
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("export", help="write a saved knowledge base as an MCAP ROS 2 bag (rviz2, Foxglove)")
+    p.add_argument("kb", help="the saved knowledge base folder")
+    p.add_argument("--mcap", required=True, metavar="FILE", help="the bag to write (FILE.mcap: one MCAP file)")
+    p.add_argument("--map", default=None, metavar="MAP_YAML",
+                   help="the global map (default: map.yaml beside the knowledge base, if any)")
+    p.add_argument("--events", default=None, metavar="JSONL",
+                   help="the loop's event log (default: plans.jsonl beside the knowledge base, if any)")
+    p.add_argument("--trajectory", default=None, metavar="CSV",
+                   help="the trajectory (default: trajectory.csv beside the knowledge base, if any)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("explore", help="plan and explore a world with a simulated robot until a goal holds")
     p.add_argument("--world", required=True, help="generated[:SEED] | tiny:NAME | cold:stockholm-N | map.yaml")

@@ -175,6 +175,9 @@ class Mapper:
     After the first processed scan, :attr:`kb` is the knowledge base and :attr:`layer` the
     perceptual layer; :meth:`feed` returns the topological layer's
     :class:`~dashkb.abox.topological.UpdateReport` for a processed scan, else None.
+    :attr:`observers` (a list, empty by default) are called after every message as
+    ``observer(mapper, msg, report)`` (``report`` None for a message that was not processed),
+    e.g. a :class:`~dashkb.abox.recording.MappingTap` recording the run.
     """
 
     def __init__(self, model, *, config: MappingConfig = MappingConfig(), kb_id: str = "kb",
@@ -204,6 +207,7 @@ class Mapper:
                 timings.setdefault(part, [])
         self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
         self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
+        self.observers: list = []
 
     def anchor_places(self, places, clock: dict | None = None) -> None:
         """Give places their peripersonal grid from the current perceptual window and classify
@@ -240,6 +244,8 @@ class Mapper:
         if not self.slam.add(msg):
             if timed:
                 self._between += time.perf_counter() - t_start
+            for observer in self.observers:
+                observer(self, msg, None)
             return None
         clock = self._clock
         if timed:
@@ -278,6 +284,8 @@ class Mapper:
             self.reference.append(np.full(3, np.nan))
         if timed:
             self._record(clock, time.perf_counter() - t_start + between)
+        for observer in self.observers:
+            observer(self, msg, rep)
         return rep
 
     def _record(self, clock: dict, total: float) -> None:
@@ -306,6 +314,7 @@ def build_knowledge_base(
     max_scans: int | None = None,
     novelty_threshold: float | None = None,
     timings: dict | None = None,
+    observers: list | tuple = (),
 ) -> MappingResult:
     """Run the mapping loop over a stream (see the module docstring and :class:`Mapper`).
 
@@ -314,6 +323,7 @@ def build_knowledge_base(
         model, config, kb_id, rng, novelty_threshold, timings: see :class:`Mapper`.
         progress: show a progress bar (scans read) on stderr.
         max_scans: stop after this many scans.
+        observers: :attr:`Mapper.observers` of the run (e.g. a recording's tap).
     """
     from tqdm import tqdm
 
@@ -321,6 +331,7 @@ def build_knowledge_base(
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
     mapper = Mapper(model, config=config, kb_id=kb_id, rng=rng, novelty_threshold=novelty_threshold,
                     timings=timings)
+    mapper.observers.extend(observers)
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
@@ -343,6 +354,9 @@ def build_knowledge_base(
     if kb is None:
         raise InvalidInputError(f"{stream.source or 'the stream'}: no scan was processed, nothing to map")
     kb.flush()
+    for observer in observers:
+        if hasattr(observer, "finish"):
+            observer.finish(mapper)
     wall = time.perf_counter() - t0
     slam = mapper.slam
     return MappingResult(
@@ -660,13 +674,15 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
               out_dir: str | os.PathLike, data_dir=None, seed: int = 0, route_seed: int | None = None,
               max_scans: int | None = None,
               particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
-              odom_topic: str | None = None, novelty_threshold: float | None = None) -> dict:
+              odom_topic: str | None = None, novelty_threshold: float | None = None,
+              record: str | os.PathLike | None = None) -> dict:
     """Build a knowledge base from a world (the simulator drives a route through every room) or
     a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
     prints and writes with ``--json`` (see the README for the keys).
 
     ``seed`` seeds the laser and odometry noise and the particle filter; ``route_seed`` the
-    simulated route's start (default: ``seed``), so that two noise seeds can drive one route."""
+    simulated route's start (default: ``seed``), so that two noise seeds can drive one route.
+    ``record``: also write the run as an MCAP ROS 2 bag there (:mod:`dashkb.abox.recording`)."""
     from dashkb.perception.sources import open_source
     from dashkb.tbox.dgsm import DGSM
 
@@ -701,12 +717,29 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     if particles is not None:
         config = replace(config, slam=replace(config.slam, particles=int(particles)))
     name = (world or Path(log).name).replace(":", "-").replace("/", "-")
-    res = build_knowledge_base(stream, model, config=config, kb_id=_kb_id(name), rng=seed,
-                               progress=progress, max_scans=max_scans, novelty_threshold=threshold)
+    recorder = None
+    observers = []
+    if record is not None:
+        from dashkb.abox.recording import MappingTap, Recorder
+
+        recorder = Recorder(record, overwrite=True)
+        observers.append(MappingTap(recorder))
+    try:
+        res = build_knowledge_base(stream, model, config=config, kb_id=_kb_id(name), rng=seed, progress=progress,
+                                   max_scans=max_scans, novelty_threshold=threshold, observers=observers)
+    finally:
+        if recorder is not None:
+            recorder.close()
     kb = res.kb
     kb.set_metadata("source", world or str(log))
     kb.set_metadata("model", {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))})
     kb_dir = kb.save(out / "kb")
+    from dashkb.perception.io import atomic_write_text
+    from dashkb.perception.maps import save_map_yaml
+
+    map_yaml = save_map_yaml(res.global_map, out / "map.yaml")  # the robot's map, beside kb/ (dashkb export)
+    atomic_write_text(out / "trajectory.csv", "x,y,theta\n" + "".join(f"{x!r},{y!r},{t!r}\n" for x, y, t in
+                                                                      res.trajectory.tolist()))
     figures = [str(draw_knowledge(kb, out / "knowledge.png", world=w,
                                   background=None if w is not None else res.global_map,
                                   trajectory=res.trajectory, title=f"{name}: topological and semantic layers"))]
@@ -724,9 +757,12 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         "seed": int(seed),
         "route_seed": None if w is None else int(seed if route_seed is None else route_seed),
         "kb": str(kb_dir),
+        "map": str(map_yaml),
         "figures": figures,
         "model": {k: v for k, v in model_info.items() if isinstance(v, (str, int, float, bool))},
     }
+    if recorder is not None:
+        summary["recording"] = {"path": str(recorder.path), "topics": dict(recorder.counts)}
     if w is not None and w.rooms:
         ev = evaluate_against_world(kb, w)
         summary.update({k: ev[k] for k in ("mean_spacing_m", "coverage", "semantic_accuracy", "novelty")})
