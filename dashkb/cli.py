@@ -144,6 +144,17 @@ def _cmd_show_place(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_show_kb(args: argparse.Namespace) -> int:
+    from dashkb.abox.html_view import show_kb
+
+    res = show_kb(args.kb, args.html, map_path=args.map)
+    print(f"wrote {res['out']}: {res['places']} places, {res['placeholders']} placeholders, "
+          f"map {res['map'] or 'none (no map.yaml beside the knowledge base; give --map)'}"
+          + (", with the run's history (time slider)" if res["history"] else ""))
+    _write_json(args.json, res)
+    return 0
+
+
 # [cli:show-commands] (helpers add `show` subcommand handlers above this line)
 
 
@@ -569,6 +580,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="PNG file to write")
     _add_data(p)
     p.set_defaults(func=_cmd_show_place)
+    p = show_sub.add_parser("kb", help="a saved knowledge base as one self-contained web page (pan, zoom, click a "
+                            "place for its categories, novelty, views and polar grid)")
+    p.add_argument("kb", help="the saved knowledge base folder")
+    p.add_argument("--html", required=True, metavar="FILE", help="the page to write (.html)")
+    p.add_argument("--map", default=None, metavar="MAP_YAML",
+                   help="the global map (default: map.yaml beside the knowledge base, if any)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_show_kb)
     # [cli:show-parsers] (helpers add `show` subparsers above this line)
 
     p = sub.add_parser("simulate", help="drive the simulated robot through every room of a world; draw the scans")

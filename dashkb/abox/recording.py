@@ -65,7 +65,7 @@ __all__ = [
     "TOPICS",
     "FRAMES",
     "EVENT_TOPICS",
-    "CATEGORY_COLOURS",
+    "category_colour",
     "Recorder",
     "typestore",
     "occupancy_grid_msg",
@@ -114,22 +114,22 @@ FRAMES = ("map", "odom", "base_link")
 #: other event (start, action, confirm, bet_failed, world_changed, end) on /dashkb/decisions.
 EVENT_TOPICS = {"plan": "/dashkb/plans", "ask": "/dashkb/questions"}
 
-#: RGB in [0, 1] of the known classes (the paper's Fig. 9/10 colours, as ``knowledge.png``);
-#: other categories get a colour of their own from their name.
-CATEGORY_COLOURS = {"corridor": (0.122, 0.373, 0.839), "doorway": (0.173, 0.627, 0.173),
-                    "small_office": (0.949, 0.784, 0.059), "large_office": (0.839, 0.184, 0.839)}
 _NOVEL = (1.0, 1.0, 1.0)
 _NO_SEMANTICS = (0.1, 0.1, 0.1)
 _PLACEHOLDER = (0.6, 0.6, 0.6)
 
 
 def category_colour(category: str | None) -> tuple[float, float, float]:
-    """The RGB [0, 1] of a category: the paper's for the known classes, else one from a hash of
-    its name (stable across runs), black-grey for None."""
+    """The RGB [0, 1] of a category: the paper's for the known classes (the colours of
+    ``knowledge.png``, :data:`dashkb.abox.mapping.CLASS_COLOURS`), else one from a hash of its
+    name (stable across runs), near-black for None."""
+    from dashkb.abox.mapping import CLASS_COLOURS
+
     if category is None:
         return _NO_SEMANTICS
-    if category in CATEGORY_COLOURS:
-        return CATEGORY_COLOURS[category]
+    if category in CLASS_COLOURS:
+        h = CLASS_COLOURS[category].lstrip("#")
+        return tuple(int(h[i:i + 2], 16) / 255.0 for i in (0, 2, 4))
     import colorsys
     import zlib
 
