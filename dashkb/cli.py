@@ -510,14 +510,52 @@ def _print_explore(summary: dict) -> None:
     print(f"  plans: {summary['plans_log']}, problems: {summary['pddl']}")
 
 
+def _explore_taps(args: argparse.Namespace) -> tuple[list, object, object]:
+    """The observers of ``--record`` and ``--live``: (observers, recorder, live server)."""
+    from dashkb.errors import InvalidInputError
+
+    if args.live_host is not None and args.live is None:
+        raise InvalidInputError("--live-host goes with --live [PORT]")
+    recorder = server = None
+    sinks = []
+    if args.record:
+        from dashkb.abox.recording import Recorder
+
+        recorder = Recorder(args.record, overwrite=True)
+        sinks.append(recorder)
+    if args.live is not None:
+        from dashkb.planning.live import LOOPBACK, LiveServer
+
+        server = LiveServer(args.live, host=args.live_host or LOOPBACK)
+        print(f"live view: {server.url} (Foxglove: open a Foxglove WebSocket connection there)")
+        sinks.append(server)
+    if not sinks:
+        return [], None, None
+    from dashkb.planning.recording import Fanout, LoopTap
+
+    return [LoopTap(Fanout(sinks))], recorder, server
+
+
 def _cmd_explore(args: argparse.Namespace) -> int:
     from dashkb.planning.explore import run_explore
 
-    summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
-                          expectations=not args.no_expectations, start=args.start, model_path=args.model,
-                          data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
-                          particles=args.particles, novelty_threshold=args.novelty_threshold)
+    observers, recorder, server = _explore_taps(args)
+    try:
+        summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
+                              expectations=not args.no_expectations, start=args.start, model_path=args.model,
+                              data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
+                              particles=args.particles, novelty_threshold=args.novelty_threshold,
+                              observers=observers)
+    finally:
+        for tap in observers:
+            tap.close()
+    if recorder is not None:
+        summary["recording"] = {"path": str(recorder.path), "topics": dict(recorder.counts)}
+    if server is not None:
+        summary["live"] = {"url": server.url, "topics": dict(server.counts)}
     _print_explore(summary)
+    if recorder is not None:
+        print(f"  recording: {recorder.path}")
     _write_json(args.json, summary)
     return 0
 
@@ -750,6 +788,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
     p.add_argument("--novelty-threshold", type=float, default=None,
                    help="log-likelihood below which a place is novel (default: the model's)")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="record the run as a ROS 2 bag: FILE.mcap one MCAP file, else a rosbag2 folder")
+    p.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="stream the run to Foxglove over its WebSocket protocol on PORT (default 8765; 0 = any "
+                        "free port), bound to 127.0.0.1")
+    p.add_argument("--live-host", default=None, metavar="ADDRESS",
+                   help="bind the live view to this address instead of 127.0.0.1 (exposes it to that network)")
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_explore)

@@ -660,6 +660,7 @@ class MappingTap:
         self._last_full: float | None = None
         self.plan: list[int] | None = None
         self.plan_actions: list[str] = []
+        self._mapper = None
 
     def _clock(self, t) -> float:
         """The run's clock at a message: its time stamp, never going back, 0 for the first
@@ -671,6 +672,7 @@ class MappingTap:
     def __call__(self, mapper, msg, report) -> None:
         from dashkb.perception.sensors import Odometry
 
+        self._mapper = mapper
         stamp = self._clock(getattr(msg, "timestamp", None))
         if isinstance(msg, Odometry):
             self.odom_pose = msg.pose
@@ -702,14 +704,20 @@ class MappingTap:
         for topic, m in msgs:
             self.sink.write(topic, m, stamp)
 
-    def event(self, ev: Mapping, kb, *, plan: Sequence[int] | None = None, actions: Sequence[str] = ()) -> None:
-        """A loop event: its JSON on its topic; with ``plan`` (the nodes of a new plan, the
-        robot's first) also the plan's markers, kept for the later snapshots."""
+    def event(self, ev: Mapping, kb) -> None:
+        """A loop event: its JSON on its topic (:func:`event_topic`), at the run's clock. A
+        ``plan`` event also sends the plan's markers (the robot's node, then the nodes its moves
+        and explorations go to; kept for the later snapshots); an ``end`` event the last full
+        snapshot."""
         stamp = self.stamp
         self.sink.write(event_topic(ev), string_msg(dict(ev)), stamp)
-        if plan is not None and kb is not None:
-            self.plan, self.plan_actions = [int(n) for n in plan], [str(a) for a in actions]
-            self.sink.write("/dashkb/plan", plan_markers(kb, self.plan, stamp, actions=self.plan_actions), stamp)
+        if ev.get("event") == "plan" and kb is not None:
+            actions = [str(a) for a in (ev.get("actions") or ev.get("frontier") or [])]
+            nodes = ([int(ev["robot"])] if ev.get("robot") is not None else []) + _plan_nodes(actions)
+            self.plan, self.plan_actions = nodes, actions
+            self.sink.write("/dashkb/plan", plan_markers(kb, nodes, stamp, actions=actions), stamp)
+        elif ev.get("event") == "end" and self._mapper is not None:
+            self.send_all(self._mapper)
 
     def finish(self, mapper) -> None:
         """The last full snapshot (the knowledge as the run ends)."""

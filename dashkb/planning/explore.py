@@ -1087,13 +1087,17 @@ class ExploreLoop:
         before_action: called as ``before_action(loop, step)`` before each move or
             exploration (tests close doors with :meth:`set_true_map`).
         progress: show a progress bar on stderr.
+        observers: callables, each called as ``observer(event, loop)`` with every event (the
+            dict logged to ``log_path``), in order (e.g. :class:`~dashkb.planning.recording.LoopTap`,
+            which records or streams the run).
     """
 
     def __init__(self, world, goal: str | Goal, model, *, start=None, config: ExploreConfig = ExploreConfig(),
                  rng: np.random.Generator | int | None = 0, novelty_threshold: float | None = None,
                  temperature: float = 1.0, kb_id: str = "explore", pddl_dir: str | os.PathLike | None = None,
                  log_path: str | os.PathLike | None = None,
-                 before_action: Callable[[ExploreLoop, PlanStep], None] | None = None, progress: bool = False):
+                 before_action: Callable[[ExploreLoop, PlanStep], None] | None = None, progress: bool = False,
+                 observers: Iterable[Callable[[dict, ExploreLoop], None]] = ()):
         from dashkb.abox.mapping import Mapper
         from dashkb.perception.sensors import Pose2D
 
@@ -1125,6 +1129,7 @@ class ExploreLoop:
         self.log_path = Path(log_path) if log_path is not None else None
         self.before_action = before_action
         self.progress = progress
+        self.observers = list(observers)
         self.expectations: dict[int, dict[str, float]] = {}
         self.blocked: set[tuple[int, int]] = set()
         self.attempts: dict[tuple[int, int], int] = {}
@@ -1163,6 +1168,8 @@ class ExploreLoop:
                 self._log_file = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in run()
             self._log_file.write(json.dumps(ev, default=json_default) + "\n")
             self._log_file.flush()
+        for observer in self.observers:
+            observer(ev, self)
 
     def _feed(self, messages) -> int:
         n = 0
@@ -1702,14 +1709,14 @@ def _load_model(world_name: str, model_path, data_dir, cache_dir, progress: bool
 
 
 def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, start, seed: int, progress: bool,
-             title: str, novelty_threshold) -> tuple[ExploreResult, dict]:
+             title: str, novelty_threshold, observers=()) -> tuple[ExploreResult, dict]:
     from dashkb.abox.mapping import draw_knowledge
 
     out.mkdir(parents=True, exist_ok=True)
     loop = ExploreLoop(world, goal, model, start=start, config=config, rng=seed, novelty_threshold=novelty_threshold,
                        temperature=float(info.get("temperature", 1.0)),
                        kb_id=_kb_id(f"{world.name}-explore"), pddl_dir=out / "pddl", log_path=out / "plans.jsonl",
-                       progress=progress)
+                       progress=progress, observers=observers)
     res = loop.run()
     kb = res.kb
     kb.set_metadata("source", world.name)
@@ -1780,9 +1787,10 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
                 expectations: bool = True, start=None, model_path=None, data_dir=None, cache_dir=None,
                 seed: int = 0, max_steps: int | None = None, compare: bool = False, particles: int | None = None,
                 progress: bool = True, training: str = "auto", config: ExploreConfig | None = None,
-                novelty_threshold: float | None = None) -> dict:
+                novelty_threshold: float | None = None, observers=()) -> dict:
     """The ``dashkb explore`` job: the loop on a world, its figures, knowledge base, PDDL problems
-    and log written under ``out_dir``; returns the JSON summary.
+    and log written under ``out_dir``; returns the JSON summary. ``observers``: see
+    :class:`ExploreLoop` (the first run's only, not the ``compare`` run's).
 
     With ``compare`` the same world, start and goal also run with plain nearest-placeholder
     exploration (semantic expectations off) under ``out_dir/nearest``; the summary's
@@ -1807,7 +1815,7 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
     cfg = replace(cfg, **changes)
     start_pose = default_start_pose(w) if start is None else start
     res, summary = _one_run(w, goal_v, model, info, out, config=cfg, start=start_pose, seed=seed, progress=progress,
-                            title=f"{w.name} {goal_v}", novelty_threshold=threshold)
+                            title=f"{w.name} {goal_v}", novelty_threshold=threshold, observers=observers)
     summary["model"] = {k: v for k, v in info.items() if isinstance(v, (str, int, float, bool))}
     summary["novelty_threshold"] = threshold
     if compare:
