@@ -59,7 +59,7 @@ def _num(v) -> float | None:
 
 def page_data(kb, *, global_map: OccupancyMap | None = None, title: str | None = None) -> dict:
     """What the page draws, as JSON-serialisable data (see the module docstring)."""
-    from dashkb.abox.recording import category_colour
+    from dashkb.abox.ros_messages import category_colour
     from dashkb.perception.polar import ring_edges
 
     g = kb.topology.graph

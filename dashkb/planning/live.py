@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import ipaddress
 
-from dashkb.abox.recording import TOPICS, typestore
+from dashkb.abox.ros_messages import TOPICS, typestore
 from dashkb.errors import InvalidInputError
 
 __all__ = ["LiveServer", "DEFAULT_PORT", "LOOPBACK"]

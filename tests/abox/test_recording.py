@@ -8,15 +8,8 @@ import numpy as np
 import pytest
 
 from dashkb.abox.mapping import MappingConfig, build_knowledge_base
-from dashkb.abox.recording import (
-    TOPICS,
-    MappingTap,
-    Recorder,
-    export_kb,
-    occupancy_grid_msg,
-    read_recording,
-    string_msg,
-)
+from dashkb.abox.recording import MappingTap, Recorder, export_kb, read_recording
+from dashkb.abox.ros_messages import TOPICS, occupancy_grid_msg, string_msg
 from dashkb.errors import InvalidInputError
 from dashkb.perception.generated import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED

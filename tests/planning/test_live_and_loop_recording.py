@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from dashkb.abox.mapping import MappingConfig
-from dashkb.abox.recording import TOPICS, read_recording, typestore
+from dashkb.abox.recording import read_recording
+from dashkb.abox.ros_messages import TOPICS, typestore
 from dashkb.errors import InvalidInputError
 from dashkb.perception.generated import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED
