@@ -190,3 +190,24 @@ def test_bad_input_is_refused_with_the_reason(tmp_path):
         read_recording(bad)
     g = occupancy_grid_msg(OccupancyMap(np.array([[0, 1], [2, 0]], dtype=np.uint8), 0.5, (1.0, 2.0)), 3.25)
     assert list(g.data) == [0, 100, -1, 0] and g.header.stamp.sec == 3 and g.header.stamp.nanosec == 250_000_000
+
+
+def test_cli_build_records_and_its_folder_exports_with_map_and_trajectory(tmp_path, monkeypatch):
+    import dashkb.tbox.models as models
+    from dashkb.cli import main
+
+    monkeypatch.setattr(models, "default_model", lambda *a, **k: (ReachModel(), {"source": "test stand-in"}))
+    out, js, rec = tmp_path / "build", tmp_path / "build.json", tmp_path / "build.mcap"
+    assert main(["build", "--world", "tiny:office_corridor", "--out", str(out), "--max-scans", "60",
+                 "--particles", "5", "--record", str(rec), "--json", str(js)]) == 0
+    d = json.loads(js.read_text())
+    bag = read_recording(rec)
+    assert d["recording"]["topics"] == {t: len(m) for t, m in bag.items()}
+    assert {"/map", "/dashkb/places", "/dashkb/trajectory", "/tf"} <= set(bag)
+    assert (out / "map.yaml").is_file() and (out / "trajectory.csv").is_file()
+    # the folder as `dashkb build` left it: the map and the trajectory beside kb/ are exported
+    res = export_kb(out / "kb", tmp_path / "kb.mcap")
+    assert res["map"] == str((out / "map.yaml").resolve()) and res["trajectory"] and res["events"] is None
+    again = read_recording(tmp_path / "kb.mcap")
+    assert len(again["/dashkb/trajectory"][0][1].poses) == len(bag["/dashkb/trajectory"][-1][1].poses) == d["processed"]
+    assert np.array_equal(np.asarray(again["/map"][0][1].data), np.asarray(bag["/map"][-1][1].data))
