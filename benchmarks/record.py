@@ -17,7 +17,7 @@ Usage::
 
     .venv/bin/python benchmarks/record.py [--world generated:0] [--goal find-room:meeting_room]
                                           [--seed 0] [--max-steps 400] [--repeats 1]
-                                          [--period 1.0] [--out DIR] [--json FILE]
+                                          [--period 1.0] [--budget 0.05] [--out DIR] [--json FILE]
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _one(world, model, info, args, bag: Path | None) -> dict:
     clock = [0.0]
     observers, tap = [], None
     if bag is not None:
-        tap = LoopTap.to_file(bag, period_s=args.period)
+        tap = LoopTap.to_file(bag, period_s=args.period, budget=args.budget)
         tap.tap = _Timed(tap.tap, clock)  # the mapping loop's observer
         observers = [_Timed(tap, clock)]  # the explore loop's observer
     loop = ExploreLoop(world, args.goal, model, start=default_start_pose(world),
@@ -78,6 +78,7 @@ def _one(world, model, info, args, bag: Path | None) -> dict:
         out["close_s"] = time.perf_counter() - t
         out["bag_bytes"] = bag.stat().st_size
         out["messages"] = dict(tap.sink.counts)
+        out["full_snapshots"] = tap.tap.fn.full_sends
     return out
 
 
@@ -89,6 +90,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=400)
     ap.add_argument("--repeats", type=int, default=1, help="pairs of runs (without, with)")
     ap.add_argument("--period", type=float, default=1.0, help="the recording's period of the large messages [s]")
+    ap.add_argument("--budget", type=float, default=0.05,
+                    help="the recording's share of the loop's wall time for the large messages")
     ap.add_argument("--out", default=None, help="folder for the bags (default: a temporary one)")
     ap.add_argument("--json", default=None, metavar="FILE")
     args = ap.parse_args(argv)
@@ -119,7 +122,7 @@ def main(argv=None) -> int:
     obs = sum(r["observers_s"] + r.get("close_s", 0.0) for r in runs if r["recording"])
     same = all(r["actions"] == runs[0]["actions"] for r in runs)
     summary = {
-        "world": args.world, "goal": args.goal, "seed": args.seed, "period_s": args.period,
+        "world": args.world, "goal": args.goal, "seed": args.seed, "period_s": args.period, "budget": args.budget,
         "runs": [{k: v for k, v in r.items() if k != "actions"} for r in runs],
         "wall_without_s": statistics.mean(without), "wall_with_s": statistics.mean(with_),
         "overhead_wall": statistics.mean(with_) / statistics.mean(without) - 1.0,

@@ -44,6 +44,7 @@ import json
 import math
 import os
 import shutil
+import time
 import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -292,19 +293,29 @@ class MappingTap:
 
     Attach it with ``mapper.observers.append(tap)`` (:class:`~dashkb.abox.mapping.Mapper` calls
     it after every message with ``(mapper, msg, report)``). At every processed scan it sends the
-    robot pose and the transforms (``odom -> base_link`` from the last odometry reading); the
-    global map, the perceptual window, the marker arrays and the trajectory at most once per
-    ``period_s`` of the run's clock (they are the large messages), and always at
-    :meth:`finish`. Events of a loop go through :meth:`event`.
+    robot pose and the transforms (``odom -> base_link`` from the last odometry reading). The
+    large messages (the global map, the perceptual window, the marker arrays and the
+    trajectory) go at most once per ``period_s`` of the run's clock, and only when the wall time
+    since the last ones is at least ``(1 - budget) / budget`` times what those took to build and
+    write, so that they take at most a share ``budget`` of the loop's wall time however large
+    the knowledge base grows; and always at :meth:`finish`. Events of a loop go through
+    :meth:`event`.
 
     Args:
         sink: where the messages go.
         period_s: the least time [s] of the run's clock between two sends of the large messages.
+        budget: the largest share of the loop's wall time the large messages may take, in (0, 1].
     """
 
-    def __init__(self, sink, *, period_s: float = 1.0):
+    def __init__(self, sink, *, period_s: float = 1.0, budget: float = 0.05):
         if not (isinstance(period_s, (int, float)) and math.isfinite(period_s) and period_s >= 0):
             raise InvalidInputError(f"period_s must be a finite number >= 0, got {period_s!r}")
+        if not (isinstance(budget, (int, float)) and 0 < budget <= 1):
+            raise InvalidInputError(f"budget must be a share in (0, 1], got {budget!r}")
+        self.budget = float(budget)
+        self._wall_done = 0.0  # perf_counter() when the last large messages were written
+        self._wall_cost = 0.0  # what they took [s]
+        self.full_sends = 0
         self.sink = sink
         self.period_s = float(period_s)
         self.stamp = 0.0
@@ -336,7 +347,8 @@ class MappingTap:
         self.stamps.append(stamp)
         self._odom_at_kb_pose = self.odom_pose
         pose = mapper.slam.best_pose()
-        if self._last_full is None or stamp - self._last_full >= self.period_s:
+        if self._last_full is None or (stamp - self._last_full >= self.period_s and time.perf_counter() - self._wall_done
+                                       >= self._wall_cost * (1.0 - self.budget) / self.budget):
             self.send_all(mapper)
             return
         self.sink.write("/dashkb/robot_pose", pose_msg(pose, stamp), stamp)
@@ -346,6 +358,7 @@ class MappingTap:
         """Send every topic now (the large messages too)."""
         if mapper.kb is None:
             return
+        t0 = time.perf_counter()
         stamp = self.stamp
         self._last_full = stamp
         traj = np.array(mapper.trajectory, dtype=float).reshape(-1, 3)
@@ -357,21 +370,24 @@ class MappingTap:
                                  plan=self.plan, plan_actions=self.plan_actions)
         for topic, m in msgs:
             self.sink.write(topic, m, stamp)
+        self._wall_done = time.perf_counter()
+        self._wall_cost = self._wall_done - t0
+        self.full_sends += 1
 
     def event(self, ev: Mapping, kb) -> None:
         """A loop event: its JSON on its topic (:func:`event_topic`), at the run's clock. A
         ``plan`` event also sends the plan's markers (the robot's node, then the nodes its moves
-        and explorations go to; kept for the later snapshots); an ``end`` event the last full
-        snapshot."""
+        and explorations go to; kept for the later snapshots); an ``end`` event comes after the
+        last full snapshot."""
         stamp = self.stamp
+        if ev.get("event") == "end" and self._mapper is not None:
+            self.send_all(self._mapper)  # the knowledge as the run ends, then the end itself
         self.sink.write(event_topic(ev), string_msg(dict(ev)), stamp)
         if ev.get("event") == "plan" and kb is not None:
             actions = [str(a) for a in (ev.get("actions") or ev.get("frontier") or [])]
             nodes = ([int(ev["robot"])] if ev.get("robot") is not None else []) + plan_nodes(actions)
             self.plan, self.plan_actions = nodes, actions
             self.sink.write("/dashkb/plan", plan_markers(kb, nodes, stamp, actions=actions), stamp)
-        elif ev.get("event") == "end" and self._mapper is not None:
-            self.send_all(self._mapper)
 
     def finish(self, mapper) -> None:
         """The last full snapshot (the knowledge as the run ends)."""

@@ -194,16 +194,32 @@ def _place_facts(kb, p: int) -> dict:
 
 
 def kb_marker_arrays(kb, stamp_s: float) -> dict[str, object]:
-    """The marker arrays of a knowledge base: topic -> ``MarkerArray`` for places,
-    placeholders, paths, views and rooms (see the module docstring)."""
+    """The marker arrays of a knowledge base: topic -> ``MarkerArray`` (each starting with a
+    ``DELETEALL``):
+
+    * ``/dashkb/places``: one sphere per place, marker ``id`` = place id, its ``text`` the JSON
+      ``{"place", "category", "probability", "log_likelihood", "novel"}``; novel places white,
+      with a ``novel`` text marker (namespace ``novel``) above;
+    * ``/dashkb/placeholders``: one sphere list, ``text`` ``{"placeholders": [ids]}`` in the
+      order of its points;
+    * ``/dashkb/paths``: one line list (two points per path, colour alpha = probability),
+      ``text`` ``{"paths": [[a, b, probability, travelled], ...]}`` in the order of its segments;
+    * ``/dashkb/views``: one line list of 8 short segments per place (green: a path leaves
+      through that view), ``text`` ``{"views_with_paths": {place: [view, ...]}}``;
+    * ``/dashkb/rooms``: per room a cube list of its places' lattice tiles (``id`` = room id,
+      ``text`` its category, places, probabilities, novel) and its name (namespace ``room_names``).
+    """
     g = kb.topology.graph
-    places, holders, novel_text = [], [], []
+    places, novel_text = [], []
+    holder_ids, holder_pts = [], []
+    used: dict[int, set] = {}
     for n, d in g.nodes(data=True):
         x, y = d["xy"]
         if d["kind"] == "placeholder":
-            holders.append(_marker(stamp_s, "placeholders", n, SPHERE, pose=_pose(x, y), scale=(0.2, 0.2, 0.2),
-                                   colour=_colour(_PLACEHOLDER, 0.9), text=json.dumps({"placeholder": int(n)})))
+            holder_ids.append(int(n))
+            holder_pts.append(_point(x, y))
             continue
+        used[int(n)] = set()
         facts = _place_facts(kb, n)
         rgb = _NOVEL if facts.get("novel") else category_colour(facts.get("category"))
         places.append(_marker(stamp_s, "places", n, SPHERE, pose=_pose(x, y), scale=(0.35, 0.35, 0.35),
@@ -211,43 +227,46 @@ def kb_marker_arrays(kb, stamp_s: float) -> dict[str, object]:
         if facts.get("novel"):
             novel_text.append(_marker(stamp_s, "novel", n, TEXT, pose=_pose(x, y, z=0.45), scale=(0.3, 0.3, 0.3),
                                       colour=_colour((0.0, 0.0, 0.0)), text="novel"))
-    paths = []
-    for i, (a, b, d) in enumerate(sorted(g.edges(data=True), key=lambda e: (min(e[0], e[1]), max(e[0], e[1])))):
+    holders = [_marker(stamp_s, "placeholders", 0, SPHERE_LIST, scale=(0.2, 0.2, 0.2), colour=_colour(_PLACEHOLDER, 0.9),
+                       points=holder_pts, text=json.dumps({"placeholders": holder_ids}))] if holder_ids else []
+    facts, pts, cols = [], [], []
+    green, dark = (0.17, 0.63, 0.17), (0.15, 0.15, 0.15)
+    for a, b, d in sorted(g.edges(data=True), key=lambda e: (min(e[0], e[1]), max(e[0], e[1]))):
         a, b = min(a, b), max(a, b)
         p = float(d["probability"])
-        rgb = (0.15, 0.15, 0.15) if d["travelled"] else (0.17, 0.63, 0.17)
-        paths.append(_marker(stamp_s, "paths", i, LINE_STRIP, scale=(0.04 + 0.06 * p, 0.0, 0.0),
-                             colour=_colour(rgb, 0.25 + 0.75 * p),
-                             points=[_point(*g.nodes[a]["xy"]), _point(*g.nodes[b]["xy"])],
-                             text=json.dumps({"a": int(a), "b": int(b), "probability": round(p, 6),
-                                              "travelled": bool(d["travelled"])})))
-    views = []
-    for n in kb.topology.places():
+        c = _colour(dark if d["travelled"] else green, 0.25 + 0.75 * p)
+        pts += [_point(*g.nodes[a]["xy"]), _point(*g.nodes[b]["xy"])]
+        cols += [c, c]
+        facts.append([int(a), int(b), round(p, 6), bool(d["travelled"])])
+        for end, k in d.get("views", {}).items():
+            if int(end) in used:
+                used[int(end)].add(int(k))
+    paths = [_marker(stamp_s, "paths", 0, LINE_LIST, scale=(0.05, 0.0, 0.0), points=pts, colours=cols,
+                     text=json.dumps({"paths": facts}))] if facts else []
+    vpts, vcols = [], []
+    on, off = _colour(green), _colour((0.55, 0.55, 0.55), 0.6)
+    for n in sorted(used):
         x, y = g.nodes[n]["xy"]
-        pts, cols, used = [], [], []
-        for v in kb.topology.views(n):
-            k = v["view"]
+        for k in range(8):
             ang = k * math.pi / 4.0
-            pts += [_point(x, y, 0.05), _point(x + 0.35 * math.cos(ang), y + 0.35 * math.sin(ang), 0.05)]
-            c = _colour((0.17, 0.63, 0.17)) if v["path"] is not None else _colour((0.55, 0.55, 0.55), 0.6)
-            cols += [c, c]
-            if v["path"] is not None:
-                used.append(k)
-        views.append(_marker(stamp_s, "views", n, LINE_LIST, scale=(0.02, 0.0, 0.0), colour=_colour((1, 1, 1)),
-                             points=pts, colours=cols, text=json.dumps({"place": int(n), "views_with_paths": used})))
+            vpts += [_point(x, y, 0.05), _point(x + 0.35 * math.cos(ang), y + 0.35 * math.sin(ang), 0.05)]
+            c = on if k in used[n] else off
+            vcols += [c, c]
+    views = [_marker(stamp_s, "views", 0, LINE_LIST, scale=(0.02, 0.0, 0.0), points=vpts, colours=vcols,
+                     text=json.dumps({"views_with_paths": {str(n): sorted(v) for n, v in sorted(used.items())}}))] \
+        if used else []
     rooms = []
     classes = list(kb.semantics.classes)
+    step = kb.topology.params.lattice_spacing
     for r in kb.rooms():
         xy = np.array([g.nodes[p]["xy"] for p in r.places if p in g], dtype=float).reshape(-1, 2)
         if not len(xy):
             continue
         rgb = _NOVEL if r.novel else category_colour(r.category)
-        step = kb.topology.params.lattice_spacing
-        facts = {"room": int(r.id), "category": r.category, "places": [int(p) for p in r.places],
-                 "novel": bool(r.novel),
-                 "probabilities": {c: round(float(v), 6) for c, v in zip(classes, r.probabilities)}}
+        info = {"room": int(r.id), "category": r.category, "places": [int(p) for p in r.places], "novel": bool(r.novel),
+                "probabilities": {c: round(float(v), 6) for c, v in zip(classes, r.probabilities)}}
         rooms.append(_marker(stamp_s, "rooms", r.id, CUBE_LIST, scale=(step, step, 0.02), colour=_colour(rgb, 0.25),
-                             points=[_point(px, py, -0.02) for px, py in xy], text=json.dumps(facts)))
+                             points=[_point(px, py, -0.02) for px, py in xy], text=json.dumps(info)))
         cx, cy = xy.mean(axis=0)
         label = ("novel " if r.novel else "") + r.category.replace("_", " ")
         rooms.append(_marker(stamp_s, "room_names", r.id, TEXT, pose=_pose(cx, cy, 0.6), scale=(0.4, 0.4, 0.4),

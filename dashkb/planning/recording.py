@@ -5,7 +5,7 @@
 ``observers``): at the loop's first event it attaches a :class:`~dashkb.abox.recording.MappingTap`
 to the loop's mapping loop, so that every processed scan sends the robot pose and transforms and
 the large messages (maps, markers, trajectory) go at most once per ``period_s`` of the run's
-clock; every loop event goes on its topic (plans on ``/dashkb/plans`` with the plan's markers on
+clock and within a share ``budget`` of the loop's wall time; every loop event goes on its topic (plans on ``/dashkb/plans`` with the plan's markers on
 ``/dashkb/plan``, questions on ``/dashkb/questions``, the rest on ``/dashkb/decisions``) and the
 ``end`` event sends the last full snapshot. The topics are :data:`dashkb.abox.recording.TOPICS`.
 The sink is a :class:`~dashkb.abox.recording.Recorder` (an MCAP file) or a
@@ -43,12 +43,12 @@ class LoopTap:
         sink: a :class:`~dashkb.abox.recording.Recorder`, a
             :class:`~dashkb.planning.live.LiveServer`, a :class:`Fanout` of them, or anything
             with ``write(topic, message, stamp_s)``.
-        period_s: see :class:`~dashkb.abox.recording.MappingTap`.
+        period_s, budget: see :class:`~dashkb.abox.recording.MappingTap`.
     """
 
-    def __init__(self, sink, *, period_s: float = 1.0):
+    def __init__(self, sink, *, period_s: float = 1.0, budget: float = 0.05):
         self.sink = sink
-        self.tap = MappingTap(sink, period_s=period_s)
+        self.tap = MappingTap(sink, period_s=period_s, budget=budget)
         self._attached = None
 
     def __call__(self, ev: dict, loop) -> None:
@@ -58,9 +58,9 @@ class LoopTap:
         self.tap.event(ev, loop.kb)
 
     @classmethod
-    def to_file(cls, path, *, period_s: float = 1.0, overwrite: bool = True) -> LoopTap:
+    def to_file(cls, path, *, period_s: float = 1.0, budget: float = 0.05, overwrite: bool = True) -> LoopTap:
         """A tap that records to an MCAP bag at ``path`` (close it with :meth:`close`)."""
-        return cls(Recorder(path, overwrite=overwrite), period_s=period_s)
+        return cls(Recorder(path, overwrite=overwrite), period_s=period_s, budget=budget)
 
     def close(self) -> None:
         close = getattr(self.sink, "close", None)

@@ -96,14 +96,23 @@ def test_the_last_snapshot_is_the_knowledge_base(recorded):
             novel_seen += 1
             assert (m.color.r, m.color.g, m.color.b) == (1.0, 1.0, 1.0)
     assert set(_markers(bag, "/dashkb/places", "novel")) == {p for p in places if kb.semantics.get(p).novel}
-    assert set(_markers(bag, "/dashkb/placeholders", "placeholders")) == set(kb.topology.placeholders())
-    paths = {(f["a"], f["b"]): f["probability"]
-             for f in (json.loads(m.text) for m in _markers(bag, "/dashkb/paths", "paths").values())}
-    assert paths == pytest.approx({(min(a, b), max(a, b)): d["probability"] for a, b, d in g.edges(data=True)})
-    views = _markers(bag, "/dashkb/views", "views")
+    holders = _markers(bag, "/dashkb/placeholders", "placeholders")[0]
+    ids = json.loads(holders.text)["placeholders"]
+    assert sorted(ids) == sorted(kb.topology.placeholders()) and len(holders.points) == len(ids)
+    for n, pt in zip(ids, holders.points):
+        assert (pt.x, pt.y) == pytest.approx(g.nodes[n]["xy"])
+    line = _markers(bag, "/dashkb/paths", "paths")[0]
+    segs = json.loads(line.text)["paths"]
+    assert {(a, b): p for a, b, p, _ in segs} == pytest.approx(
+        {(min(a, b), max(a, b)): d["probability"] for a, b, d in g.edges(data=True)})
+    for i, (a, b, p, travelled) in enumerate(segs):
+        assert (line.points[2 * i].x, line.points[2 * i + 1].y) == pytest.approx((g.nodes[a]["xy"][0], g.nodes[b]["xy"][1]))
+        assert line.colors[2 * i].a == pytest.approx(0.25 + 0.75 * p) and travelled == g.edges[a, b]["travelled"]
+    views = _markers(bag, "/dashkb/views", "views")[0]
+    used = json.loads(views.text)["views_with_paths"]
+    assert len(views.points) == 16 * len(kb.topology.places())
     for p in kb.topology.places():
-        want = [v["view"] for v in kb.topology.views(p) if v["path"] is not None]
-        assert json.loads(views[p].text)["views_with_paths"] == want and len(views[p].points) == 16
+        assert used[str(p)] == [v["view"] for v in kb.topology.views(p) if v["path"] is not None]
     rooms = _markers(bag, "/dashkb/rooms", "rooms")
     assert {r.id: list(r.places) for r in kb.rooms()} == {i: json.loads(m.text)["places"] for i, m in rooms.items()}
     assert kb.rooms() and novel_seen >= 0

@@ -85,8 +85,9 @@ def test_each_plan_is_drawn_through_its_nodes_and_the_end_is_the_knowledge_base(
     # the last snapshot is the knowledge base the run ended with
     last = lambda topic: bag[topic][-1][1]  # noqa: E731
     assert set(_markers(last("/dashkb/places"), "places")) == set(kb.topology.places())
-    assert set(_markers(last("/dashkb/placeholders"), "placeholders")) == set(kb.topology.placeholders())
-    assert len(_markers(last("/dashkb/paths"), "paths")) == kb.graph.number_of_edges()
+    holders = json.loads(_markers(last("/dashkb/placeholders"), "placeholders")[0].text)["placeholders"]
+    assert sorted(holders) == sorted(kb.topology.placeholders())
+    assert len(json.loads(_markers(last("/dashkb/paths"), "paths")[0].text)["paths"]) == kb.graph.number_of_edges()
     m = loop.mapper.global_map()
     grid = last("/map")
     assert np.array_equal(np.asarray(grid.data).reshape(m.cells.shape) == 100, m.cells == OCCUPIED)
