@@ -159,8 +159,10 @@ def write_html(data: dict, out: str | os.PathLike) -> Path:
 
 def show_kb(kb_dir: str | os.PathLike, out: str | os.PathLike, *, map_path: str | os.PathLike | None = None) -> dict:
     """``dashkb show kb``: the page of a saved knowledge base, with the map given or the
-    ``map.yaml`` beside it (a ``dashkb build`` folder). Returns ``{"out", "map", "places",
-    "placeholders", "history"}``."""
+    ``map.yaml`` beside it (a ``dashkb build`` folder); without either, the map of the world
+    the knowledge base was made in (its metadata's ``source``, when that names a world that can
+    be loaded), the page's title saying so. Returns ``{"out", "map", "places", "placeholders",
+    "history"}``."""
     from dashkb.abox.kb import KnowledgeBase
     from dashkb.perception.maps import load_map_yaml
 
@@ -175,8 +177,22 @@ def show_kb(kb_dir: str | os.PathLike, out: str | os.PathLike, *, map_path: str 
         mpath = mpath if mpath.is_file() else None
     gmap = load_map_yaml(mpath) if mpath is not None else None
     source = kb.metadata.get("source")
-    data = page_data(kb, global_map=gmap, title=f"{kb.kb_id}" + (f" ({source})" if source else ""))
+    title = f"{kb.kb_id}" + (f" ({source})" if source else "")
+    map_name = None if mpath is None else str(mpath)
+    if gmap is None and isinstance(source, str):
+        # no robot map beside it (an explore run keeps none): the map of the world it ran in,
+        # said so in the title, when that world can be had
+        from dashkb.errors import DashkbError
+        from dashkb.perception.world import world_from_name
+
+        try:
+            gmap = world_from_name(source).map
+            map_name = f"the world's map of {source} (ground truth)"
+            title += ", on the world's map"
+        except DashkbError:
+            gmap = None
+    data = page_data(kb, global_map=gmap, title=title)
     path = write_html(data, out)
-    return {"out": str(path), "map": None if mpath is None else str(mpath),
+    return {"out": str(path), "map": map_name,
             "places": len(kb.topology.places()), "placeholders": len(kb.topology.placeholders()),
             "history": data["history"]}

@@ -143,3 +143,21 @@ def test_chromium_renders_the_page_and_a_click_shows_the_places_numbers(saved_ru
             assert (np.abs(region - rgb).max(axis=2) < 8).sum() > 20, cat
     finally:
         driver.quit()
+
+
+def test_without_a_map_beside_it_the_page_takes_the_worlds_map(saved_run, tmp_path):
+    from dashkb.abox.html_view import show_kb
+    from dashkb.abox.kb import KnowledgeBase
+
+    _, out = saved_run
+    kb = KnowledgeBase.load(out / "kb")
+    kb.set_metadata("source", "tiny:office_corridor")
+    kb.save(tmp_path / "alone" / "kb")
+    res = show_kb(tmp_path / "alone" / "kb", tmp_path / "p.html")
+    assert res["map"] == "the world's map of tiny:office_corridor (ground truth)"
+    text = (tmp_path / "p.html").read_text()
+    world = tiny_world("office_corridor").map
+    assert f'"width": {world.cells.shape[1]}' in text and "on the world&#x27;s map" in text
+    kb.set_metadata("source", "nowhere:1")
+    kb.save(tmp_path / "lost" / "kb")
+    assert show_kb(tmp_path / "lost" / "kb", tmp_path / "q.html")["map"] is None
