@@ -55,8 +55,9 @@ def test_the_page_holds_its_data_and_script_and_nothing_from_the_network(saved_r
     kb = res.kb
     assert {n["id"] for n in data["nodes"] if n["kind"] == "place"} == set(kb.topology.places())
     assert data["map"]["width"] == res.global_map.cells.shape[1] and data["map"]["png"].startswith("data:image/png")
-    assert data["history"] and data["steps"][-1] == max(d["created"] for _, d in kb.graph.nodes(data=True)) or \
-        data["steps"][-1] == max(v for _, v in kb.graph.nodes(data="visited") if v is not None)
+    steps = {d["created"] for _, d in kb.graph.nodes(data=True)} | \
+        {d["visited"] for _, d in kb.graph.nodes(data=True) if d["visited"] is not None}
+    assert data["history"] and data["steps"] == sorted(steps) and len(steps) > 1
     assert json.loads((tmp_path / "s.json").read_text())["places"] == len(kb.topology.places())
     with pytest.raises(InvalidInputError, match="must end in .html"):
         write_html(page_data(kb), tmp_path / "kb.txt")
