@@ -1,6 +1,7 @@
 """Benchmark: what recording a plan-and-explore run costs (``dashkb explore ... --record``).
 
-Runs the loop on one world, goal and seed, without and with a recording (an MCAP ROS 2 bag
+Runs the loop on one world, goal and seed (by default the main job's: ``dashkb demo``'s world,
+goal and model), without and with a recording (an MCAP ROS 2 bag
 through :class:`dashkb.planning.recording.LoopTap`), ``--repeats`` times each, in the order
 without / with / with / without / ... so that a drift of the machine's load falls on both, in
 one process (the world and the DGSM loaded once). It reports each run's loop wall time, the time
@@ -101,7 +102,9 @@ def main(argv=None) -> int:
     from dashkb.tbox.models import default_model
 
     world = world_from_name(args.world)
-    model, info = default_model(args.world, progress=False)
+    # the DGSM `dashkb demo` uses: generated worlds with the shipped model of generated floors
+    model, info = default_model(args.world, training="generated" if not args.world.startswith("cold:") else "auto",
+                                progress=False)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="dashkb-record-"))
     out.mkdir(parents=True, exist_ok=True)
     runs = []
