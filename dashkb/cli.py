@@ -153,6 +153,17 @@ def _cmd_show_place(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_show_kb(args: argparse.Namespace) -> int:
+    from dashkb.abox.html_view import show_kb
+
+    res = show_kb(args.kb, args.html, map_path=args.map)
+    print(f"wrote {res['out']}: {res['places']} places, {res['placeholders']} placeholders, "
+          f"map {res['map'] or 'none (no map.yaml beside the knowledge base; give --map)'}"
+          + (", with the run's history (time slider)" if res["history"] else ""))
+    _write_json(args.json, res)
+    return 0
+
+
 # [cli:show-commands] (helpers add `show` subcommand handlers above this line)
 
 
@@ -514,7 +525,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     summary = run_build(world=args.world, log=args.log, model_path=args.model, out_dir=args.out,
                         data_dir=args.data, seed=args.seed, route_seed=args.route_seed, max_scans=args.max_scans,
                         particles=args.particles, scan_topic=args.scan_topic, odom_topic=args.odom_topic,
-                        novelty_threshold=args.novelty_threshold, poses=args.poses, pose_topic=args.pose_topic)
+                        novelty_threshold=args.novelty_threshold, poses=args.poses, pose_topic=args.pose_topic,
+                        record=args.record)
     if "poses" in summary:
         _print_poses(summary["poses"])
     print(f"{summary['source']}: {summary['scans']} scans ({summary['processed']} processed), "
@@ -535,7 +547,25 @@ def _cmd_build(args: argparse.Namespace) -> int:
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")
+    if "recording" in summary:
+        print(f"  recording: {summary['recording']['path']}")
     _write_json(args.json, summary)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# dashkb export (a saved knowledge base as an MCAP ROS 2 bag; topics in the README)
+# ---------------------------------------------------------------------------------------------
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from dashkb.abox.recording import export_kb
+
+    res = export_kb(args.kb, args.mcap, map_path=args.map, events_path=args.events,
+                    trajectory_path=args.trajectory, overwrite=True)
+    print(f"{args.kb} -> {res['out']}: " + ", ".join(f"{t} {n}" for t, n in sorted(res["topics"].items())))
+    for key in ("map", "trajectory", "events"):
+        print(f"  {key}: {res[key] or 'none found beside the knowledge base'}")
+    _write_json(args.json, res)
     return 0
 
 
@@ -586,14 +616,52 @@ def _print_explore(summary: dict) -> None:
     print(f"  plans: {summary['plans_log']}, problems: {summary['pddl']}")
 
 
+def _explore_taps(args: argparse.Namespace) -> tuple[list, object, object]:
+    """The observers of ``--record`` and ``--live``: (observers, recorder, live server)."""
+    from dashkb.errors import InvalidInputError
+
+    if args.live_host is not None and args.live is None:
+        raise InvalidInputError("--live-host goes with --live [PORT]")
+    recorder = server = None
+    sinks = []
+    if args.record:
+        from dashkb.abox.recording import Recorder
+
+        recorder = Recorder(args.record, overwrite=True)
+        sinks.append(recorder)
+    if args.live is not None:
+        from dashkb.planning.live import LOOPBACK, LiveServer
+
+        server = LiveServer(args.live, host=args.live_host or LOOPBACK)
+        print(f"live view: {server.url} (Foxglove: open a Foxglove WebSocket connection there)")
+        sinks.append(server)
+    if not sinks:
+        return [], None, None
+    from dashkb.planning.recording import Fanout, LoopTap
+
+    return [LoopTap(Fanout(sinks))], recorder, server
+
+
 def _cmd_explore(args: argparse.Namespace) -> int:
     from dashkb.jobs import run_explore
 
-    summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
-                          expectations=not args.no_expectations, start=args.start, model_path=args.model,
-                          data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
-                          particles=args.particles, novelty_threshold=args.novelty_threshold, ask=args.ask)
+    observers, recorder, server = _explore_taps(args)
+    try:
+        summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
+                              expectations=not args.no_expectations, start=args.start, model_path=args.model,
+                              data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
+                              particles=args.particles, novelty_threshold=args.novelty_threshold,
+                              ask=args.ask, observers=observers)
+    finally:
+        for tap in observers:
+            tap.close()
+    if recorder is not None:
+        summary["recording"] = {"path": str(recorder.path), "topics": dict(recorder.counts)}
+    if server is not None:
+        summary["live"] = {"url": server.url, "topics": dict(server.counts)}
     _print_explore(summary)
+    if recorder is not None:
+        print(f"  recording: {recorder.path}")
     _write_json(args.json, summary)
     return 0
 
@@ -656,6 +724,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="PNG file to write")
     _add_data(p)
     p.set_defaults(func=_cmd_show_place)
+    p = show_sub.add_parser("kb", help="a saved knowledge base as one self-contained web page (pan, zoom, click a "
+                            "place for its categories, novelty, views and polar grid)")
+    p.add_argument("kb", help="the saved knowledge base folder")
+    p.add_argument("--html", required=True, metavar="FILE", help="the page to write (.html)")
+    p.add_argument("--map", default=None, metavar="MAP_YAML",
+                   help="the global map (default: map.yaml beside the knowledge base, if any)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_show_kb)
     # [cli:show-parsers] (helpers add `show` subparsers above this line)
 
     p = sub.add_parser("simulate", help="drive the simulated robot through every room of a world; draw the scans")
@@ -826,9 +902,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scan-topic", default=None, help="bag topic of the laser scans")
     p.add_argument("--odom-topic", default=None, help="bag topic of the odometry")
     _add_pose_options(p)
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="also record the run as a ROS 2 bag: FILE.mcap one MCAP file, else a rosbag2 folder")
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("export", help="write a saved knowledge base as an MCAP ROS 2 bag (rviz2, Foxglove)")
+    p.add_argument("kb", help="the saved knowledge base folder")
+    p.add_argument("--mcap", required=True, metavar="FILE", help="the bag to write (FILE.mcap: one MCAP file)")
+    p.add_argument("--map", default=None, metavar="MAP_YAML",
+                   help="the global map (default: map.yaml beside the knowledge base, if any)")
+    p.add_argument("--events", default=None, metavar="JSONL",
+                   help="the loop's event log (default: plans.jsonl beside the knowledge base, if any)")
+    p.add_argument("--trajectory", default=None, metavar="CSV",
+                   help="the trajectory (default: trajectory.csv beside the knowledge base, if any)")
+    _add_json(p)
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("explore", help="plan and explore a world with a simulated robot until a goal holds")
     p.add_argument("--world", required=True, help="generated[:SEED] | tiny:NAME | cold:stockholm-N | map.yaml")
@@ -852,6 +942,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ask", choices=("simulated", "terminal", "none"), default="simulated",
                    help="who answers the robot's questions: the world's annotation (default), a person at the "
                    "terminal, or nobody (no questions)")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="record the run as a ROS 2 bag: FILE.mcap one MCAP file, else a rosbag2 folder")
+    p.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="stream the run to Foxglove over its WebSocket protocol on PORT (default 8765; 0 = any "
+                        "free port), bound to 127.0.0.1")
+    p.add_argument("--live-host", default=None, metavar="ADDRESS",
+                   help="bind the live view to this address instead of 127.0.0.1 (exposes it to that network)")
     _add_data(p)
     _add_json(p)
     p.set_defaults(func=_cmd_explore)

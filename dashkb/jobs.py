@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import time
 from dataclasses import replace
@@ -22,6 +21,7 @@ from pathlib import Path
 
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.abox.mapping import MappingConfig, draw_knowledge
+from dashkb.abox.rdf import kb_id_from_name
 from dashkb.errors import InvalidInputError
 from dashkb.perception.io import atomic_write_text, json_default
 from dashkb.perception.world import world_from_name
@@ -68,13 +68,13 @@ def load_model(world_name: str, model_path, data_dir, cache_dir, progress: bool,
 
 
 def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, mapping: MappingConfig, start, seed: int,
-             progress: bool, title: str, novelty_threshold, ask: str) -> tuple[ExploreResult, dict]:
+             progress: bool, title: str, novelty_threshold, ask: str, observers=()) -> tuple[ExploreResult, dict]:
     out.mkdir(parents=True, exist_ok=True)
     loop, robot, person = simulated_loop(
         world, goal, model, start=start, config=config, mapping=mapping, rng=seed,
         novelty_threshold=novelty_threshold, temperature=float(info.get("temperature", 1.0)),
-        kb_id=_kb_id(f"{world.name}-explore"), pddl_dir=out / "pddl", log_path=out / "plans.jsonl",
-        progress=progress, figure_dir=out / "questions" if ask == "terminal" else None)
+        kb_id=kb_id_from_name(f"{world.name}-explore"), pddl_dir=out / "pddl", log_path=out / "plans.jsonl",
+        progress=progress, figure_dir=out / "questions" if ask == "terminal" else None, observers=observers)
     res = loop.run(robot, TerminalPerson() if ask == "terminal" else person)
     kb = res.kb
     kb.set_metadata("source", world.name)
@@ -104,9 +104,10 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
                 seed: int = 0, max_steps: int | None = None, compare: bool = False, particles: int | None = None,
                 progress: bool = True, training: str = "auto", config: ExploreConfig | None = None,
                 mapping: MappingConfig | None = None, novelty_threshold: float | None = None,
-                ask: str = "simulated") -> dict:
+                ask: str = "simulated", observers=()) -> dict:
     """The ``dashkb explore`` job: the loop on a world, its figures, knowledge base, PDDL problems
-    and log written under ``out_dir``; returns the JSON summary.
+    and log written under ``out_dir``; returns the JSON summary. ``observers``: see
+    :class:`~dashkb.planning.explore.ExploreLoop` (the first run's only, not the ``compare`` run's).
 
     With ``compare`` the same world, start and goal also run with plain nearest-placeholder
     exploration (semantic expectations off) under ``out_dir/nearest``; the summary's
@@ -140,7 +141,8 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
         mapping = replace(mapping, slam=replace(mapping.slam, particles=int(particles)))
     start_pose = default_start_pose(w) if start is None else start
     res, summary = _one_run(w, goal_v, model, info, out, config=cfg, mapping=mapping, start=start_pose, seed=seed,
-                            progress=progress, title=f"{w.name} {goal_v}", novelty_threshold=threshold, ask=ask)
+                            progress=progress, title=f"{w.name} {goal_v}", novelty_threshold=threshold, ask=ask,
+                            observers=observers)
     summary["model"] = {k: v for k, v in info.items() if isinstance(v, (str, int, float, bool))}
     summary["novelty_threshold"] = threshold
     if compare:
@@ -216,6 +218,3 @@ def run_demo(out_dir: str | os.PathLike = "demo-out", *, world: str = "generated
     atomic_write_text(Path(out_dir) / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     return summary
 
-
-def _kb_id(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]", "-", name) or "kb"

@@ -46,7 +46,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Generator, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterable, Iterator, Mapping
 from dataclasses import replace
 from pathlib import Path
 
@@ -104,6 +104,9 @@ class ExploreLoop:
         start: the robot's true start pose when it is known (a simulation): the start of the
             true trajectory and of the distance, and the log's ``start``.
         log_info: more fields for the log's ``start`` event (e.g. ``{"world": name}``).
+        observers: callables, each called as ``observer(event, loop)`` with every event (the
+            dict logged to ``log_path``), in order (e.g. :class:`~dashkb.planning.recording.LoopTap`,
+            which records or streams the run).
     """
 
     def __init__(self, goal: str | Goal, model, *, config: ExploreConfig = ExploreConfig(),
@@ -112,7 +115,8 @@ class ExploreLoop:
                  pddl_dir: str | os.PathLike | None = None, log_path: str | os.PathLike | None = None,
                  figure_dir: str | os.PathLike | None = None,
                  before_action: Callable[[ExploreLoop, PlanStep], None] | None = None, progress: bool = False,
-                 start: Pose2D | None = None, log_info: Mapping | None = None):
+                 start: Pose2D | None = None, log_info: Mapping | None = None,
+                 observers: Iterable[Callable[[dict, ExploreLoop], None]] = ()):
         if not isinstance(config, ExploreConfig):
             raise InvalidInputError(f"config must be an ExploreConfig, got {type(config).__name__}")
         mapping = loop_mapping_config() if mapping is None else mapping
@@ -138,6 +142,7 @@ class ExploreLoop:
         self.figure_dir = Path(figure_dir) if figure_dir is not None else None
         self.before_action = before_action
         self.progress = progress
+        self.observers = list(observers)
         self.expectations: dict[int, dict[str, float]] = {}
         self.blocked: set[tuple[int, int]] = set()
         self.attempts: dict[tuple[int, int], int] = {}
@@ -284,6 +289,8 @@ class ExploreLoop:
                 self._log_file = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in _close()
             self._log_file.write(json.dumps(ev, default=json_default) + "\n")
             self._log_file.flush()
+        for observer in self.observers:
+            observer(ev, self)
 
     def _classes(self):
         return self.mapper.classes
