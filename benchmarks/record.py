@@ -54,8 +54,9 @@ class _Timed:
 
 
 def _one(world, model, info, args, bag: Path | None) -> dict:
-    from dashkb.planning.explore import ExploreConfig, ExploreLoop, default_start_pose
+    from dashkb.planning.loop_config import ExploreConfig
     from dashkb.planning.recording import LoopTap
+    from dashkb.simulation import default_start_pose, simulated_loop
 
     clock = [0.0]
     observers, tap = [], None
@@ -63,12 +64,12 @@ def _one(world, model, info, args, bag: Path | None) -> dict:
         tap = LoopTap.to_file(bag, period_s=args.period, budget=args.budget)
         tap.tap = _Timed(tap.tap, clock)  # the mapping loop's observer
         observers = [_Timed(tap, clock)]  # the explore loop's observer
-    loop = ExploreLoop(world, args.goal, model, start=default_start_pose(world),
-                       config=ExploreConfig(max_steps=args.max_steps), rng=args.seed,
-                       novelty_threshold=info.get("novelty_threshold", getattr(model, "novelty_threshold_", None)),
-                       temperature=float(info.get("temperature", 1.0)), observers=observers)
+    loop, robot, person = simulated_loop(
+        world, args.goal, model, start=default_start_pose(world), config=ExploreConfig(max_steps=args.max_steps),
+        rng=args.seed, novelty_threshold=info.get("novelty_threshold", getattr(model, "novelty_threshold_", None)),
+        temperature=float(info.get("temperature", 1.0)), observers=observers)
     t0 = time.perf_counter()
-    res = loop.run()
+    res = loop.run(robot, person)
     wall = time.perf_counter() - t0
     out = {"recording": bag is not None, "status": res.status, "steps": res.steps, "distance_m": res.distance_m,
            "wall_s": wall, "observers_s": clock[0],

@@ -15,7 +15,7 @@ import pytest
 from dashkb.abox.html_view import page_data, write_html
 from dashkb.abox.mapping import MappingConfig, build_knowledge_base
 from dashkb.errors import InvalidInputError
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import save_map_yaml
 from dashkb.perception.simulator import LaserConfig, route_through_rooms, simulate_drive
 from dashkb.perception.slam import SlamConfig

@@ -11,7 +11,7 @@ from dashkb.abox.mapping import MappingConfig, build_knowledge_base
 from dashkb.abox.recording import MappingTap, Recorder, export_kb, read_recording
 from dashkb.abox.ros_messages import TOPICS, occupancy_grid_msg, string_msg
 from dashkb.errors import InvalidInputError
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED
 from tests.conftest import ReachModel
 from dashkb.perception.sensors import LaserScan, Pose2D

@@ -14,13 +14,15 @@ from dashkb.abox.mapping import MappingConfig
 from dashkb.abox.recording import read_recording
 from dashkb.abox.ros_messages import TOPICS, typestore
 from dashkb.errors import InvalidInputError
-from dashkb.perception.generated import tiny_world
+from dashkb.perception.tiny_worlds import tiny_world
 from dashkb.perception.maps import FREE, OCCUPIED
 from dashkb.perception.simulator import LaserConfig
 from dashkb.perception.slam import SlamConfig
-from dashkb.planning.explore import ExploreConfig, ExploreLoop
+from dashkb.perception.simulated_robot import SimulatorConfig
+from dashkb.planning.loop_config import ExploreConfig
 from dashkb.planning.live import LiveServer
 from dashkb.planning.recording import Fanout, LoopTap
+from dashkb.simulation import simulated_loop
 from tests.conftest import ReachModel
 
 # a category the stand-in model does not know: the loop asks a person (a question), plans, moves
@@ -28,18 +30,24 @@ GOAL = "find-room:meeting_room"
 
 
 def _loop(observers, max_steps=3):
-    cfg = ExploreConfig(mapping=MappingConfig(slam=SlamConfig(particles=5, linear_update=0.25, angular_update=0.25)),
-                        laser=LaserConfig(n_beams=181, max_range=8.0), max_steps=max_steps)
-    return ExploreLoop(tiny_world("office_corridor"), GOAL, ReachModel(), start=(2.5, 1.0, 0.0), config=cfg, rng=0,
-                       novelty_threshold=-50.0, observers=observers)
+    """The loop, its simulated robot and person on the tiny office corridor (run with ``_run``)."""
+    return simulated_loop(tiny_world("office_corridor"), GOAL, ReachModel(), start=(2.5, 1.0, 0.0),
+                          config=ExploreConfig(max_steps=max_steps),
+                          simulator=SimulatorConfig(laser=LaserConfig(n_beams=181, max_range=8.0)),
+                          mapping=MappingConfig(slam=SlamConfig(particles=5, linear_update=0.25, angular_update=0.25)),
+                          rng=0, novelty_threshold=-50.0, observers=observers)
+
+
+def _run(parts):
+    loop, robot, person = parts
+    return loop, loop.run(robot, person)
 
 
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("explore") / "run.mcap"
     tap = LoopTap.to_file(out)
-    loop = _loop([tap])
-    res = loop.run()
+    loop, res = _run(_loop([tap]))
     tap.close()
     return loop, res, read_recording(out)
 
@@ -145,9 +153,10 @@ def test_the_live_view_streams_map_places_and_plans_over_the_websocket(tmp_path)
     for c in client.channels.values():
         assert c["encoding"] == "cdr" and c["schemaEncoding"] == "ros2msg" and c["schemaName"] == TOPICS[c["topic"]]
     tap = LoopTap(Fanout([server]))
-    loop = _loop([tap], max_steps=2)
+    parts = _loop([tap], max_steps=2)
+    loop = parts[0]
     try:
-        res = loop.run()
+        _, res = _run(parts)
         deadline = time.time() + 10
         while time.time() < deadline and not any(t == "/dashkb/decisions" and b"end" in raw
                                                  for t, _, raw in client.messages):
@@ -181,10 +190,10 @@ def test_the_live_view_refuses_a_bad_port_or_host():
 
 
 def test_cli_explore_records_and_streams(tmp_path, monkeypatch, capsys):
-    import dashkb.planning.explore as ex
+    import dashkb.jobs as jobs
     from dashkb.cli import main
 
-    monkeypatch.setattr(ex, "_load_model", lambda *a, **k: (ReachModel(), {"source": "test stand-in"}))
+    monkeypatch.setattr(jobs, "load_model", lambda *a, **k: (ReachModel(), {"source": "test stand-in"}))
     rec, js = tmp_path / "run.mcap", tmp_path / "run.json"
     assert main(["explore", "--world", "tiny:office_corridor", "--goal", "explore", "--start", "2.5", "1.0",
                  "--out", str(tmp_path / "out"), "--max-steps", "1", "--particles", "5", "--record", str(rec),
