@@ -209,6 +209,48 @@ def occupancy_map_from_image(
     return OccupancyMap(np.ascontiguousarray(cells[::-1]), resolution, origin, name=name)
 
 
+#: The range of cell sizes [m/cell] a map file may give: from a millimetre (finer than any laser
+#: resolves) to 100 m. Outside it, metric margins and windows turn into absurd cell counts.
+MIN_RESOLUTION: float = 1e-3
+MAX_RESOLUTION: float = 100.0
+
+
+def _finite(value) -> float:
+    """A finite float from a YAML number (or a numeric string); TypeError/ValueError else."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise TypeError(value)
+    out = float(value)
+    if not math.isfinite(out):
+        raise ValueError(value)
+    return out
+
+
+def _number_field(meta: dict, key: str, ypath: Path, default: float | None = None) -> float:
+    value = meta.get(key, default)
+    try:
+        return _finite(value)
+    except (TypeError, ValueError, OverflowError):
+        raise FileFormatError(f"field {key!r} must be a finite number, got {value!r}", path=str(ypath)) from None
+
+
+def _read_image(img_path: Path) -> np.ndarray:
+    """The pixels of a map image, grayscale; a damaged, unknown or oversized image is a
+    FileFormatError (PIL's decompression-bomb limit holds: ``Image.MAX_IMAGE_PIXELS``)."""
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(img_path) as im:
+                if im.mode not in ("L", "I;16", "I"):
+                    im = im.convert("L")
+                return np.array(im)
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise FileFormatError(f"map image too large: {exc}", path=str(img_path)) from None
+    except (OSError, ValueError, SyntaxError, EOFError, MemoryError) as exc:  # PIL's plugins raise all of these
+        raise FileFormatError(f"cannot read map image: {exc}", path=str(img_path)) from exc
+
+
 _IMAGE_SUFFIXES = (".png", ".pgm", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
@@ -244,13 +286,14 @@ def load_map_yaml(path: str | os.PathLike) -> OccupancyMap:
         FileFormatError: naming the file and the field that is missing or wrong.
     """
     import yaml
-    from PIL import Image
 
     ypath = Path(path)
     if not ypath.is_file():
         raise FileFormatError("no such map file", path=str(ypath))
     try:
-        meta = yaml.safe_load(ypath.read_text())
+        meta = yaml.safe_load(ypath.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"not a text file ({exc.reason} at byte {exc.start})", path=str(ypath)) from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         raise FileFormatError(f"not valid YAML: {exc}", path=str(ypath),
@@ -260,41 +303,38 @@ def load_map_yaml(path: str | os.PathLike) -> OccupancyMap:
     for key in ("image", "resolution", "origin"):
         if key not in meta:
             raise FileFormatError(f"missing field {key!r}", path=str(ypath))
-    try:
-        resolution = float(meta["resolution"])
-    except (TypeError, ValueError):
-        raise FileFormatError(f"field 'resolution' must be a number, got {meta['resolution']!r}",
-                              path=str(ypath)) from None
-    if not resolution > 0:
-        raise FileFormatError(f"field 'resolution' must be > 0, got {resolution}", path=str(ypath))
+    resolution = _number_field(meta, "resolution", ypath)
+    if not MIN_RESOLUTION <= resolution <= MAX_RESOLUTION:
+        raise FileFormatError(f"field 'resolution' must be between {MIN_RESOLUTION} and {MAX_RESOLUTION} "
+                              f"m/cell, got {resolution!r}", path=str(ypath))
     origin = meta["origin"]
     if not (isinstance(origin, (list, tuple)) and len(origin) in (2, 3)):
         raise FileFormatError(f"field 'origin' must be [x, y, yaw], got {origin!r}", path=str(ypath))
     try:
-        ox, oy = float(origin[0]), float(origin[1])
-        yaw = float(origin[2]) if len(origin) == 3 else 0.0
-    except (TypeError, ValueError):
-        raise FileFormatError(f"field 'origin' must hold numbers, got {origin!r}", path=str(ypath)) from None
+        ox, oy = _finite(origin[0]), _finite(origin[1])
+        yaw = _finite(origin[2]) if len(origin) == 3 else 0.0
+    except (TypeError, ValueError, OverflowError):
+        raise FileFormatError(f"field 'origin' must hold finite numbers, got {origin!r}", path=str(ypath)) from None
     if abs(yaw) > 1e-9:
         raise FileFormatError(f"field 'origin': a rotated map (yaw {yaw}) is not supported", path=str(ypath))
     mode = str(meta.get("mode", "trinary"))
     if mode != "trinary":
         raise FileFormatError(f"field 'mode': only 'trinary' is supported, got {mode!r}", path=str(ypath))
-    negate = bool(int(meta.get("negate", 0)))
-    occ_t = float(meta.get("occupied_thresh", 0.65))
-    free_t = float(meta.get("free_thresh", 0.196))
+    negate = meta.get("negate", 0)
+    if isinstance(negate, bool) or negate in (0, 1):
+        negate = bool(negate)
+    else:
+        raise FileFormatError(f"field 'negate' must be 0 or 1, got {negate!r}", path=str(ypath))
+    occ_t = _number_field(meta, "occupied_thresh", ypath, 0.65)
+    free_t = _number_field(meta, "free_thresh", ypath, 0.196)
     if not (0 <= free_t <= occ_t <= 1):
         raise FileFormatError(
             f"fields 'free_thresh' {free_t} and 'occupied_thresh' {occ_t} must satisfy 0 <= free <= occupied <= 1",
             path=str(ypath))
-    img_path = _find_image(ypath, str(meta["image"]))
-    try:
-        with Image.open(img_path) as im:
-            if im.mode not in ("L", "I;16", "I"):
-                im = im.convert("L")
-            pixels = np.array(im)
-    except OSError as exc:
-        raise FileFormatError(f"cannot read map image: {exc}", path=str(img_path)) from exc
+    if not isinstance(meta["image"], str) or not meta["image"]:
+        raise FileFormatError(f"field 'image' must be a file name, got {meta['image']!r}", path=str(ypath))
+    img_path = _find_image(ypath, meta["image"])
+    pixels = _read_image(img_path)
     return occupancy_map_from_image(
         pixels, resolution, (ox, oy), negate=negate, occupied_thresh=occ_t, free_thresh=free_t,
         name=str(ypath),

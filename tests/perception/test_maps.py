@@ -62,7 +62,17 @@ def test_sibling_image_fallback_warns(tmp_path):
     "text, message",
     [
         ("resolution: 0.1\norigin: [0, 0, 0]\n", "missing field 'image'"),
-        ("image: m.pgm\nresolution: -1\norigin: [0, 0, 0]\n", "'resolution' must be > 0"),
+        ("image: m.pgm\nresolution: -1\norigin: [0, 0, 0]\n",
+         "field 'resolution' must be between 0.001 and 100.0 m/cell, got -1.0"),
+        ("image: m.pgm\nresolution: 1e-300\norigin: [0, 0, 0]\n",
+         "field 'resolution' must be between 0.001 and 100.0 m/cell, got 1e-300"),
+        ("image: m.pgm\nresolution: .nan\norigin: [0, 0, 0]\n", "field 'resolution' must be a finite number, got nan"),
+        ("image: m.pgm\nresolution: 0.1\norigin: [.nan, 0, 0]\n",
+         r"field 'origin' must hold finite numbers, got \[nan, 0, 0\]"),
+        ("image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 'yes'\n", "field 'negate' must be 0 or 1, got 'yes'"),
+        ("image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\noccupied_thresh: 'high'\n",
+         "field 'occupied_thresh' must be a finite number, got 'high'"),
+        ("image: [m.pgm]\nresolution: 0.1\norigin: [0, 0, 0]\n", r"field 'image' must be a file name, got \['m.pgm'\]"),
         ("image: m.pgm\nresolution: 0.1\norigin: [0, 0]\nmode: scale\n", "only 'trinary'"),
         ("image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "rotated map"),
         ("image: gone.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n", "'gone.pgm' does not exist"),
@@ -74,6 +84,28 @@ def test_bad_yaml_is_refused_with_the_field(tmp_path, text, message):
     with pytest.raises(FileFormatError, match=message) as info:
         load_map_yaml(y)
     assert str(y) in str(info.value)
+
+
+def test_oversized_image_header_is_refused(tmp_path):
+    # a PNG whose header claims 15000 x 15000 pixels (PIL's decompression-bomb limit is 179 M)
+    import struct
+    import zlib
+
+    Image.new("L", (16, 16), 254).save(tmp_path / "m.png")
+    data = bytearray((tmp_path / "m.png").read_bytes())
+    data[16:24] = struct.pack(">II", 15000, 15000)
+    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])))
+    (tmp_path / "m.png").write_bytes(bytes(data))
+    (tmp_path / "m.yaml").write_text("image: m.png\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    with pytest.raises(FileFormatError, match=r"m.png: map image too large: Image size \(225000000 pixels\)"):
+        load_map_yaml(tmp_path / "m.yaml")
+
+
+def test_damaged_image_is_refused(tmp_path):
+    (tmp_path / "m.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)
+    (tmp_path / "m.yaml").write_text("image: m.png\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    with pytest.raises(FileFormatError, match="m.png: cannot read map image"):
+        load_map_yaml(tmp_path / "m.yaml")
 
 
 def test_crop_pads_with_unknown_and_keeps_alignment():
