@@ -37,3 +37,70 @@ def test_info_reports_a_broken_line_with_its_number(carmen_dir, tmp_path, capsys
 def test_info_on_a_missing_file_is_a_clear_error(tmp_path, capsys):
     assert main(["info", str(tmp_path / "nope.log")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def _raise(exc):
+    def f(*a, **k):
+        raise exc
+    return f
+
+
+def test_an_unexpected_failure_is_one_line_with_its_own_exit_code(tmp_path, capsys, monkeypatch):
+    import dashkb.perception.sources as sources
+
+    monkeypatch.setattr(sources, "open_source", _raise(ValueError("boom\nsecond line")))
+    log = tmp_path / "x.log"
+    assert main(["info", str(log)]) == 70
+    err = capsys.readouterr().err
+    import re
+
+    assert re.fullmatch(re.escape("dashkb info: internal error: ValueError: boom at dashkb/cli.py:") + r"\d+"
+                        + re.escape(f" (_cmd_info) (on path {log}); run with --debug for the traceback\n"), err), err
+
+
+def test_debug_shows_the_traceback(tmp_path, monkeypatch):
+    import pytest
+
+    import dashkb.perception.sources as sources
+
+    monkeypatch.setattr(sources, "open_source", _raise(KeyError("k")))
+    with pytest.raises(KeyError, match="'k'"):
+        main(["info", str(tmp_path / "x.log"), "--debug"])
+    with pytest.raises(KeyError, match="'k'"):
+        main(["--debug", "info", str(tmp_path / "x.log")])
+
+
+def test_a_refused_file_is_a_system_error(tmp_path, capsys, monkeypatch):
+    import dashkb.perception.sources as sources
+
+    monkeypatch.setattr(sources, "open_source", _raise(PermissionError(13, "Permission denied", "/root/x.log")))
+    assert main(["info", "/root/x.log"]) == 74
+    assert capsys.readouterr().err == "dashkb info: error: Permission denied: /root/x.log (on path /root/x.log)\n"
+
+
+def test_quiet_and_piped_output_hide_progress_bars(capsys, monkeypatch):
+    import io
+
+    from dashkb.perception.io import progress_bar, set_quiet
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr("sys.stderr", tty)
+    with progress_bar(3, desc="shown") as bar:
+        bar.update(3)
+    assert "shown" in tty.getvalue()
+    set_quiet(True)
+    try:
+        with progress_bar(3, desc="quiet") as bar:
+            bar.update(3)
+    finally:
+        set_quiet(False)
+    assert "quiet" not in tty.getvalue()
+    piped = io.StringIO()  # not a terminal
+    monkeypatch.setattr("sys.stderr", piped)
+    with progress_bar(3, desc="piped") as bar:
+        bar.update(3)
+    assert piped.getvalue() == ""

@@ -315,7 +315,7 @@ def build_knowledge_base(
         progress: show a progress bar (scans read) on stderr.
         max_scans: stop after this many scans.
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
@@ -324,7 +324,7 @@ def build_knowledge_base(
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
-    bar = tqdm(total=total, unit="scan", desc="mapping", disable=not progress, leave=False)
+    bar = progress_bar(total, unit="scan", desc="mapping", enabled=progress)
     t0 = time.perf_counter()
     try:
         for msg in stream:

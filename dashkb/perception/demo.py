@@ -80,7 +80,7 @@ def simulate_world_drive(
         ``final_odometry_drift_m`` (distance between the last odometry pose and the true pose)
         and ``final_heading_drift_rad``.
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     from dashkb.perception.raycast import distance_field_from_map
     from dashkb.perception.simulator import LaserConfig, path_grid_from_map, route_through_rooms, simulate_drive
@@ -108,8 +108,7 @@ def simulate_world_drive(
     n_scans = n_odo = 0
     last_odo: Odometry | None = None
     t0 = time.perf_counter()
-    bar = tqdm(total=n_scans_total, desc=f"simulating {world_name}", unit="scan",
-               disable=not sys.stderr.isatty(), file=sys.stderr)
+    bar = progress_bar(n_scans_total, desc=f"simulating {world_name}", unit="scan")
     for msg in stream:
         if isinstance(msg, LaserScan):
             if n_scans % scan_every == 0:

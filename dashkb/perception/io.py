@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "default_data_dir", "json_default"]
+__all__ = ["atomic_write", "atomic_write_text", "default_data_dir", "json_default", "progress_bar", "set_quiet"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
@@ -35,6 +35,32 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write text (UTF-8) atomically; see :func:`atomic_write`."""
     return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+_QUIET = [False]
+
+
+def set_quiet(quiet: bool) -> None:
+    """Silence (or allow again) every progress bar of dashkb: the ``--quiet`` of the command."""
+    _QUIET[0] = bool(quiet)
+
+
+def progress_bar(total: int | None = None, *, desc: str | None = None, unit: str = "it", enabled: bool = True,
+                 leave: bool = False, iterable=None):
+    """The one rule for progress bars: a tqdm bar on stderr, shown only when ``enabled``, stderr
+    is a terminal and ``--quiet`` (:func:`set_quiet`) is off. A hidden bar still counts, so
+    callers use it the same way; piped output never fills with bars."""
+    import sys
+
+    from tqdm import tqdm
+
+    stream = sys.stderr
+    try:
+        tty = stream is not None and stream.isatty()
+    except (AttributeError, ValueError):  # a closed or replaced stream
+        tty = False
+    show = enabled and tty and not _QUIET[0]
+    return tqdm(iterable, total=total, desc=desc, unit=unit, leave=leave, file=stream, disable=not show)
 
 
 def default_data_dir() -> Path:

@@ -808,7 +808,7 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
     Returns:
         A :class:`SlamResult`.
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans}")
@@ -817,8 +817,7 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
     total = stream.meta.get("scans") if isinstance(getattr(stream, "meta", None), dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
-    # disable=None: tqdm shows the bar only on a terminal
-    bar = tqdm(total=total, unit="scan", disable=None if progress else True, desc="slam", leave=False)
+    bar = progress_bar(total, unit="scan", desc="slam", enabled=progress)
     ts, odo, ref, path_at, idxs, neffs = [], [], [], [], [], []
     path = 0.0
     prev_ref: Pose2D | None = None

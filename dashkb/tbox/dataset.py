@@ -377,11 +377,10 @@ def build_cold_place_dataset(
     edges = ring_edges()
     cells = np.empty((total, N_ANGLES, N_RINGS), dtype=np.uint8)
     resolution = None
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     maps_log = logging.getLogger("dashkb.perception.maps")
-    with tqdm(total=total, desc=f"places {bdir.name}", unit="place", disable=None if progress else True,
-              leave=False) as bar:
+    with progress_bar(total, desc=f"places {bdir.name}", unit="place", enabled=progress) as bar:
         for floor in sorted({f for _, f, _, _ in plan}, key=_floor_key):
             # each floor's map is loaded once; COLD's map.yaml names map.pgm, map.png is used
             level = maps_log.level
@@ -767,7 +766,7 @@ def build_world_place_dataset(
         >>> len(ds) > 0, sorted(set(ds.classes.tolist())) <= ["corridor", "doorway", "small_office"]
         (True, True)
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     from dashkb.perception.world import World
 
@@ -807,7 +806,7 @@ def build_world_place_dataset(
     out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
     per_world = {}
     k = 0
-    with tqdm(total=total, desc="places", unit="place", disable=None if progress else True, leave=False) as bar:
+    with progress_bar(total, desc="places", unit="place", enabled=progress) as bar:
         for w, offset, lattice, doors in plan:
             pts = np.concatenate([lattice, doors]) if len(doors) else lattice
             rooms = w.room_at(pts) if len(pts) else []

@@ -1701,8 +1701,9 @@ def _batches(n: int, batch_size: int | None, gen: np.random.Generator, shuffle: 
 def _progress(total: int, desc: str, enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
-    return tqdm(total=total, desc=desc, leave=False)
+    from dashkb.perception.io import progress_bar
+
+    return progress_bar(total, desc=desc)
 
 
 def _end_epoch(hist: list, total: float, n: int, bar, tol: float, label: str = "ll") -> bool:

@@ -181,9 +181,9 @@ def _rows(mat: np.ndarray) -> list:
 
 
 def _progress(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
-    return tqdm(total=total, desc=desc, unit="split", disable=None if enabled else True, leave=False)
+    return progress_bar(total, desc=desc, unit="split", enabled=enabled)
 
 
 # -- the experiment ----------------------------------------------------------------------------

@@ -415,7 +415,7 @@ def features_from_dataset(dataset, cold_root: str | os.PathLike, *, n_beams: int
     import logging
     import warnings
 
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     from dashkb.perception.cold import cold_floor_world
     from dashkb.perception.raycast import distance_field_from_map
@@ -425,7 +425,7 @@ def features_from_dataset(dataset, cold_root: str | os.PathLike, *, n_beams: int
     feats = np.zeros((n, len(FEATURE_NAMES)))
     floors = sorted(set(dataset.floors.tolist()))
     maps_log = logging.getLogger("dashkb.perception.maps")
-    for floor in tqdm(floors, desc="beams", unit="floor", disable=None if progress else True, leave=False):
+    for floor in progress_bar(iterable=floors, desc="beams", unit="floor", enabled=progress):
         rows = np.flatnonzero(dataset.floors == floor)
         level = maps_log.level
         maps_log.setLevel(logging.ERROR)
