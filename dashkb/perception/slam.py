@@ -77,7 +77,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from dashkb.errors import InvalidInputError
+from dashkb.errors import FileFormatError, InvalidInputError
 from dashkb.perception.occupancy import (
     InverseSensorModel,
     LogOddsGrid,
@@ -854,6 +854,11 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
                 break
     finally:
         bar.close()
+    if slam.processed == 0:
+        problems = len(getattr(stream, "problems", ()) or ())
+        skipped = f" ({problems} malformed message{'s' * (problems != 1)} skipped)" if problems else ""
+        raise FileFormatError(f"no laser scans to map: the source holds {slam.scans} usable scans{skipped}",
+                              path=str(getattr(stream, "source", "") or "") or None)
     wall = time.perf_counter() - t0
     poses = slam.best_trajectory()
     neff_hist = np.array(neffs, float)

@@ -4,6 +4,7 @@
 
 * a folder holding ``metadata.yaml``: a ROS 2 bag;
 * a file starting with ``#ROSBAG``: a ROS 1 bag;
+* a lone SQLite (``.db3``) or MCAP file: one storage file of a ROS 2 bag;
 * anything else (plain or gzip'd text): a CARMEN log.
 
 :func:`summarize` consumes a stream and returns the facts ``dashkb info`` prints (and writes
@@ -27,7 +28,8 @@ __all__ = ["source_format", "open_source", "summarize"]
 
 
 def source_format(path: str | os.PathLike) -> str:
-    """The format of a recorded source: ``"rosbag2"``, ``"rosbag1"`` or ``"carmen"``.
+    """The format of a recorded source: ``"rosbag2"``, ``"rosbag1"`` or ``"carmen"``, told apart
+    by content (a ROS 2 storage file by its SQLite or MCAP magic bytes).
 
     Raises:
         FileFormatError: the path does not exist.
@@ -43,7 +45,13 @@ def source_format(path: str | os.PathLike) -> str:
         head = f.read(16)
     if head.startswith(b"#ROSBAG"):
         return "rosbag1"
+    if head.startswith(_SQLITE_MAGIC) or head.startswith(_MCAP_MAGIC):
+        return "rosbag2"
     return "carmen"
+
+
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def open_source(

@@ -460,3 +460,27 @@ def test_undecodable_message_is_reported_and_skipped(tmp_path, fmt):
     assert stream.problems[0]["line"] == 2
     assert stream.problems[0]["message"].startswith("/scan message 2: cannot decode: ")
     assert stream.problems[0]["message"].endswith("; skipped")
+
+
+# ----------------------------------------------------------------------------- sources and the CLI
+
+
+@pytest.mark.parametrize("fmt, suffix", [("rosbag2-sqlite3", "*.db3"), ("rosbag2-mcap", "*.mcap")])
+def test_a_lone_ros2_storage_file_is_opened_as_a_bag(tmp_path, fmt, suffix):
+    from dashkb.perception.sources import open_source, source_format
+
+    path = write_bag(tmp_path / "b", fmt, STD_TOPICS, standard_records(TS2))
+    (lone,) = path.glob(suffix)
+    assert source_format(lone) == "rosbag2"
+    msgs = list(open_source(lone))
+    assert sum(isinstance(m, LaserScan) for m in msgs) == 3 and sum(isinstance(m, Odometry) for m in msgs) == 4
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_map_on_a_bag_without_messages_is_a_clear_error(tmp_path, fmt, capsys):
+    from dashkb.cli import main
+
+    path = write_bag(tmp_path / "empty", fmt, {"/scan": LS, "/odom": ODOM}, [])
+    assert main(["map", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == (f"dashkb map: error: {path}: no laser scans to map: the source holds "
+                                       "0 usable scans\n")
