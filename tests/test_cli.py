@@ -104,3 +104,42 @@ def test_quiet_and_piped_output_hide_progress_bars(capsys, monkeypatch):
     with progress_bar(3, desc="piped") as bar:
         bar.update(3)
     assert piped.getvalue() == ""
+
+
+def test_info_reports_garbage_appended_to_a_log_line_by_line(carmen_dir, tmp_path, capsys):
+    import numpy as np
+
+    text = gzip.open(carmen_dir / "aces-corrected.log.gz", "rb").read()
+    n = text.count(b"\n")
+    junk = np.random.default_rng(0).integers(1, 256, 300, dtype=np.uint8).tobytes()  # no NUL
+    log = tmp_path / "junk.log"
+    log.write_bytes(text + junk)
+    out = tmp_path / "info.json"
+    assert main(["info", str(log), "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["scans"] == 440  # nothing lost
+    junk_lines = [ln for ln in junk.decode("utf-8", "replace").splitlines() if ln.split()]
+    assert len(d["problems"]) == len(junk_lines) > 0
+    assert all(p["line"] > n and p["message"].startswith("not a CARMEN message: the line starts with ")
+               for p in d["problems"])
+    first = d["problems"][0]
+    assert f"line {first['line']}: {first['message']}" in capsys.readouterr().out
+
+
+def test_info_reports_a_log_cut_in_its_last_field(carmen_dir, tmp_path):
+    lines = gzip.open(carmen_dir / "aces-corrected.log.gz", "rt").read().splitlines()
+    last = lines[-1].split()
+    assert last[0] == "ODOM" and last[-1] == last[-3] and len(last[-1]) > 2
+    cut = lines[-1][:-2]  # mid logger_timestamp: the line still parses
+    log = tmp_path / "cut.log"
+    log.write_text("\n".join(lines[:-1] + [cut]))
+    out = tmp_path / "info.json"
+    assert main(["info", str(log), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["problems"] == [{
+        "line": len(lines),
+        "message": f"the file ends in the middle of this line: field logger_timestamp {last[-1][:-2]!r} is cut "
+                   f"short of the timestamp {last[-3]!r}; the line was read as it stands"}]
+    intact = tmp_path / "intact.log"  # no newline at the end but nothing cut (freiburg-101 is so)
+    intact.write_text("\n".join(lines))
+    assert main(["info", str(intact), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["problems"] == []

@@ -19,8 +19,10 @@ The format and the conventions followed here are those of
 * ``ODOM x y theta tv rv accel timestamp hostname logger_timestamp``: odometry.
 * ``PARAM name value [timestamp hostname logger_timestamp]`` goes into ``meta["params"]``;
   ``RLASER`` (rear laser) is counted in ``meta["rear_laser"]``; ``NEFF``, ``SYNC``,
-  ``TRUEPOS`` and ``#`` comments are ignored; any other message name is counted in
-  ``meta["unknown_messages"]``.
+  ``TRUEPOS`` and ``#`` comments are ignored; other messages of the CARMEN logger (``RAWLASER1``,
+  ``GPSNMEA``, ...) are counted in ``meta["unknown_messages"]``; a line that starts with no
+  CARMEN message name (garbage) is counted there too and reported in ``problems``. A file cut
+  inside the last field of its last line gets a problem on that line (see ``_cut_last_line``).
 
 **Max range.** A log's max range is its largest laser reading (SOURCE.md); a reading at or
 above ``max_range - max_range_tolerance`` is "no return" (``np.inf``), and so is a reading
@@ -355,6 +357,22 @@ def _read_text(path: Path) -> tuple[str, bool]:
     return data.decode("utf-8", errors="replace"), compressed
 
 
+def _cut_last_line(text: str) -> str | None:
+    """What shows that a file was cut in its last line's last field, or None.
+
+    A log may end without a newline (freiburg-101 does, intact), so that alone proves nothing;
+    but the logger writes ``timestamp hostname logger_timestamp`` at the end of every message
+    line, and a ``logger_timestamp`` that is a strict prefix of the line's ``timestamp`` is
+    one cut short."""
+    if text.endswith(("\n", "\r")):
+        return None
+    tok = text[text.rfind("\n") + 1:].split()
+    if len(tok) >= 4 and tok[0] in (*_SCAN_MESSAGES, "ODOM") and tok[-1] != tok[-3] and tok[-3].startswith(tok[-1]):
+        return (f"the file ends in the middle of this line: field logger_timestamp {tok[-1]!r} is cut short "
+                f"of the timestamp {tok[-3]!r}; the line was read as it stands")
+    return None
+
+
 def _has_clock(values: list[float]) -> bool:
     if len(values) < 2:
         return True
@@ -470,9 +488,11 @@ def _parse_lines(text: str, state: _State) -> _Parsed:
                     nb = -1
                 out.rear[nb] = out.rear.get(nb, 0) + 1
             elif head not in _IGNORED:
+                out.unknown[head] = out.unknown.get(head, 0) + 1
                 if head in _OTHER_CARMEN:
                     out.carmen_lines += 1
-                out.unknown[head] = out.unknown.get(head, 0) + 1
+                else:
+                    raise _Bad(f"not a CARMEN message: the line starts with {head[:24]!r}")
         except _Bad as bad:
             state.skipped.append({"line": lineno, "message": str(bad)})
     return out
@@ -595,6 +615,9 @@ def read_carmen(
             f"(FLASER, ROBOTLASER1, ODOM, PARAM, ...); the first line reads {first[:60]!r}",
             path=path_s,
         )
+    cut = _cut_last_line(text)
+    if cut is not None and parsed.n_lines not in {p["line"] for p in state.skipped}:
+        state.problems.append({"line": parsed.n_lines, "message": cut})
     lines = parsed.lines
     laser_message = next((m for m in _SCAN_MESSAGES if lines.get(m)), None)
     items, anchored, anchor_ts_nonzero, mismatches = _resolve_anchors(

@@ -425,7 +425,8 @@ def test_log_without_anchors_keeps_the_raw_odometry(tmp_path):
     assert [m.pose.as_tuple() for m in msgs if isinstance(m, Odometry)] == [
         (0.0, 0.0, 0.0), (0.2, 0.0, 0.0), (0.3, 0.1, 0.2)
     ]
-    assert stream.problems == []
+    # a line of no CARMEN message is counted and reported, never dropped silently
+    assert stream.problems == [{"line": 4, "message": "not a CARMEN message: the line starts with 'FOO'"}]
 
 
 def test_odometry_after_a_first_anchor_starts_at_the_corrected_pose(tmp_path):
