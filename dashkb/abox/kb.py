@@ -943,34 +943,47 @@ class KnowledgeBase:
                 or its checksum differs, an array has the wrong shape, or (``verify_rdf``) the RDF
                 does not match the layers. The message names the file.
         """
+        from dashkb.abox.kb_checks import check_manifest
+
         folder = cls._resolve_saved(Path(directory))
         mpath = folder / _MANIFEST
         try:
             manifest = json.loads(mpath.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise FileFormatError(f"not a JSON manifest: {exc}", path=str(mpath)) from None
+        except OSError as exc:
+            raise FileFormatError(f"cannot read the manifest: {exc.strerror or exc}", path=str(mpath)) from None
+        if not isinstance(manifest, dict):
+            raise FileFormatError(f"the manifest must be a JSON object, got {type(manifest).__name__}",
+                                  path=str(mpath))
         if manifest.get("format") != FORMAT_NAME:
             raise FileFormatError(f"format is {manifest.get('format')!r}, expected {FORMAT_NAME!r}", path=str(mpath))
         if manifest.get("version") != FORMAT_VERSION:
             raise FileFormatError(f"version {manifest.get('version')!r} is not supported (this dashkb reads "
                                   f"version {FORMAT_VERSION})", path=str(mpath))
         for name in (_LAYERS, _ABOX):
-            p = folder / name
-            info = manifest.get("files", {}).get(name)
-            if not p.is_file() or info is None:
+            if not (folder / name).is_file():
                 raise FileFormatError(f"{name} is missing", path=str(folder))
-            if _sha256(p) != info.get("sha256"):
+        check_manifest(manifest, mpath, (_LAYERS, _ABOX))
+        for name in (_LAYERS, _ABOX):
+            p = folder / name
+            if _sha256(p) != manifest["files"][name]["sha256"]:
                 raise FileFormatError("checksum differs from the manifest's: the file is damaged", path=str(p))
         try:
             kb = cls._from_saved(folder, manifest, store, autoflush)
         except FileFormatError:
             raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"inconsistent saved knowledge base: {exc}", path=str(folder)) from None
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as exc:
+            raise FileFormatError(f"inconsistent saved knowledge base: {type(exc).__name__}: {exc}",
+                                  path=str(folder)) from None
         kb.store.load_tbox()
         kb.store.load_graph(kb.graph_iri, folder / _ABOX)
         if verify_rdf:
-            saved = {ln for ln in (folder / _ABOX).read_text(encoding="utf-8").splitlines() if ln.strip()}
+            try:
+                text = (folder / _ABOX).read_text(encoding="utf-8")
+            except UnicodeDecodeError as exc:
+                raise FileFormatError(f"not UTF-8 N-Triples: {exc}", path=str(folder / _ABOX)) from None
+            saved = {ln for ln in text.splitlines() if ln.strip()}
             fresh = set(kb._render_all())
             if saved != fresh:
                 raise FileFormatError(f"the RDF view does not match the layers: {len(saved - fresh)} saved triples "
@@ -980,12 +993,11 @@ class KnowledgeBase:
 
     @classmethod
     def _from_saved(cls, folder: Path, manifest: dict, store, autoflush: bool) -> KnowledgeBase:
+        from dashkb.abox.kb_checks import read_layers
+
         lpath = folder / _LAYERS
-        try:
-            with np.load(lpath, allow_pickle=False) as z:
-                a = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise FileFormatError(f"not a readable npz: {exc}", path=str(lpath)) from None
+        a = read_layers(lpath, n_kinds=len(_KINDS), n_classes=len(manifest["semantics"]["classes"]),
+                        grid_shape=_grid_shape())
         topo_m = manifest["topology"]
         params = _dataclass_from_json(TopologyParams(), topo_m["params"])
         topo = TopologicalLayer(origin=tuple(topo_m["origin"]), params=params)

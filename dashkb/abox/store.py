@@ -382,7 +382,7 @@ class EmbeddedStore:
         self.store.update(f"DROP SILENT GRAPH <{graph}>")
         try:
             self.store.load(path=str(path), format=ox.RdfFormat.N_TRIPLES, to_graph=ox.NamedNode(graph))
-        except SyntaxError as exc:
+        except (SyntaxError, ValueError) as exc:
             m = _ERROR_AT.search(str(exc)) or re.search(r"line (\d+)", str(exc))
             raise FileFormatError(f"not valid N-Triples: {exc}", path=str(path),
                                   line=int(m.group(1)) if m else None) from None
@@ -523,11 +523,11 @@ class RemoteStore:
         """
         import pyoxigraph as ox
 
-        text = Path(path).read_text(encoding="utf-8")
         try:
+            text = Path(path).read_text(encoding="utf-8")
             for _ in ox.parse(text, format=ox.RdfFormat.N_TRIPLES):
                 pass
-        except SyntaxError as exc:
+        except (SyntaxError, ValueError) as exc:  # UnicodeDecodeError is a ValueError
             m = _ERROR_AT.search(str(exc))
             raise FileFormatError(f"not valid N-Triples: {exc}", path=str(path),
                                   line=int(m.group(1)) if m else None) from None

@@ -818,7 +818,8 @@ class DGSM:
         its metadata under ``"dgsm_config"``), else a ``torch.save`` dict of tensors (the JSON
         as a uint8 tensor ``"__config__"``), read back with ``torch.load(weights_only=True)``.
         Structures are not stored: they are regenerated from their seeds and checked against
-        the stored digests, so a loaded model is bit-identical.
+        the stored digests, so a loaded model is bit-identical. The config records the SHA-256
+        of the tensors (``weights_sha256``), checked by :meth:`load`.
         """
         import torch
 
@@ -831,7 +832,9 @@ class DGSM:
         }
         for k, s in enumerate(self.spns_):
             tensors[f"log_weights.{k}"] = s.log_weights.detach().clone().contiguous()
-        config = json.dumps(self._config())
+        from dashkb.tbox.model_file import weights_digest
+
+        config = json.dumps({**self._config(), "weights_sha256": weights_digest(tensors)})
         try:
             from safetensors.torch import save as st_save
             data = st_save(tensors, metadata={"dgsm_config": config})
@@ -846,26 +849,75 @@ class DGSM:
 
     @classmethod
     def load(cls, path) -> DGSM:
-        """Read a model written by :meth:`save` (never unpickles objects)."""
-        import torch
+        """Read a model written by :meth:`save` (never unpickles objects).
 
-        from dashkb.tbox.engine import CompiledSPN
+        Every field and tensor is checked first (see :mod:`dashkb.tbox.model_file`): a
+        damaged or edited file is a FileFormatError naming the file and the field.
+        """
+        from dashkb.tbox.model_file import check_config, check_log_weights, check_tensors
 
         p = Path(path)
         try:
             raw = p.read_bytes()
         except OSError as e:
-            raise FileFormatError(f"cannot read DGSM model: {e}", path=str(p)) from e
+            raise FileFormatError(f"cannot read DGSM model: {e.strerror or e}", path=str(p)) from None
+        tensors, config = cls._read_file(raw, p)
+        params = check_config(config, p, set(cls().get_params()))
+        if config.get("format") != _FORMAT or config.get("version") != _VERSION:
+            raise FileFormatError(
+                f"not a {_FORMAT} v{_VERSION} model (format {config.get('format')!r}, "
+                f"version {config.get('version')!r})", path=str(p))
+        check_tensors(tensors, config, p)
+        try:
+            model = cls(**params)
+            structures = [model._structure(int(seed)) for seed in config["structure_seeds"]]
+        except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
+            raise FileFormatError(f"the DGSM config's params do not make a model: {type(e).__name__}: {e}",
+                                  path=str(p)) from None
+        from dashkb.tbox.engine import CompiledSPN, FitResult
+
+        spns = []
+        for k, (structure, seed, digest) in enumerate(zip(structures, config["structure_seeds"],
+                                                          config["structure_digests"])):
+            if structure.digest() != digest:
+                raise FileFormatError(
+                    f"class {k}: the structure regenerated from seed {seed} differs from the saved "
+                    f"one (digest {structure.digest()[:12]} != {digest[:12]})", path=str(p))
+            key = f"log_weights.{k}"
+            check_log_weights(key, tensors[key], structure, p)
+            spns.append(CompiledSPN(structure, log_weights=tensors[key], check=False))
+        model.classes_ = tensors["classes"].numpy().copy()
+        model.class_prior_ = tensors["class_prior"].numpy().copy()
+        model.structure_seeds_ = [int(s) for s in config["structure_seeds"]]
+        model.spns_ = spns
+        model.n_weights_ = [s.n_weights for s in spns]
+        model.n_features_in_ = model._n_cells
+        try:
+            model.fit_results_ = [FitResult(np.asarray(t["objective"], dtype=float), int(t["epochs"]),
+                                            bool(t["converged"]), 0.0) for t in config.get("training", [])]
+            model.fit_seconds_ = float(config.get("fit_seconds", 0.0))
+        except (TypeError, ValueError, KeyError) as e:
+            raise FileFormatError(f"the DGSM config's training record is malformed: {type(e).__name__}: {e}",
+                                  path=str(p)) from None
+        return model
+
+    @staticmethod
+    def _read_file(raw: bytes, p: Path) -> tuple[dict, object]:
+        """The tensors and the parsed JSON config of a model file's bytes."""
+        import torch
+
+        from dashkb.tbox.model_file import torch_load_message
+
         if raw[:2] == b"PK":
             import io
 
             try:
                 tensors = torch.load(io.BytesIO(raw), weights_only=True)
             except Exception as e:  # noqa: BLE001 - any failure is a format error
-                raise FileFormatError(f"not a DGSM model: {e}", path=str(p)) from e
-            if not isinstance(tensors, dict) or "__config__" not in tensors:
+                raise FileFormatError(f"not a DGSM model: {torch_load_message(e)}", path=str(p)) from None
+            if not isinstance(tensors, dict) or not isinstance(tensors.get("__config__"), torch.Tensor):
                 raise FileFormatError("not a DGSM model (no __config__ tensor)", path=str(p))
-            config_text = bytes(tensors.pop("__config__").numpy().tobytes()).decode()
+            config_text = bytes(tensors.pop("__config__").numpy().tobytes())
         else:
             try:
                 from safetensors.torch import load as st_load
@@ -878,40 +930,12 @@ class DGSM:
                 header = json.loads(raw[8:8 + header_len])
                 config_text = header.get("__metadata__", {}).get("dgsm_config")
             except Exception as e:  # noqa: BLE001
-                raise FileFormatError(f"not a DGSM model: {e}", path=str(p)) from e
-            if config_text is None:
+                raise FileFormatError(f"not a DGSM model: {str(e).splitlines()[0] if str(e) else type(e).__name__}",
+                                      path=str(p)) from None
+            if not isinstance(config_text, str):
                 raise FileFormatError("not a DGSM model (no dgsm_config metadata)", path=str(p))
         try:
             config = json.loads(config_text)
-        except json.JSONDecodeError as e:
-            raise FileFormatError(f"DGSM config is not JSON: {e}", path=str(p)) from e
-        if config.get("format") != _FORMAT or config.get("version") != _VERSION:
-            raise FileFormatError(
-                f"not a {_FORMAT} v{_VERSION} model (format {config.get('format')!r}, "
-                f"version {config.get('version')!r})", path=str(p))
-        params = dict(config["params"])
-        params["grid_shape"] = tuple(params["grid_shape"])
-        model = cls(**params)
-        spns = []
-        for k, (seed, digest) in enumerate(zip(config["structure_seeds"], config["structure_digests"])):
-            structure = model._structure(int(seed))
-            if structure.digest() != digest:
-                raise FileFormatError(
-                    f"class {k}: the structure regenerated from seed {seed} differs from the saved "
-                    f"one (digest {structure.digest()[:12]} != {digest[:12]})", path=str(p))
-            key = f"log_weights.{k}"
-            if key not in tensors:
-                raise FileFormatError(f"missing tensor {key!r}", path=str(p))
-            spns.append(CompiledSPN(structure, log_weights=tensors[key], check=False))
-        model.classes_ = tensors["classes"].numpy().copy()
-        model.class_prior_ = tensors["class_prior"].numpy().copy()
-        model.structure_seeds_ = [int(s) for s in config["structure_seeds"]]
-        model.spns_ = spns
-        model.n_weights_ = [s.n_weights for s in spns]
-        model.n_features_in_ = model._n_cells
-        from dashkb.tbox.engine import FitResult
-
-        model.fit_results_ = [FitResult(np.asarray(t["objective"]), t["epochs"], t["converged"], 0.0)
-                              for t in config.get("training", [])]
-        model.fit_seconds_ = float(config.get("fit_seconds", 0.0))
-        return model
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise FileFormatError(f"DGSM config is not JSON: {e}", path=str(p)) from None
+        return tensors, config

@@ -487,3 +487,51 @@ def test_cli_help_lists_the_named_queries(capsys):
     out = capsys.readouterr().out
     for name in ("places_of_category", "placeholders_reachable", "path_affordances", "novel_places", "rooms"):
         assert name in out
+
+
+def _damage(target, edit_manifest=None, edit_arrays=None, layers_bytes=None):
+    """Change a saved knowledge base and update its checksums to match the damage."""
+    import hashlib
+    import io as _io
+
+    if edit_arrays is not None:
+        with np.load(target / "layers.npz") as z:
+            a = {k: z[k] for k in z.files}
+        edit_arrays(a)
+        buf = _io.BytesIO()
+        np.savez_compressed(buf, **a)
+        (target / "layers.npz").write_bytes(buf.getvalue())
+    if layers_bytes is not None:
+        (target / "layers.npz").write_bytes(layers_bytes((target / "layers.npz").read_bytes()))
+    m = json.loads((target / "manifest.json").read_text())
+    for name in ("layers.npz", "abox.nt"):
+        m["files"][name]["sha256"] = hashlib.sha256((target / name).read_bytes()).hexdigest()
+    if edit_manifest is not None:
+        m = edit_manifest(m)
+    (target / "manifest.json").write_text(json.dumps(m))
+    return target
+
+
+@pytest.mark.parametrize("damage, message", [
+    (dict(layers_bytes=lambda b: b[: len(b) // 2]), "layers.npz: not a readable npz: BadZipFile: "),
+    (dict(edit_arrays=lambda a: a["node_kind"].__setitem__(0, 99)),
+     "layers.npz: array 'node_kind' row 0 (99) breaks the rule: a node kind is 0 (place) or 1 (placeholder), below 2"),
+    (dict(edit_arrays=lambda a: a.pop("edge_ends")), "layers.npz: array 'edge_ends' is missing"),
+    (dict(edit_arrays=lambda a: a["edge_ends"].__setitem__((0, 1), 12345)),
+     "layers.npz: array 'edge_ends' row 0 ("),
+    (dict(edit_arrays=lambda a: a["node_xy"].__setitem__((1, 0), np.nan)),
+     "layers.npz: array 'node_xy' row 1 ([nan, "),
+    (dict(edit_manifest=lambda m: [m]), "manifest.json: the manifest must be a JSON object, got list"),
+    (dict(edit_manifest=lambda m: {**m, "files": None}),
+     "manifest.json: field 'files' must be an object of file entries, got None"),
+    (dict(edit_manifest=lambda m: {**m, "topology": {**m["topology"], "origin": "here"}}),
+     "manifest.json: field topology.'origin' must be [x, y] (finite numbers), got 'here'"),
+    (dict(edit_manifest=lambda m: {**m, "semantics": {**m["semantics"], "classes": 3}}),
+     "manifest.json: field semantics.'classes' must be a list of distinct class names, got 3"),
+])
+def test_damaged_content_with_matching_checksums_is_refused(tmp_path, damage, message):
+    target = _rich_kb().save(tmp_path / "kb")
+    _damage(target, **damage)
+    with pytest.raises(FileFormatError) as info:
+        KnowledgeBase.load(target)
+    assert str(info.value).startswith(f"{target}/{message}"), str(info.value)
