@@ -408,7 +408,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
         return 2
     kb = KnowledgeBase.load(args.kb, verify_rdf=False)
     if args.sparql is not None:
-        result = kb.sparql_file(args.sparql)
+        result = kb.sparql_file(args.sparql, allow_service=args.allow_service)
         what = {"sparql": str(args.sparql)}
     else:
         result = kb.query(args.name, *positional, **keywords)
@@ -653,6 +653,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", nargs="?", default=None, help="a named query (listed below)")
     p.add_argument("args", nargs="*", help="its arguments, in order or as name=value")
     p.add_argument("--sparql", metavar="FILE", default=None, help="run the SPARQL query in FILE instead")
+    p.add_argument("--allow-service", action="store_true",
+                   help="let --sparql's SERVICE clauses query other servers over the network (refused by default)")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="print at most N rows (JSON has all)")
     _add_json(p)
     p.set_defaults(func=_cmd_query)

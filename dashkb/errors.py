@@ -20,6 +20,7 @@ __all__ = [
     "DataNotFoundError",
     "NoPathError",
     "StoreError",
+    "RefusedError",
 ]
 
 
@@ -69,3 +70,9 @@ class NoPathError(DashkbError, ValueError):
 class StoreError(DashkbError, OSError):
     """A triple store failed: a SPARQL server is unreachable or answered with an HTTP error, or
     an embedded store could not be opened. The message names the store (its URL or folder)."""
+
+
+class RefusedError(DashkbError, PermissionError):
+    """A request dashkb refuses unless the user allows it explicitly (for example a SPARQL
+    ``SERVICE`` call, which would send the query to another server). The message names the
+    flag that allows it."""

@@ -772,18 +772,27 @@ class KnowledgeBase:
         """A place's category distribution: columns category, probability, most_likely."""
         return self.query("place_categories", place)
 
-    def sparql(self, text: str, *, source: str | None = None) -> QueryResult:
+    def sparql(self, text: str, *, source: str | None = None, allow_service: bool = False) -> QueryResult:
         """Run a raw, read-only SPARQL query over the ABox and the TBox (prefixes dash, rdf,
-        rdfs, owl, xsd, skos predeclared).
+        rdfs, owl, xsd, skos predeclared). A ``SERVICE`` clause (a request to another server)
+        is refused unless ``allow_service``.
 
         Raises:
+            RefusedError: the query calls a ``SERVICE`` and ``allow_service`` is false.
             InvalidInputError / FileFormatError (with ``source``): the query does not parse; the
                 message is the parser's, with its line.
+            StoreError: an allowed ``SERVICE`` call failed.
         """
+        from dashkb.abox.store import refuse_service
+
+        if not isinstance(text, str):
+            raise InvalidInputError(f"a SPARQL query must be text, got {type(text).__name__}")
+        if not allow_service:
+            refuse_service(text, source=source)
         self.flush()
         return self.store.query(text, default_graphs=[self.graph_iri, TBOX_GRAPH], source=source)
 
-    def sparql_file(self, path: str | os.PathLike) -> QueryResult:
+    def sparql_file(self, path: str | os.PathLike, *, allow_service: bool = False) -> QueryResult:
         """Run the SPARQL query in a file (see :meth:`sparql`).
 
         Raises:
@@ -797,7 +806,7 @@ class KnowledgeBase:
             text = p.read_text(encoding="utf-8")
         except UnicodeDecodeError as exc:
             raise FileFormatError(f"not UTF-8 text: {exc}", path=str(p)) from None
-        return self.sparql(text, source=str(p))
+        return self.sparql(text, source=str(p), allow_service=allow_service)
 
     def rdflib_graph(self):
         """The ABox as an rdflib ``Graph`` over the embedded Oxigraph store (oxrdflib), for code

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dashkb.abox.vocab import PREFIXES, TBOX_GRAPH, XSD, ontology_files
-from dashkb.errors import FileFormatError, InvalidInputError, StoreError
+from dashkb.errors import FileFormatError, InvalidInputError, RefusedError, StoreError
 
 __all__ = [
     "QueryResult",
@@ -256,15 +256,53 @@ def _syntax_error(exc: Exception, source: str | None):
     return InvalidInputError(f"{text}{where}")
 
 
-def check_query(text: str, *, source: str | None = None) -> None:
+_SKIP = re.compile(r"""'\'\'\'(?:[^'\\]|\\.|'(?!''))*'\'\'\'|\"\"\"(?:[^"\\]|\\.|"(?!""))*\"\"\""""
+                   r"""|'(?:[^'\\\n]|\\.)*'|"(?:[^"\\\n]|\\.)*"|<[^<>"{}|^`\\\x00-\x20]*>|#[^\n]*""")
+_SERVICE = re.compile(r"(?<![\w:?$.\-])SERVICE(?![\w:])", re.IGNORECASE)
+
+
+def service_calls(text: str) -> list[tuple[int, str]]:
+    """The ``SERVICE`` clauses of a SPARQL query: ``(line, what follows the keyword)`` each.
+    Strings, IRIs and comments are skipped, so ``"SERVICE"`` or ``dash:service`` do not count.
+
+    Examples:
+        >>> service_calls("SELECT * { SERVICE <http://example.org/sparql> { ?s ?p ?o } }")
+        [(1, '<http://example.org/sparql>')]
+        >>> service_calls("SELECT * { ?s rdfs:label 'SERVICE' } # SERVICE <x>")
+        []
+    """
+    blanked = _SKIP.sub(lambda m: m.group(0) if m.group(0).startswith("<") else " " * len(m.group(0)), text)
+    no_iris = _SKIP.sub(lambda m: " " * len(m.group(0)), text)
+    out = []
+    for m in _SERVICE.finditer(no_iris):
+        rest = blanked[m.end():].split()
+        what = " ".join(rest[:2]) if rest[:1] and rest[0].upper() == "SILENT" else (rest[0] if rest else "")
+        out.append((text.count("\n", 0, m.start()) + 1, what))
+    return out
+
+
+def refuse_service(text: str, *, source: str | None = None) -> None:
+    """Raise :class:`~dashkb.errors.RefusedError` when a query holds a ``SERVICE`` clause."""
+    calls = service_calls(text)
+    if calls:
+        line, what = calls[0]
+        where = f"{source}:{line}: " if source is not None else f"line {line}: "
+        raise RefusedError(f"{where}SPARQL SERVICE {what} would send the query to another server over the "
+                           f"network; refused (allow it with allow_service=True, on the command line "
+                           f"--allow-service)")
+
+
+def check_query(text: str, *, source: str | None = None, allow_service: bool = False) -> None:
     """Parse a SPARQL query (``SELECT``, ``ASK``, ``CONSTRUCT`` or ``DESCRIBE``; updates are
     refused) with Oxigraph's parser, the :data:`~dashkb.abox.vocab.PREFIXES` predeclared.
 
     Args:
         text: the query.
         source: the file it came from, if any (named in the error).
+        allow_service: let a ``SERVICE`` clause through (it is evaluated here, on an empty store).
 
     Raises:
+        RefusedError: the query calls a ``SERVICE`` and ``allow_service`` is false.
         FileFormatError: (with ``source``) the query does not parse; the message is the
             parser's, with the line and column, and ``.line`` is set.
         InvalidInputError: (without ``source``) the same.
@@ -280,6 +318,8 @@ def check_query(text: str, *, source: str | None = None) -> None:
 
     if not isinstance(text, str):
         raise InvalidInputError(f"a SPARQL query must be text, got {type(text).__name__}")
+    if not allow_service:  # before evaluating: even an empty store would call the service
+        refuse_service(text, source=source)
     try:
         # an empty store: the query is parsed (and evaluated on nothing, which is immediate)
         res = ox.Store().query(text, prefixes=PREFIXES)
@@ -406,11 +446,14 @@ class EmbeddedStore:
             kwargs = {"use_default_graph_as_union": True}
         try:
             res = self.store.query(text, prefixes=PREFIXES, **kwargs)
+            if isinstance(res, ox.QuerySolutions) and len(res.variables) > 1:
+                return _result_from_tsv(res.serialize(format=ox.QueryResultsFormat.TSV))
+            return _result_from_ox(res)
         except SyntaxError as exc:
             raise _syntax_error(exc, source) from None
-        if isinstance(res, ox.QuerySolutions) and len(res.variables) > 1:
-            return _result_from_tsv(res.serialize(format=ox.QueryResultsFormat.TSV))
-        return _result_from_ox(res)
+        except OSError as exc:  # a SERVICE call (allowed by the caller) that failed, while evaluating
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+            raise StoreError(f"a SPARQL SERVICE call of {source or 'the query'} failed: {reason}") from None
 
     def _holds_only(self, graphs) -> bool:
         """Whether the store's quads all lie in these named graphs (none in the default graph)."""
@@ -544,7 +587,9 @@ class RemoteStore:
 
     def query(self, text: str, *, default_graphs: Iterable[str] = (), source: str | None = None) -> QueryResult:
         # parse locally first: the parser's message and line, without a round trip
-        check_query(text, source=source)
+        # (a query with SERVICE is not tried locally: that would call the service from here)
+        if not service_calls(text):
+            check_query(text, source=source)
         # the prefixes go on the query's first line, so line numbers stay the user's
         prologue = " ".join(f"PREFIX {p}: <{u}>" for p, u in PREFIXES.items())
         return _result_from_ox(self._query_raw(prologue + " " + text, list(default_graphs)))

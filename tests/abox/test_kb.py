@@ -17,7 +17,7 @@ from dashkb.abox import kb as kb_module
 from dashkb.abox.kb import FORMAT_VERSION, KnowledgeBase
 from dashkb.abox.store import EmbeddedStore, OxigraphServer, RemoteStore, oxigraph_binary
 from dashkb.cli import main
-from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, StoreError
+from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, RefusedError, StoreError
 from dashkb.perception.maps import FREE, OCCUPIED, OccupancyMap
 
 CORRIDOR_ROOM = [(0.8 + 0.6 + 0.5) / 3, (0.1 + 0.2 + 0.3) / 3, (0.05 + 0.1 + 0.1) / 3, (0.05 + 0.1 + 0.1) / 3]
@@ -535,3 +535,44 @@ def test_damaged_content_with_matching_checksums_is_refused(tmp_path, damage, me
     with pytest.raises(FileFormatError) as info:
         KnowledgeBase.load(target)
     assert str(info.value).startswith(f"{target}/{message}"), str(info.value)
+
+
+def test_sparql_service_is_refused_unless_allowed(tmp_path, capsys):
+    import http.server
+    import threading
+
+    hits = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_POST(self):  # noqa: N802 - http.server's name
+            hits.append(self.path)
+            self.send_response(500)
+            self.end_headers()
+
+        do_GET = do_POST  # noqa: N815
+
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.HTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{httpd.server_port}/sparql"
+        target = _rich_kb().save(tmp_path / "kb")
+        q = tmp_path / "q.rq"
+        q.write_text(f"SELECT * WHERE {{\n  ?s ?p ?o .\n  SERVICE <{url}> {{ ?s ?p ?o }}\n}}\n")
+        assert main(["query", str(target), "--sparql", str(q)]) == 2
+        assert capsys.readouterr().err == (
+            f"dashkb query: error: {q}:3: SPARQL SERVICE <{url}> would send the query to another server over the "
+            "network; refused (allow it with allow_service=True, on the command line --allow-service)\n")
+        assert hits == []  # nothing was sent
+        kb = KnowledgeBase.load(target)
+        with pytest.raises(RefusedError, match=r"^line 1: SPARQL SERVICE SILENT <"):
+            kb.sparql(f"SELECT * {{ SERVICE SILENT <{url}> {{ ?s ?p ?o }} }}")
+        assert kb.sparql("SELECT ?s WHERE { ?s rdfs:label 'SERVICE' } # SERVICE <http://x>").rows == ()
+        # allowed: the request is made, and its failure is a clear error, not a traceback
+        assert main(["query", str(target), "--sparql", str(q), "--allow-service"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"dashkb query: error: a SPARQL SERVICE call of {q} failed: ") and len(hits) == 1, err
+    finally:
+        httpd.shutdown()
