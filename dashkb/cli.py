@@ -483,6 +483,9 @@ def _print_explore(summary: dict) -> None:
 
 def _cmd_explore(args: argparse.Namespace) -> int:
     from dashkb.planning.explore import run_explore
+    from dashkb.planning.solve import check_planner
+
+    check_planner(args.planner)  # before the world and the model: a wrong name fails fast
 
     summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
                           expectations=not args.no_expectations, start=args.start, model_path=args.model,
@@ -495,6 +498,9 @@ def _cmd_explore(args: argparse.Namespace) -> int:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from dashkb.planning.explore import run_plan
+    from dashkb.planning.solve import check_planner
+
+    check_planner(args.planner)
 
     res, summary = run_plan(args.kb, args.goal, planner=args.planner, pddl_out=args.pddl_out, robot=args.robot,
                             method=args.method, expectations=not args.no_expectations, timeout=args.timeout)

@@ -65,6 +65,7 @@ __all__ = [
     "fast_downward_driver",
     "PlannerRun",
     "run_planner",
+    "check_planner",
     "solve_flat",
     "diagnose",
     "validate_plan",
@@ -291,6 +292,61 @@ def _run_fast_downward(facts: ProblemFacts, planner: str, timeout: float | None,
 
 
 def _run_up(facts: ProblemFacts, planner: str, timeout: float | None, search: str | None) -> PlannerRun:
+    """A unified-planning engine; with a time limit, in a child process ended at the deadline
+    (some engines, up_pyperplan among them, ignore ``timeout``)."""
+    if timeout is None:
+        return _run_up_here(facts, planner, timeout, search)
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    t0 = time.perf_counter()
+    child = ctx.Process(target=_up_child, args=(send, facts, planner, timeout, search), daemon=True)
+    child.start()
+    send.close()
+    try:
+        answered = receive.poll(timeout + UP_DEADLINE_GRACE_S)
+        outcome = receive.recv() if answered else None
+    except EOFError:  # the child died without answering
+        outcome = ("died", f"exit code {child.exitcode}")
+    finally:
+        receive.close()
+        if child.is_alive():
+            try:
+                os.killpg(child.pid, signal.SIGKILL)  # the child and any planner process it started
+            except (ProcessLookupError, PermissionError):
+                child.kill()
+        child.join()
+    seconds = time.perf_counter() - t0
+    if outcome is None:
+        return PlannerRun(PlanStatus.TIMEOUT, reason=f"{planner} found no plan within {timeout:g} s "
+                          "(ended at the deadline)", seconds=seconds)
+    kind, value = outcome
+    if kind == "run":
+        return PlannerRun(value.status, value.lines, value.reason, seconds)
+    if kind == "died":
+        return PlannerRun(PlanStatus.ERROR, reason=f"{planner} ended without an answer ({value})", seconds=seconds)
+    return PlannerRun(PlanStatus.ERROR, reason=f"{planner} failed: {value}", seconds=seconds)
+
+
+#: [s] how long after its time limit a planner's child process may still hand back its answer.
+UP_DEADLINE_GRACE_S = 0.25
+
+
+def _up_child(conn, facts, planner, timeout, search) -> None:  # pragma: no cover - runs in the child
+    os.setsid()  # its own process group: ended with every process it starts
+    try:
+        outcome = ("run", _run_up_here(facts, planner, timeout, search))
+    except Exception as exc:  # noqa: BLE001 - reported to the parent as an ERROR status
+        outcome = ("error", f"{type(exc).__name__}: {exc}")
+    try:
+        conn.send(outcome)
+    finally:
+        conn.close()
+        os._exit(0)
+
+
+def _run_up_here(facts: ProblemFacts, planner: str, timeout: float | None, search: str | None) -> PlannerRun:
     from unified_planning.engines import PlanGenerationResultStatus as S
     from unified_planning.environment import get_environment
     from unified_planning.shortcuts import OneshotPlanner
@@ -355,6 +411,18 @@ def run_planner(facts: ProblemFacts, planner: str = DEFAULT_PLANNER, *, timeout:
     if direct:
         return _run_fast_downward(facts, planner, timeout, search, text)
     return _run_up(facts, planner, timeout, search)
+
+
+def check_planner(planner: str) -> None:
+    """Raise InvalidInputError when no planner of this name is installed (a command checks its
+    ``--planner`` before it starts; the solve functions report it as a status instead)."""
+    if not isinstance(planner, str) or not planner:
+        raise InvalidInputError(f"a planner name must be non-empty text, got {planner!r}")
+    if planner in FD_SEARCH and fast_downward_driver() is not None:
+        return
+    installed = installed_planners()
+    if planner not in installed:
+        raise InvalidInputError(f"planner {planner!r} is not installed; installed: {', '.join(installed) or 'none'}")
 
 
 # -- plans ----------------------------------------------------------------------------------

@@ -167,3 +167,30 @@ def test_the_validator_rejects_a_broken_plan():
     assert validate_plan(facts, r.steps)
     assert not validate_plan(facts, r.steps[1:])            # starts from a place the robot is not at
     assert not validate_plan(facts, r.steps[:-1])           # stops before the goal holds
+
+
+def test_a_planner_that_ignores_its_time_limit_is_ended_at_the_deadline():
+    import time
+
+    v = _hard_explore_view()
+    t0 = time.perf_counter()
+    r = solve_flat(v, "explore", planner="pyperplan-opt", timeout=1.0)
+    wall = time.perf_counter() - t0
+    assert r.status is PlanStatus.TIMEOUT and not r.steps
+    assert r.reason == "pyperplan-opt found no plan within 1 s (ended at the deadline)"
+    assert wall < 8, wall  # up_pyperplan alone was still searching at 45 s
+
+
+def test_a_planner_in_its_child_process_still_solves():
+    r = solve_flat(two_room_view(), "at:18", planner="pyperplan", timeout=60)
+    assert r.solved and r.steps and r.validated is True
+
+
+def test_an_unknown_planner_is_refused_by_the_commands(tmp_path, capsys):
+    from dashkb.cli import main
+
+    assert main(["explore", "--world", "tiny:two-rooms", "--goal", "explore", "--planner", "nosuch",
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dashkb explore: error: planner 'nosuch' is not installed; installed: "), err
+    assert not (tmp_path / "o").exists()
