@@ -418,6 +418,15 @@ def _cmd_query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model_line(info: dict | None) -> str:
+    """Which DGSM a run used and where it came from (printed on every run, cache hit or not)."""
+    info = info or {}
+    where = {"cache": "cached default model", "shipped": "shipped default model", "trained": "default model trained "
+             "now", "file": "model file"}.get(str(info.get("source", "file")), str(info.get("source")))
+    what = f" ({info['description']})" if info.get("description") else ""
+    return f"  model: {where} {info.get('path', '?')}{what}"
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
     from dashkb.abox.mapping import run_build
 
@@ -439,6 +448,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     if "authors_places" in summary:
         print(f"  the authors' topological maps of this floor hold {summary['authors_places']['mean']:.0f} places "
               f"on average ({len(summary['authors_places']['sequences'])} sequences)")
+    print(_model_line(summary.get("model")))
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")
@@ -475,6 +485,8 @@ def _print_explore(summary: dict) -> None:
 
         print(f"  with semantic expectations: {e['status']}{_truth(e)}, {e['distance_m']:.1f} m; nearest placeholder: "
               f"{n['status']}{_truth(n)}, {n['distance_m']:.1f} m")
+    if "model" in summary:
+        print(_model_line(summary["model"]))
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")

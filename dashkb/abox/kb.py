@@ -198,6 +198,34 @@ def _old_dir(target: Path) -> Path:
     return target.parent / f".{target.name}.old"
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # alive, another user's
+        return True
+    return True
+
+
+def _remove_stale_new_dirs(target: Path) -> list[Path]:
+    """Remove the ``.NAME.new-PID-*`` folders of saves whose process is gone (killed before
+    its swap); a save in progress in a live process is left alone. Returns what was removed."""
+    removed = []
+    prefix = f".{target.name}.new-"
+    for d in target.parent.iterdir():
+        if not d.name.startswith(prefix):
+            continue
+        pid_text = d.name[len(prefix):].partition("-")[0]
+        if not pid_text.isdigit() or not d.is_dir():
+            continue
+        pid = int(pid_text)
+        if pid != os.getpid() and not _pid_alive(pid):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
 def _swap_into_place(new: Path, target: Path) -> None:
     """Make ``new`` the directory ``target`` (see the module docstring); ``new`` is consumed."""
     parent = target.parent
@@ -890,6 +918,7 @@ class KnowledgeBase:
             raise InvalidInputError(f"{target} exists and is not a saved knowledge base; not overwriting it")
         parent = target.parent
         parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_new_dirs(target)
         new = parent / f".{target.name}.new-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         new.mkdir()
         try:

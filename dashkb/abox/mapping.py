@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.abox.kb import KnowledgeBase
+from dashkb.abox.rdf import kb_id_from_name
 from dashkb.abox.topological import TopologicalLayer, TopologyParams
 from dashkb.abox.semantic import UNKNOWN_READINGS
 from dashkb.errors import InvalidInputError
@@ -164,7 +165,8 @@ class Mapper:
         model: a fitted DGSM (or any estimator with ``classes_``, ``predict_proba`` and
             ``score_samples`` over (N, 56, 21) polar grids).
         config: loop parameters.
-        kb_id: the knowledge base's id (names its IRIs).
+        kb_id: the knowledge base's id (names its IRIs); any name is made into a valid id
+            (:func:`~dashkb.abox.rdf.kb_id_from_name`), so a world's path will do.
         rng: randomness of the particle filter.
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
@@ -186,7 +188,7 @@ class Mapper:
             raise InvalidInputError("model must be fitted (it has no classes_)")
         self.model = model
         self.config = config
-        self.kb_id = kb_id
+        self.kb_id = kb_id_from_name(kb_id)
         self.novelty_threshold = novelty_threshold
         self.classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
         self.slam = RbpfSlam(config.slam, rng)
@@ -689,7 +691,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     threshold = None
     if model_path is not None:
         model = DGSM.load(model_path)
-        model_info = {"path": str(model_path)}
+        model_info = {"source": "file", "path": str(model_path)}
     else:
         from dashkb.tbox.models import default_model
 
@@ -738,6 +740,6 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
 
 
 def _kb_id(name: str) -> str:
-    import re
+    from dashkb.abox.rdf import kb_id_from_name
 
-    return re.sub(r"[^A-Za-z0-9._-]", "-", name) or "kb"
+    return kb_id_from_name(name)

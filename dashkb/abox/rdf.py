@@ -48,6 +48,7 @@ __all__ = [
     "KB_ID_PATTERN",
     "Minter",
     "check_kb_id",
+    "kb_id_from_name",
     "lit_double",
     "lit_int",
     "lit_bool",
@@ -86,6 +87,33 @@ def check_kb_id(kb_id: str) -> str:
         raise InvalidInputError(f"kb_id must be 1-64 characters of letters, digits, '.', '_', '-' "
                                 f"(not starting with '.'), got {kb_id!r}")
     return kb_id
+
+
+def kb_id_from_name(name: str) -> str:
+    """A valid knowledge base id made from any name (a world name, a path): characters outside
+    the id alphabet become ``-``, leading dots go, and a name longer than 64 characters keeps
+    its end (the most specific part: the file name) behind an 8-hex-digit SHA-256 of the whole
+    name, so two long paths stay apart. A valid id is returned as it is.
+
+    Examples:
+        >>> kb_id_from_name("cold:stockholm-5")
+        'cold-stockholm-5'
+        >>> kb_id_from_name("/data/" + "x" * 80 + "/map.yaml-explore")  # doctest: +ELLIPSIS
+        '6631485f-xxx...xxx-map.yaml-explore'
+        >>> len(kb_id_from_name("/data/" + "x" * 80 + "/map.yaml-explore"))
+        64
+    """
+    if not isinstance(name, str):
+        raise InvalidInputError(f"a knowledge base name must be text, got {type(name).__name__}")
+    if KB_ID_PATTERN.match(name):
+        return name
+    import hashlib
+
+    out = re.sub(r"[^A-Za-z0-9._-]", "-", name).lstrip(".") or "kb"
+    if len(out) > 64:
+        digest = hashlib.sha256(name.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+        out = f"{digest}-{out[-55:]}"
+    return out
 
 
 class Minter:

@@ -13,11 +13,14 @@ __all__ = ["atomic_write", "atomic_write_text", "default_data_dir", "json_defaul
 
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
     """Write a file atomically: ``write(f)`` fills a temporary file beside ``path``, which then
-    replaces ``path`` in one rename. A crash mid-write leaves the previous file untouched."""
+    replaces ``path`` in one rename. A crash mid-write leaves the previous file untouched. The
+    file's mode follows the umask (0644 under the usual 022), as a plain ``open`` would give."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        if hasattr(os, "fchmod"):  # mkstemp makes 0600; a written file follows the umask like open()'s
+            os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -30,6 +33,20 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
             pass
         raise
     return path
+
+
+def current_umask() -> int:
+    """The process's umask (read from /proc where it can be, so nothing changes it even briefly)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

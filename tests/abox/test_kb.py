@@ -576,3 +576,34 @@ def test_sparql_service_is_refused_unless_allowed(tmp_path, capsys):
         assert err.startswith(f"dashkb query: error: a SPARQL SERVICE call of {q} failed: ") and len(hits) == 1, err
     finally:
         httpd.shutdown()
+
+
+def test_a_save_removes_the_leftovers_of_saves_killed_before_their_swap(tmp_path):
+    import subprocess
+    import sys
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    stale = tmp_path / f".kb.new-{gone.pid}-0123abcd"
+    live = tmp_path / f".kb.new-{os.getppid()}-4567cdef"  # a save in progress elsewhere
+    for d in (stale, live):
+        d.mkdir()
+        (d / "layers.npz").write_bytes(b"x" * 1000)
+    _rich_kb().save(tmp_path / "kb")
+    assert not stale.exists() and live.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["kb", live.name])
+
+
+def test_saved_files_follow_the_umask(tmp_path):
+    from dashkb.perception.io import atomic_write_text
+
+    old = os.umask(0o027)
+    try:
+        p = atomic_write_text(tmp_path / "a.json", "{}")
+        assert p.stat().st_mode & 0o777 == 0o640
+        os.umask(0o022)
+        target = _rich_kb().save(tmp_path / "kb")
+        assert atomic_write_text(tmp_path / "b.json", "{}").stat().st_mode & 0o777 == 0o644
+        assert {f.stat().st_mode & 0o777 for f in target.iterdir()} == {0o644}
+    finally:
+        os.umask(old)

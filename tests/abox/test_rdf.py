@@ -281,3 +281,30 @@ def test_fast_result_parsing_equals_reading_the_terms():
     fast = _result_from_tsv(store.query(q).serialize(format=ox.QueryResultsFormat.TSV))
     assert fast == slow and len(fast) == len(values)
     assert all(type(a) is type(b) for ra, rb in zip(fast.rows, slow.rows) for a, b in zip(ra, rb))
+
+
+def test_any_name_makes_a_valid_kb_id():
+    from dashkb.abox.rdf import KB_ID_PATTERN, check_kb_id, kb_id_from_name
+
+    deep = "/some/" + "very-long-folder/" * 8
+    names = ["floor-5", "cold:stockholm-5", ".hidden", "...", "", "ü/ä map.yaml", deep + "a/map.yaml",
+             deep + "b/map.yaml", deep + "a/map.yaml-explore"]
+    ids = [kb_id_from_name(n) for n in names]
+    assert all(KB_ID_PATTERN.match(i) and check_kb_id(i) == i for i in ids), ids
+    assert ids[:3] == ["floor-5", "cold-stockholm-5", "hidden"] and ids[4] == "kb"
+    assert len(set(ids[6:])) == 3  # long paths stay apart
+    assert ids[6].endswith("-a-map.yaml") and ids[8].endswith("-a-map.yaml-explore")
+    assert [kb_id_from_name(i) for i in ids] == ids  # a valid id is kept
+
+
+def test_a_mapper_takes_a_path_as_its_knowledge_base_name():
+    import numpy as np
+
+    from dashkb.abox.mapping import Mapper
+
+    class Fitted:  # the Mapper only needs a fitted model's classes here
+        classes_ = np.array([0, 1, 2, 3])
+
+    long_name = "/some/" + "very-long-folder/" * 8 + "map.yaml-explore"
+    m = Mapper(Fitted(), kb_id=long_name)
+    assert len(m.kb_id) == 64 and m.kb_id.endswith("-map.yaml-explore")
