@@ -143,3 +143,12 @@ def test_info_reports_a_log_cut_in_its_last_field(carmen_dir, tmp_path):
     intact.write_text("\n".join(lines))
     assert main(["info", str(intact), "--json", str(out)]) == 0
     assert json.loads(out.read_text())["problems"] == []
+
+
+def test_the_model_line_says_which_dgsm_and_where_it_came_from():
+    from dashkb.cli import _model_line
+
+    assert _model_line({"source": "cache", "path": "/c/m.dgsm", "description": "generated floors"}) == \
+        "  model: cached default model /c/m.dgsm (generated floors)"
+    assert _model_line({"source": "file", "path": "mine.dgsm"}) == "  model: model file mine.dgsm"
+    assert _model_line({"path": "mine.dgsm"}) == "  model: model file mine.dgsm"

@@ -832,9 +832,10 @@ class DGSM:
         }
         for k, s in enumerate(self.spns_):
             tensors[f"log_weights.{k}"] = s.log_weights.detach().clone().contiguous()
-        from dashkb.tbox.model_file import weights_digest
+        from dashkb.tbox.model_file import DIGEST_KEY, weights_digest
 
-        config = json.dumps({**self._config(), "weights_sha256": weights_digest(tensors)})
+        config = self._config()
+        config = json.dumps({**config, DIGEST_KEY: weights_digest(tensors, config)})
         try:
             from safetensors.torch import save as st_save
             data = st_save(tensors, metadata={"dgsm_config": config})
@@ -854,7 +855,7 @@ class DGSM:
         Every field and tensor is checked first (see :mod:`dashkb.tbox.model_file`): a
         damaged or edited file is a FileFormatError naming the file and the field.
         """
-        from dashkb.tbox.model_file import check_config, check_log_weights, check_tensors
+        from dashkb.tbox.model_file import check_config, check_digest, check_log_weights, check_tensors
 
         p = Path(path)
         try:
@@ -862,6 +863,9 @@ class DGSM:
         except OSError as e:
             raise FileFormatError(f"cannot read DGSM model: {e.strerror or e}", path=str(p)) from None
         tensors, config = cls._read_file(raw, p)
+        if not isinstance(config, dict):
+            raise FileFormatError(f"the DGSM config must be a JSON object, got {type(config).__name__}", path=str(p))
+        check_digest(tensors, config, p)
         params = check_config(config, p, set(cls().get_params()))
         if config.get("format") != _FORMAT or config.get("version") != _VERSION:
             raise FileFormatError(

@@ -10,7 +10,8 @@ and the field, never a ``KeyError`` here or a NaN score later:
   positive, summing to 1) and ``log_weights.K`` (floating, one per sum-node edge of class K's
   structure, no NaN, no value above 0, and each sum node's weights summing to 1);
 * ``weights_sha256`` (written by every :meth:`~dashkb.tbox.dgsm.DGSM.save` since it exists)
-  is the SHA-256 of the tensors: a flipped byte anywhere in the weights is caught. Files saved
+  is the SHA-256 of the tensors and the rest of the config, checked first: a flipped byte in
+  the weights or an edited config value is caught before anything is built. Files saved
   before it existed have no digest and pass on the checks above.
 """
 
@@ -22,22 +23,51 @@ import numpy as np
 
 from dashkb.errors import FileFormatError
 
-__all__ = ["weights_digest", "check_config", "check_tensors", "check_log_weights", "torch_load_message"]
+__all__ = ["weights_digest", "check_digest", "check_config", "check_tensors", "check_log_weights",
+           "torch_load_message"]
 
 #: How far a sum node's weights may sum from 1 (as ``|log sum w|``): float32 rounding of
 #: normalised weights stays below 1e-6; a damaged weight moves the sum far more.
 NORMALISATION_TOLERANCE = 1e-3
 
 
-def weights_digest(tensors: dict) -> str:
-    """SHA-256 of named tensors: name, dtype, shape and bytes, in name order."""
+def weights_digest(tensors: dict, config: dict | None = None) -> str:
+    """SHA-256 of a model's content: each tensor's name, dtype, shape and bytes in name order,
+    then the config (without its own ``weights_sha256``) as canonical JSON."""
+    import json
+
     h = hashlib.sha256()
     for name in sorted(tensors):
         a = tensors[name].detach().cpu().contiguous().numpy()
         h.update(name.encode())
         h.update(f"|{a.dtype.str}|{a.shape}|".encode())
         h.update(a.tobytes())
+    if config is not None:
+        rest = {k: v for k, v in config.items() if k != DIGEST_KEY}
+        h.update(json.dumps(rest, sort_keys=True, allow_nan=True).encode())
     return h.hexdigest()
+
+
+#: The config field holding :func:`weights_digest` of the tensors and the rest of the config.
+DIGEST_KEY = "weights_sha256"
+
+
+def check_digest(tensors, config: dict, path) -> None:
+    """Check the recorded digest first (when the file has one): any flipped byte in the weights
+    or edited config value is caught here, before anything is built from them."""
+    import torch
+
+    recorded = config.get(DIGEST_KEY)
+    if recorded is None:
+        return
+    if not isinstance(recorded, str):
+        raise _fail(f"the DGSM config's {DIGEST_KEY} must be text, got {recorded!r:.60}", path)
+    if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
+        raise _fail("not a DGSM model (the file does not hold a dict of tensors)", path)
+    digest = weights_digest(tensors, config)
+    if digest != recorded:
+        raise _fail(f"the weights' SHA-256 {digest[:12]} differs from the recorded {recorded[:12]} "
+                    "(the file is damaged or was edited)", path)
 
 
 def _fail(message: str, path) -> FileFormatError:
@@ -74,9 +104,6 @@ def check_config(config, path, param_names: set[str]) -> dict:
         if len(values) != n or not all(isinstance(v, kind) and not isinstance(v, bool) for v in values):
             raise _fail(f"the DGSM config's {key} must hold {n} {kind.__name__} values (one per class), "
                         f"got {values!r:.60}", path)
-    digest = config.get("weights_sha256")
-    if digest is not None and not isinstance(digest, str):
-        raise _fail(f"the DGSM config's weights_sha256 must be text, got {digest!r:.60}", path)
     return params
 
 
@@ -96,12 +123,6 @@ def check_tensors(tensors, config: dict, path) -> None:
     extra = sorted(set(tensors) - expected)
     if extra:
         raise _fail(f"the model holds unexpected tensors {extra}", path)
-    recorded = config.get("weights_sha256")
-    if recorded is not None:
-        digest = weights_digest(tensors)
-        if digest != recorded:
-            raise _fail(f"the weights' SHA-256 {digest[:12]} differs from the recorded {recorded[:12]} "
-                        "(the file is damaged or was edited)", path)
     classes = tensors["classes"]
     if classes.dtype != torch.int64 or tuple(classes.shape) != (n,):
         raise _fail(f"tensor 'classes' must be int64 of shape ({n},), got {classes.dtype} {tuple(classes.shape)}", path)

@@ -29,9 +29,9 @@ def shipped():
 
 def _write(path, tensors, config, *, digest=True):
     tensors = {k: v.clone() for k, v in tensors.items()}
-    if digest:
-        config = dict(config)  # the damage is "consistent": the digest matches the damaged weights
-        config["weights_sha256"] = weights_digest(tensors)
+    if digest:  # the damage is "consistent": the digest matches the damaged content
+        config = {k: v for k, v in config.items() if k != "weights_sha256"}
+        config["weights_sha256"] = weights_digest(tensors, config)
     tensors["__config__"] = torch.frombuffer(bytearray(json.dumps(config).encode()), dtype=torch.uint8)
     buf = io.BytesIO()
     torch.save(tensors, buf)
@@ -49,7 +49,7 @@ def _message(path) -> str:
 
 def test_the_shipped_model_records_its_weights_digest(shipped):
     _, tensors, config = shipped
-    assert config["weights_sha256"] == weights_digest(tensors)
+    assert config["weights_sha256"] == weights_digest(tensors, config)
 
 
 def test_config_without_params(shipped, tmp_path):
@@ -93,6 +93,14 @@ def _flip_64_bytes(raw: bytes, tensors) -> bytes:
         data[at + 4 * i + 1] ^= 0xFF
         data[at + 4 * i] ^= 0xFF
     return bytes(data)
+
+
+def test_an_edited_config_value_fails_the_digest(shipped, tmp_path):
+    _, tensors, config = shipped
+    edited = {**config, "params": {**config["params"], "tol": 0.5}}
+    path = _write(tmp_path / "m.dgsm", tensors, edited, digest=False)
+    msg = _message(path)
+    assert msg.startswith("the weights' SHA-256 ") and msg.endswith(" (the file is damaged or was edited)")
 
 
 def test_flipped_weight_bytes_fail_the_digest(shipped, tmp_path):
