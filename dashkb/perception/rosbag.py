@@ -252,9 +252,19 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 
+    extra: tuple[type[BaseException], ...] = ()
+    try:  # MCAP chunks may be zstd- or lz4-compressed; a damaged chunk raises their errors
+        import zstandard
+
+        extra += (zstandard.ZstdError,)
+    except ImportError:
+        pass
+    # a damaged length field makes a reader ask for an absurd allocation (MemoryError,
+    # OverflowError) or misparse a structure (TypeError, AssertionError, RuntimeError from lz4)
     return (
         AnyReaderError, ReaderError1, ReaderError2, SerdeError, TypesysError, sqlite3.Error,
         struct.error, OSError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError,
+        MemoryError, OverflowError, TypeError, AssertionError, RuntimeError, *extra,
     )
 
 
