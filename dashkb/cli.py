@@ -163,7 +163,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from dashkb.planning.explore import run_demo
 
-    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed)
+    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed,
+                       progress=not getattr(args, "quiet", False))
     _print_explore(summary)
     print(f"  summary: {Path(args.out) / 'summary.json'}")
     _write_json(args.json, summary)
@@ -502,7 +503,8 @@ def _cmd_explore(args: argparse.Namespace) -> int:
     summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
                           expectations=not args.no_expectations, start=args.start, model_path=args.model,
                           data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
-                          particles=args.particles, novelty_threshold=args.novelty_threshold)
+                          particles=args.particles, novelty_threshold=args.novelty_threshold,
+                          progress=not getattr(args, "quiet", False))
     _print_explore(summary)
     _write_json(args.json, summary)
     return 0
