@@ -263,7 +263,7 @@ _SERVICE = re.compile(r"(?<![\w:?$.\-])SERVICE(?![\w:])", re.IGNORECASE)
 
 def service_calls(text: str) -> list[tuple[int, str]]:
     """The ``SERVICE`` clauses of a SPARQL query: ``(line, what follows the keyword)`` each.
-    Strings, IRIs and comments are skipped, so ``"SERVICE"`` or ``dash:service`` do not count.
+    Strings, IRIs and comments are skipped, so ``"SERVICE"`` or a name ``ex:service`` do not count.
 
     Examples:
         >>> service_calls("SELECT * { SERVICE <http://example.org/sparql> { ?s ?p ?o } }")
