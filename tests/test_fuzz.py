@@ -101,3 +101,24 @@ def test_fuzz_saved_knowledge_base(seeds, cases, m, file_index, fix, array_edit)
         path = fz.write_kb_case(cases, seeds["kb"], m, file_index=file_index, fix_checksums=fix,
                                 array_edit=array_edit)
     _check(fz.outcome_of(fz.run_kb, path))
+
+
+# -- what the campaign found, kept as regression tests -------------------------------------------
+
+def test_a_corrupt_sqlite3_page_is_a_file_format_error(seeds, cases):
+    # rosbags reads sqlite3 bags through apsw, whose CorruptError escaped
+    from dashkb.errors import FileFormatError
+
+    case = fz.write_bag_case(cases, seeds["bags"]["sqlite3"], [("set", 579362556, b"\xb8\xe8\xcdN\xa9=}\n")])
+    with pytest.raises(FileFormatError, match=r"case:4: cannot read past message 3: CorruptError: database disk "
+                                              r"image is malformed"):
+        fz.run_source(case)
+
+
+def test_a_damaged_mcap_length_is_a_file_format_error(seeds, cases):
+    # a length field turned huge made rosbags' MCAP reader raise MemoryError
+    from dashkb.errors import FileFormatError
+
+    case = fz.write_bag_case(cases, seeds["bags"]["mcap"], [("insert", 8, b"\x01\x00\x00\x00")])
+    with pytest.raises(FileFormatError, match="cannot read the bag"):
+        fz.run_source(case)

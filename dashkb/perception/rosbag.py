@@ -253,6 +253,12 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     from rosbags.typesys import TypesysError
 
     extra: tuple[type[BaseException], ...] = ()
+    try:  # rosbags reads sqlite3 bags through apsw where installed: "database disk image is malformed"
+        import apsw
+
+        extra += (apsw.Error,)
+    except ImportError:
+        pass
     try:  # MCAP chunks may be zstd- or lz4-compressed; a damaged chunk raises their errors
         import zstandard
 

@@ -484,3 +484,4 @@ def test_map_on_a_bag_without_messages_is_a_clear_error(tmp_path, fmt, capsys):
     assert main(["map", str(path), "--out", str(tmp_path / "out")]) == 2
     assert capsys.readouterr().err == (f"dashkb map: error: {path}: no laser scans to map: the source holds "
                                        "0 usable scans\n")
+
