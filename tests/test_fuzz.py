@@ -122,3 +122,20 @@ def test_a_damaged_mcap_length_is_a_file_format_error(seeds, cases):
     case = fz.write_bag_case(cases, seeds["bags"]["mcap"], [("insert", 8, b"\x01\x00\x00\x00")])
     with pytest.raises(FileFormatError, match="cannot read the bag"):
         fz.run_source(case)
+
+
+def test_a_message_count_that_is_not_a_number_is_a_file_format_error(seeds, cases):
+    # a damaged metadata.yaml gave rosbags a message count None: a TypeError in reader.topics
+    import re
+
+    from dashkb.errors import FileFormatError
+
+    case = fz.write_bag_case(cases, seeds["bags"]["sqlite3"], [], metadata=True)
+    meta = case / "metadata.yaml"
+    text = meta.read_text()
+    counts = list(re.finditer(r"message_count: \d+", text))
+    assert len(counts) >= 2  # the bag's and its topics'
+    last = counts[-1]
+    meta.write_text(text[:last.start()] + "message_count:" + text[last.end():])
+    with pytest.raises(FileFormatError, match=r"case: cannot read the bag's topics: TypeError: unsupported operand"):
+        fz.run_source(case)

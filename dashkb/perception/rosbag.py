@@ -178,7 +178,11 @@ def read_rosbag(
     fmt = "rosbag1" if is_ros1 else "rosbag2"
     with _open_reader(bag, is_ros1) as reader:
         topics = _topic_types(reader)
-        counts = {name: int(info.msgcount) for name, info in sorted(reader.topics.items())}
+        try:
+            counts = {name: int(info.msgcount) for name, info in _topic_infos(reader)}
+        except (TypeError, ValueError, OverflowError) as err:
+            raise FileFormatError(f"a message count of the bag is not a number: {_describe(err)}",
+                                  path=str(bag)) from err
         scan = _choose_topic(bag, topics, scan_topic, LASER_SCAN_TYPE, "scan_topic", required=True)
         odom = _choose_topic(bag, topics, odom_topic, ODOMETRY_TYPE, "odom_topic", required=False)
         layout = _peek_layout(reader, bag, scan)
@@ -307,9 +311,19 @@ def _describe(err: BaseException) -> str:
     return text if type(err).__name__ in text else f"{type(err).__name__}: {text}"
 
 
+def _topic_infos(reader) -> list:
+    """``reader.topics`` sorted; a bag whose index cannot be read (a damaged metadata.yaml:
+    a message count that is not a number) is a FileFormatError."""
+    try:
+        return sorted(reader.topics.items())
+    except _reader_errors() as err:
+        raise FileFormatError(f"cannot read the bag's topics: {_describe(err)}",
+                              path=str(getattr(reader, "paths", ["?"])[0])) from err
+
+
 def _topic_types(reader) -> dict[str, str]:
     out: dict[str, str] = {}
-    for name, info in sorted(reader.topics.items()):
+    for name, info in _topic_infos(reader):
         if info.msgtype is not None:
             out[name] = info.msgtype
         else:
