@@ -282,7 +282,10 @@ def _run_fast_downward(facts: ProblemFacts, planner: str, timeout: float | None,
             return PlannerRun(PlanStatus.SOLVED, lines, seconds=seconds)
         if rc in (10, 11, 12):
             return PlannerRun(PlanStatus.UNSOLVABLE, reason="", seconds=seconds)
-        if rc in (21, 23):
+        # 21/23: out of time in translate/search; a component ended by the CPU-time limit the
+        # driver sets (SIGXCPU, or SIGKILL at the hard limit) comes back as 256 - signal
+        cpu_limit = {-signal.SIGXCPU, 256 - signal.SIGXCPU, -signal.SIGKILL, 256 - signal.SIGKILL}
+        if rc in (21, 23) or (timeout is not None and rc in cpu_limit):
             return PlannerRun(PlanStatus.TIMEOUT, reason=f"{planner} found no plan within {timeout:g} s",
                               seconds=seconds)
         tail = " | ".join((out or "").strip().splitlines()[-5:])

@@ -169,6 +169,12 @@ def test_the_validator_rejects_a_broken_plan():
     assert not validate_plan(facts, r.steps[:-1])           # stops before the goal holds
 
 
+def test_a_one_second_limit_that_ends_fast_downwards_translator_is_a_timeout():
+    # the driver's CPU limit ends the translator with SIGXCPU (exit code 232), not 21/23
+    r = solve_flat(_hard_explore_view(), "explore", planner="fast-downward-opt", timeout=1.0)
+    assert r.status is PlanStatus.TIMEOUT and r.reason == "fast-downward-opt found no plan within 1 s"
+
+
 def test_a_planner_that_ignores_its_time_limit_is_ended_at_the_deadline():
     import time
 
