@@ -855,7 +855,8 @@ class DGSM:
         Every field and tensor is checked first (see :mod:`dashkb.tbox.model_file`): a
         damaged or edited file is a FileFormatError naming the file and the field.
         """
-        from dashkb.tbox.model_file import check_config, check_digest, check_log_weights, check_tensors
+        from dashkb.tbox.model_file import (check_config, check_digest, check_log_weights, check_structure_size,
+                                            check_tensors)
 
         p = Path(path)
         try:
@@ -874,6 +875,12 @@ class DGSM:
         check_tensors(tensors, config, p)
         try:
             model = cls(**params)
+            model._check_params()
+        except (TypeError, ValueError) as e:
+            raise FileFormatError(f"the DGSM config's params are invalid: {e}", path=str(p)) from None
+        for k in range(len(config["classes"])):
+            check_structure_size(model.get_params(), int(tensors[f"log_weights.{k}"].shape[0]), p)
+        try:
             structures = [model._structure(int(seed)) for seed in config["structure_seeds"]]
         except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
             raise FileFormatError(f"the DGSM config's params do not make a model: {type(e).__name__}: {e}",

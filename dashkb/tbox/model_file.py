@@ -23,8 +23,8 @@ import numpy as np
 
 from dashkb.errors import FileFormatError
 
-__all__ = ["weights_digest", "check_digest", "check_config", "check_tensors", "check_log_weights",
-           "torch_load_message"]
+__all__ = ["weights_digest", "check_digest", "check_config", "check_tensors", "check_structure_size",
+           "check_log_weights", "torch_load_message"]
 
 #: How far a sum node's weights may sum from 1 (as ``|log sum w|``): float32 rounding of
 #: normalised weights stays below 1e-6; a damaged weight moves the sum far more.
@@ -155,6 +155,24 @@ def _check_values(name: str, log_weights, path) -> None:
         i = int(np.argmax(high))
         raise _fail(f"tensor {name!r} holds {int(high.sum())} log-weights above 0 (impossible: a weight is "
                     f"at most 1), e.g. {lw[i]:.6g} at index {i}", path)
+
+
+def check_structure_size(params: dict, n_weights: int, path) -> None:
+    """Refuse hyper-parameters whose structure cannot have ``n_weights`` weights (the length of
+    the file's weight vectors) before it is built: an edited ``view_mixtures: 1000000`` would
+    otherwise build an SPN of billions of nodes. The bound is a lower bound on the weights of
+    a DGSM class structure: each of the ``n_views * n_view_components`` component sums has at
+    least ``view_decomps * view_mixtures**2`` children (products of two or more sub-regions'
+    mixtures), and the root at least ``place_decomps * place_mixtures**2``."""
+    g = {k: params.get(k) for k in ("n_views", "n_view_components", "view_decomps", "view_mixtures",
+                                     "place_decomps", "place_mixtures")}
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in g.values()):
+        return  # the DGSM's own parameter check names the bad one
+    least = (g["n_views"] * g["n_view_components"] * g["view_decomps"] * g["view_mixtures"] ** 2
+             + g["place_decomps"] * g["place_mixtures"] ** 2)
+    if least > n_weights:
+        raise _fail(f"the DGSM config's params make a structure of at least {least} weights per class, but the "
+                    f"file's weight vectors have {n_weights}", path)
 
 
 def check_log_weights(name: str, log_weights, structure, path) -> None:

@@ -165,3 +165,25 @@ def test_the_cli_names_the_model_file(shipped, tmp_path, capsys):
     assert main(["test", "--model", str(path), "--dataset", str(tmp_path / "d.npz")]) == 2
     err = capsys.readouterr().err
     assert err == f"dashkb test: error: {path}: the DGSM config has no field 'params'\n", err
+
+
+def test_params_that_would_build_a_giant_structure_are_refused_before_building(shipped, tmp_path):
+    # found by benchmarks/fuzz.py: an edited config of a file without digest built for minutes, 6 GB
+    import time
+
+    _, tensors, config = shipped
+    config = {k: v for k, v in config.items() if k != "weights_sha256"}
+    config["params"] = {**config["params"], "view_mixtures": 1000}
+    path = _write(tmp_path / "m.dgsm", tensors, config, digest=False)
+    t0 = time.perf_counter()
+    assert _message(path) == ("the DGSM config's params make a structure of at least 112000100 weights per class, "
+                              "but the file's weight vectors have 77444")
+    assert time.perf_counter() - t0 < 20
+
+
+def test_invalid_params_are_named(shipped, tmp_path):
+    _, tensors, config = shipped
+    config = {k: v for k, v in config.items() if k != "weights_sha256"}
+    config["params"] = {**config["params"], "view_subsets": 1}
+    assert _message(_write(tmp_path / "m.dgsm", tensors, config, digest=False)) == \
+        "the DGSM config's params are invalid: view_subsets must be >= 2, got 1"
