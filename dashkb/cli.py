@@ -183,7 +183,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from dashkb.jobs import run_demo
 
-    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed)
+    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed,
+                       progress=not getattr(args, "quiet", False))
     _print_explore(summary)
     print(f"  summary: {Path(args.out) / 'summary.json'}")
     _write_json(args.json, summary)
@@ -509,7 +510,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
         return 2
     kb = KnowledgeBase.load(args.kb, verify_rdf=False)
     if args.sparql is not None:
-        result = kb.sparql_file(args.sparql)
+        result = kb.sparql_file(args.sparql, allow_service=args.allow_service)
         what = {"sparql": str(args.sparql)}
     else:
         result = kb.query(args.name, *positional, **keywords)
@@ -517,6 +518,15 @@ def _cmd_query(args: argparse.Namespace) -> int:
     print(result.table(max_rows=args.limit))
     _write_json(args.json, {"kb": str(args.kb), **what, **result.to_json()})
     return 0
+
+
+def _model_line(info: dict | None) -> str:
+    """Which DGSM a run used and where it came from (printed on every run, cache hit or not)."""
+    info = info or {}
+    where = {"cache": "cached default model", "shipped": "shipped default model", "trained": "default model trained "
+             "now", "file": "model file"}.get(str(info.get("source", "file")), str(info.get("source")))
+    what = f" ({info['description']})" if info.get("description") else ""
+    return f"  model: {where} {info.get('path', '?')}{what}"
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -544,6 +554,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     if "authors_places" in summary:
         print(f"  the authors' topological maps of this floor hold {summary['authors_places']['mean']:.0f} places "
               f"on average ({len(summary['authors_places']['sequences'])} sequences)")
+    print(_model_line(summary.get("model")))
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")
@@ -610,6 +621,8 @@ def _print_explore(summary: dict) -> None:
 
         print(f"  with semantic expectations: {e['status']}{_truth(e)}, {e['distance_m']:.1f} m; nearest placeholder: "
               f"{n['status']}{_truth(n)}, {n['distance_m']:.1f} m")
+    if "model" in summary:
+        print(_model_line(summary["model"]))
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")
@@ -644,14 +657,16 @@ def _explore_taps(args: argparse.Namespace) -> tuple[list, object, object]:
 
 def _cmd_explore(args: argparse.Namespace) -> int:
     from dashkb.jobs import run_explore
+    from dashkb.planning.solve import check_planner
 
+    check_planner(args.planner)  # before the world and the model: a wrong name fails fast
     observers, recorder, server = _explore_taps(args)
     try:
         summary = run_explore(world=args.world, goal=args.goal, out_dir=args.out, planner=args.planner,
                               expectations=not args.no_expectations, start=args.start, model_path=args.model,
                               data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
                               particles=args.particles, novelty_threshold=args.novelty_threshold,
-                              ask=args.ask, observers=observers)
+                              ask=args.ask, observers=observers, progress=not getattr(args, "quiet", False))
     finally:
         for tap in observers:
             tap.close()
@@ -668,6 +683,9 @@ def _cmd_explore(args: argparse.Namespace) -> int:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from dashkb.jobs import run_plan
+    from dashkb.planning.solve import check_planner
+
+    check_planner(args.planner)
 
     res, summary = run_plan(args.kb, args.goal, planner=args.planner, pddl_out=args.pddl_out, robot=args.robot,
                             method=args.method, expectations=not args.no_expectations, timeout=args.timeout)
@@ -878,6 +896,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", nargs="?", default=None, help="a named query (listed below)")
     p.add_argument("args", nargs="*", help="its arguments, in order or as name=value")
     p.add_argument("--sparql", metavar="FILE", default=None, help="run the SPARQL query in FILE instead")
+    p.add_argument("--allow-service", action="store_true",
+                   help="let --sparql's SERVICE clauses query other servers over the network (refused by default)")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="print at most N rows (JSON has all)")
     _add_json(p)
     p.set_defaults(func=_cmd_query)
@@ -971,23 +991,89 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit codes of ``dashkb`` (the README's "Bad input" section lists them).
+EXIT_OK = 0
+EXIT_ERROR = 2        # bad input or a refused request (a DashkbError), or bad arguments (argparse)
+EXIT_OS = 74          # the system refused: a file cannot be read or written (sysexits EX_IOERR)
+EXIT_INTERNAL = 70    # an unexpected failure inside dashkb (sysexits EX_SOFTWARE)
+EXIT_INTERRUPTED = 130
+
+_INPUT_ARGS = ("path", "world", "log", "kb", "dataset", "model", "sparql", "out")
+
+
+def _add_common(parser: argparse.ArgumentParser, *, top: bool = False) -> None:
+    """``--debug`` and ``--quiet`` on the top parser and on every subcommand (either place works)."""
+    default = {} if top else {"default": argparse.SUPPRESS}
+    parser.add_argument("--debug", action="store_true", help="on an error, show the full Python traceback",
+                        **({"default": False} if top else default))
+    parser.add_argument("--quiet", action="store_true", help="no progress bars (they show only on a terminal)",
+                        **({"default": False} if top else default))
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in set(action.choices.values()):
+                _add_common(sub)
+
+
+def _inputs(args: argparse.Namespace) -> str:
+    """The inputs a command was given (for the last-resort message)."""
+    parts = [f"{k} {getattr(args, k)}" for k in _INPUT_ARGS if getattr(args, k, None) not in (None, "", [])]
+    return ", ".join(parts) or "no input"
+
+
+def _where(exc: BaseException) -> str:
+    """``module.py:LINE (function)`` of the innermost frame of dashkb in a traceback."""
+    import traceback
+
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if f"{Path('dashkb')}" in f.filename]
+    if not frames:
+        return ""
+    f = frames[-1]
+    name = f.filename[f.filename.rfind("dashkb"):]
+    return f" at {name}:{f.lineno} ({f.name})"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run ``dashkb``; return the exit code.
+
+    Exit codes: 0 done; 2 bad input or arguments (the message names the file, line or field);
+    74 the system refused a file (permissions, disk full); 70 an unexpected failure inside dashkb
+    (one line, and ``--debug`` shows the traceback); 130 interrupted.
+    """
     parser = build_parser()
+    _add_common(parser, top=True)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
-        return 0 if args.command is None else 2
+        return EXIT_OK if args.command is None else EXIT_ERROR
+    from dashkb.perception.io import set_quiet
+
+    set_quiet(args.quiet)
+    command = " ".join(x for x in (args.command, getattr(args, "what", None)) if x)
     try:
         return int(args.func(args) or 0)
-    except DashkbError as exc:
-        print(f"dashkb {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
-        return 0
+        return EXIT_OK
+    except Exception as exc:  # noqa: BLE001 - the last resort: one line, never a traceback
+        if args.debug:
+            raise
+        if isinstance(exc, DashkbError):
+            print(f"dashkb {command}: error: {exc}", file=sys.stderr)
+            return EXIT_ERROR
+        if isinstance(exc, OSError):
+            what = exc.strerror or str(exc) or type(exc).__name__
+            name = f": {exc.filename}" if exc.filename else ""
+            print(f"dashkb {command}: error: {what}{name} (on {_inputs(args)})", file=sys.stderr)
+            return EXIT_OS
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        print(f"dashkb {command}: internal error: {type(exc).__name__}{': ' + text if text else ''}{_where(exc)} "
+              f"(on {_inputs(args)}); run with --debug for the traceback", file=sys.stderr)
+        return EXIT_INTERNAL
+    finally:
+        set_quiet(False)
 
 
 if __name__ == "__main__":  # pragma: no cover

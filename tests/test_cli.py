@@ -95,3 +95,118 @@ def test_plan_explore_and_ask_leave_the_unreachable_targets_out(tmp_path, capsys
                  "--json", str(js)]) == 0
     p = json.loads(js.read_text())
     assert p["status"] == "solved" and p["left_out"] == [h] and p["explored"] == [far_h]
+
+
+def _raise(exc):
+    def f(*a, **k):
+        raise exc
+    return f
+
+
+def test_an_unexpected_failure_is_one_line_with_its_own_exit_code(tmp_path, capsys, monkeypatch):
+    import dashkb.perception.sources as sources
+
+    monkeypatch.setattr(sources, "open_source", _raise(ValueError("boom\nsecond line")))
+    log = tmp_path / "x.log"
+    assert main(["info", str(log)]) == 70
+    err = capsys.readouterr().err
+    import re
+
+    assert re.fullmatch(re.escape("dashkb info: internal error: ValueError: boom at dashkb/cli.py:") + r"\d+"
+                        + re.escape(f" (_cmd_info) (on path {log}); run with --debug for the traceback\n"), err), err
+
+
+def test_debug_shows_the_traceback(tmp_path, monkeypatch):
+    import pytest
+
+    import dashkb.perception.sources as sources
+
+    monkeypatch.setattr(sources, "open_source", _raise(KeyError("k")))
+    with pytest.raises(KeyError, match="'k'"):
+        main(["info", str(tmp_path / "x.log"), "--debug"])
+    with pytest.raises(KeyError, match="'k'"):
+        main(["--debug", "info", str(tmp_path / "x.log")])
+
+
+def test_a_refused_file_is_a_system_error(tmp_path, capsys, monkeypatch):
+    import dashkb.perception.sources as sources
+
+    monkeypatch.setattr(sources, "open_source", _raise(PermissionError(13, "Permission denied", "/root/x.log")))
+    assert main(["info", "/root/x.log"]) == 74
+    assert capsys.readouterr().err == "dashkb info: error: Permission denied: /root/x.log (on path /root/x.log)\n"
+
+
+def test_quiet_and_piped_output_hide_progress_bars(capsys, monkeypatch):
+    import io
+
+    from dashkb.perception.io import progress_bar, set_quiet
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr("sys.stderr", tty)
+    with progress_bar(3, desc="shown") as bar:
+        bar.update(3)
+    assert "shown" in tty.getvalue()
+    set_quiet(True)
+    try:
+        with progress_bar(3, desc="quiet") as bar:
+            bar.update(3)
+    finally:
+        set_quiet(False)
+    assert "quiet" not in tty.getvalue()
+    piped = io.StringIO()  # not a terminal
+    monkeypatch.setattr("sys.stderr", piped)
+    with progress_bar(3, desc="piped") as bar:
+        bar.update(3)
+    assert piped.getvalue() == ""
+
+
+def test_info_reports_garbage_appended_to_a_log_line_by_line(carmen_dir, tmp_path, capsys):
+    import numpy as np
+
+    text = gzip.open(carmen_dir / "aces-corrected.log.gz", "rb").read()
+    n = text.count(b"\n")
+    junk = np.random.default_rng(0).integers(1, 256, 300, dtype=np.uint8).tobytes()  # no NUL
+    log = tmp_path / "junk.log"
+    log.write_bytes(text + junk)
+    out = tmp_path / "info.json"
+    assert main(["info", str(log), "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["scans"] == 440  # nothing lost
+    junk_lines = [ln for ln in junk.decode("utf-8", "replace").splitlines() if ln.split()]
+    assert len(d["problems"]) == len(junk_lines) > 0
+    assert all(p["line"] > n and p["message"].startswith("not a CARMEN message: the line starts with ")
+               for p in d["problems"])
+    first = d["problems"][0]
+    assert f"line {first['line']}: {first['message']}" in capsys.readouterr().out
+
+
+def test_info_reports_a_log_cut_in_its_last_field(carmen_dir, tmp_path):
+    lines = gzip.open(carmen_dir / "aces-corrected.log.gz", "rt").read().splitlines()
+    last = lines[-1].split()
+    assert last[0] == "ODOM" and last[-1] == last[-3] and len(last[-1]) > 2
+    cut = lines[-1][:-2]  # mid logger_timestamp: the line still parses
+    log = tmp_path / "cut.log"
+    log.write_text("\n".join(lines[:-1] + [cut]))
+    out = tmp_path / "info.json"
+    assert main(["info", str(log), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["problems"] == [{
+        "line": len(lines),
+        "message": f"the file ends in the middle of this line: field logger_timestamp {last[-1][:-2]!r} is cut "
+                   f"short of the timestamp {last[-3]!r}; the line was read as it stands"}]
+    intact = tmp_path / "intact.log"  # no newline at the end but nothing cut (freiburg-101 is so)
+    intact.write_text("\n".join(lines))
+    assert main(["info", str(intact), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["problems"] == []
+
+
+def test_the_model_line_says_which_dgsm_and_where_it_came_from():
+    from dashkb.cli import _model_line
+
+    assert _model_line({"source": "cache", "path": "/c/m.dgsm", "description": "generated floors"}) == \
+        "  model: cached default model /c/m.dgsm (generated floors)"
+    assert _model_line({"source": "file", "path": "mine.dgsm"}) == "  model: model file mine.dgsm"
+    assert _model_line({"path": "mine.dgsm"}) == "  model: model file mine.dgsm"

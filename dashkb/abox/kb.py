@@ -198,6 +198,34 @@ def _old_dir(target: Path) -> Path:
     return target.parent / f".{target.name}.old"
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # alive, another user's
+        return True
+    return True
+
+
+def _remove_stale_new_dirs(target: Path) -> list[Path]:
+    """Remove the ``.NAME.new-PID-*`` folders of saves whose process is gone (killed before
+    its swap); a save in progress in a live process is left alone. Returns what was removed."""
+    removed = []
+    prefix = f".{target.name}.new-"
+    for d in target.parent.iterdir():
+        if not d.name.startswith(prefix):
+            continue
+        pid_text = d.name[len(prefix):].partition("-")[0]
+        if not pid_text.isdigit() or not d.is_dir():
+            continue
+        pid = int(pid_text)
+        if pid != os.getpid() and not _pid_alive(pid):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
 def _swap_into_place(new: Path, target: Path) -> None:
     """Make ``new`` the directory ``target`` (see the module docstring); ``new`` is consumed."""
     parent = target.parent
@@ -793,18 +821,27 @@ class KnowledgeBase:
         """A place's category distribution: columns category, probability, most_likely."""
         return self.query("place_categories", place)
 
-    def sparql(self, text: str, *, source: str | None = None) -> QueryResult:
+    def sparql(self, text: str, *, source: str | None = None, allow_service: bool = False) -> QueryResult:
         """Run a raw, read-only SPARQL query over the ABox and the TBox (prefixes dash, rdf,
-        rdfs, owl, xsd, skos predeclared).
+        rdfs, owl, xsd, skos predeclared). A ``SERVICE`` clause (a request to another server)
+        is refused unless ``allow_service``.
 
         Raises:
+            RefusedError: the query calls a ``SERVICE`` and ``allow_service`` is false.
             InvalidInputError / FileFormatError (with ``source``): the query does not parse; the
                 message is the parser's, with its line.
+            StoreError: an allowed ``SERVICE`` call failed.
         """
+        from dashkb.abox.store import refuse_service
+
+        if not isinstance(text, str):
+            raise InvalidInputError(f"a SPARQL query must be text, got {type(text).__name__}")
+        if not allow_service:
+            refuse_service(text, source=source)
         self.flush()
         return self.store.query(text, default_graphs=[self.graph_iri, TBOX_GRAPH], source=source)
 
-    def sparql_file(self, path: str | os.PathLike) -> QueryResult:
+    def sparql_file(self, path: str | os.PathLike, *, allow_service: bool = False) -> QueryResult:
         """Run the SPARQL query in a file (see :meth:`sparql`).
 
         Raises:
@@ -818,7 +855,7 @@ class KnowledgeBase:
             text = p.read_text(encoding="utf-8")
         except UnicodeDecodeError as exc:
             raise FileFormatError(f"not UTF-8 text: {exc}", path=str(p)) from None
-        return self.sparql(text, source=str(p))
+        return self.sparql(text, source=str(p), allow_service=allow_service)
 
     def rdflib_graph(self):
         """The ABox as an rdflib ``Graph`` over the embedded Oxigraph store (oxrdflib), for code
@@ -902,6 +939,7 @@ class KnowledgeBase:
             raise InvalidInputError(f"{target} exists and is not a saved knowledge base; not overwriting it")
         parent = target.parent
         parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_new_dirs(target)
         new = parent / f".{target.name}.new-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         new.mkdir()
         try:
@@ -964,34 +1002,47 @@ class KnowledgeBase:
                 or its checksum differs, an array has the wrong shape, or (``verify_rdf``) the RDF
                 does not match the layers. The message names the file.
         """
+        from dashkb.abox.kb_checks import check_manifest
+
         folder = cls._resolve_saved(Path(directory))
         mpath = folder / _MANIFEST
         try:
             manifest = json.loads(mpath.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise FileFormatError(f"not a JSON manifest: {exc}", path=str(mpath)) from None
+        except OSError as exc:
+            raise FileFormatError(f"cannot read the manifest: {exc.strerror or exc}", path=str(mpath)) from None
+        if not isinstance(manifest, dict):
+            raise FileFormatError(f"the manifest must be a JSON object, got {type(manifest).__name__}",
+                                  path=str(mpath))
         if manifest.get("format") != FORMAT_NAME:
             raise FileFormatError(f"format is {manifest.get('format')!r}, expected {FORMAT_NAME!r}", path=str(mpath))
         if manifest.get("version") != FORMAT_VERSION:
             raise FileFormatError(f"version {manifest.get('version')!r} is not supported (this dashkb reads "
                                   f"version {FORMAT_VERSION})", path=str(mpath))
         for name in (_LAYERS, _ABOX):
-            p = folder / name
-            info = manifest.get("files", {}).get(name)
-            if not p.is_file() or info is None:
+            if not (folder / name).is_file():
                 raise FileFormatError(f"{name} is missing", path=str(folder))
-            if _sha256(p) != info.get("sha256"):
+        check_manifest(manifest, mpath, (_LAYERS, _ABOX))
+        for name in (_LAYERS, _ABOX):
+            p = folder / name
+            if _sha256(p) != manifest["files"][name]["sha256"]:
                 raise FileFormatError("checksum differs from the manifest's: the file is damaged", path=str(p))
         try:
             kb = cls._from_saved(folder, manifest, store, autoflush)
         except FileFormatError:
             raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"inconsistent saved knowledge base: {exc}", path=str(folder)) from None
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as exc:
+            raise FileFormatError(f"inconsistent saved knowledge base: {type(exc).__name__}: {exc}",
+                                  path=str(folder)) from None
         kb.store.load_tbox()
         kb.store.load_graph(kb.graph_iri, folder / _ABOX)
         if verify_rdf:
-            saved = {ln for ln in (folder / _ABOX).read_text(encoding="utf-8").splitlines() if ln.strip()}
+            try:
+                text = (folder / _ABOX).read_text(encoding="utf-8")
+            except UnicodeDecodeError as exc:
+                raise FileFormatError(f"not UTF-8 N-Triples: {exc}", path=str(folder / _ABOX)) from None
+            saved = {ln for ln in text.splitlines() if ln.strip()}
             fresh = set(kb._render_all())
             if saved != fresh:
                 raise FileFormatError(f"the RDF view does not match the layers: {len(saved - fresh)} saved triples "
@@ -1001,12 +1052,11 @@ class KnowledgeBase:
 
     @classmethod
     def _from_saved(cls, folder: Path, manifest: dict, store, autoflush: bool) -> KnowledgeBase:
+        from dashkb.abox.kb_checks import read_layers
+
         lpath = folder / _LAYERS
-        try:
-            with np.load(lpath, allow_pickle=False) as z:
-                a = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise FileFormatError(f"not a readable npz: {exc}", path=str(lpath)) from None
+        a = read_layers(lpath, n_kinds=len(_KINDS), n_classes=len(manifest["semantics"]["classes"]),
+                        grid_shape=_grid_shape())
         topo_m = manifest["topology"]
         params = _dataclass_from_json(TopologyParams(), topo_m["params"])
         topo = TopologicalLayer(origin=tuple(topo_m["origin"]), params=params)

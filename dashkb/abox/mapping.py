@@ -180,7 +180,8 @@ class Mapper:
         model: a fitted DGSM (or any estimator with ``classes_``, ``predict_proba`` and
             ``score_samples`` over (N, 56, 21) polar grids).
         config: loop parameters.
-        kb_id: the knowledge base's id (names its IRIs).
+        kb_id: the knowledge base's id (names its IRIs); any name is made into a valid id
+            (:func:`~dashkb.abox.rdf.kb_id_from_name`), so a world's path will do.
         rng: randomness of the particle filter.
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
@@ -212,7 +213,7 @@ class Mapper:
             raise InvalidInputError("model must be fitted (it has no classes_)")
         self.model = model
         self.config = config
-        self.kb_id = kb_id
+        self.kb_id = kb_id_from_name(kb_id)
         self.novelty_threshold = novelty_threshold
         self.classes = class_keys(list(np.asarray(model.classes_).tolist()), None)
         if poses is not None:
@@ -386,7 +387,7 @@ def build_knowledge_base(
         max_scans: stop after this many scans.
         observers: :attr:`Mapper.observers` of the run (e.g. a recording's tap).
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans!r}")
@@ -396,7 +397,7 @@ def build_knowledge_base(
     total = stream.meta.get("scans") if isinstance(stream.meta, dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
-    bar = tqdm(total=total, unit="scan", desc="mapping", disable=not progress, leave=False)
+    bar = progress_bar(total, unit="scan", desc="mapping", enabled=progress)
     t0 = time.perf_counter()
     try:
         for msg in stream:

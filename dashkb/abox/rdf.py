@@ -90,14 +90,30 @@ def check_kb_id(kb_id: str) -> str:
 
 
 def kb_id_from_name(name: str) -> str:
-    """A knowledge base id made of a world's or run's name: every character not allowed in an
-    id becomes ``-`` ("kb" for an empty name).
+    """A valid knowledge base id made from any name (a world name, a path): characters outside
+    the id alphabet become ``-``, leading dots go, and a name longer than 64 characters keeps
+    its end (the most specific part: the file name) behind an 8-hex-digit SHA-256 of the whole
+    name, so two long paths stay apart. A valid id is returned as it is.
 
     Examples:
-        >>> kb_id_from_name("tiny:two_rooms explore")
-        'tiny-two_rooms-explore'
+        >>> kb_id_from_name("cold:stockholm-5")
+        'cold-stockholm-5'
+        >>> kb_id_from_name("/data/" + "x" * 80 + "/map.yaml-explore")  # doctest: +ELLIPSIS
+        '6631485f-xxx...xxx-map.yaml-explore'
+        >>> len(kb_id_from_name("/data/" + "x" * 80 + "/map.yaml-explore"))
+        64
     """
-    return re.sub(r"[^A-Za-z0-9._-]", "-", name) or "kb"
+    if not isinstance(name, str):
+        raise InvalidInputError(f"a knowledge base name must be text, got {type(name).__name__}")
+    if KB_ID_PATTERN.match(name):
+        return name
+    import hashlib
+
+    out = re.sub(r"[^A-Za-z0-9._-]", "-", name).lstrip(".") or "kb"
+    if len(out) > 64:
+        digest = hashlib.sha256(name.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+        out = f"{digest}-{out[-55:]}"
+    return out
 
 
 class Minter:

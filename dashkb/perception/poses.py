@@ -452,8 +452,7 @@ def map_with_poses(stream: SensorStream, track: PoseTrack, config=None, *, progr
         are the track's at the processed scans (``particles`` 1, no resampling), and the list
         of skipped scans ``{"scan", "time", "message"}``.
     """
-    from tqdm import tqdm
-
+    from dashkb.perception.io import progress_bar
     from dashkb.perception.slam import SlamConfig, SlamResult
 
     if max_scans is not None and int(max_scans) < 1:
@@ -462,7 +461,7 @@ def map_with_poses(stream: SensorStream, track: PoseTrack, config=None, *, progr
         config = SlamConfig(particles=1, linear_update=0.0, angular_update=0.0)
     mapper = KnownPoseMapper(track, config)
     total = stream.meta.get("scans") if isinstance(getattr(stream, "meta", None), dict) else None
-    bar = tqdm(total=total, unit="scan", disable=None if progress else True, desc="mapping", leave=False)
+    bar = progress_bar(total, unit="scan", desc="mapping", enabled=progress)
     t0 = time.perf_counter()
     odo, ref, path_at = [], [], []
     path, prev_ref, any_ref = 0.0, None, False

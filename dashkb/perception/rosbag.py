@@ -183,7 +183,11 @@ def read_rosbag(
     fmt = "rosbag1" if is_ros1 else "rosbag2"
     with _open_reader(bag, is_ros1) as reader:
         topics = _topic_types(reader)
-        counts = {name: int(info.msgcount) for name, info in sorted(reader.topics.items())}
+        try:
+            counts = {name: int(info.msgcount) for name, info in _topic_infos(reader)}
+        except (TypeError, ValueError, OverflowError) as err:
+            raise FileFormatError(f"a message count of the bag is not a number: {_describe(err)}",
+                                  path=str(bag)) from err
         scan = _choose_topic(bag, topics, scan_topic, LASER_SCAN_TYPE, "scan_topic", required=True)
         odom = _choose_topic(bag, topics, odom_topic, ODOMETRY_TYPE, "odom_topic", required=False)
         layout = _peek_layout(reader, bag, scan)
@@ -257,9 +261,25 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 
+    extra: tuple[type[BaseException], ...] = ()
+    try:  # rosbags reads sqlite3 bags through apsw where installed: "database disk image is malformed"
+        import apsw
+
+        extra += (apsw.Error,)
+    except ImportError:
+        pass
+    try:  # MCAP chunks may be zstd- or lz4-compressed; a damaged chunk raises their errors
+        import zstandard
+
+        extra += (zstandard.ZstdError,)
+    except ImportError:
+        pass
+    # a damaged length field makes a reader ask for an absurd allocation (MemoryError,
+    # OverflowError) or misparse a structure (TypeError, AssertionError, RuntimeError from lz4)
     return (
         AnyReaderError, ReaderError1, ReaderError2, SerdeError, TypesysError, sqlite3.Error,
         struct.error, OSError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError,
+        MemoryError, OverflowError, TypeError, AssertionError, RuntimeError, *extra,
     )
 
 
@@ -296,9 +316,19 @@ def _describe(err: BaseException) -> str:
     return text if type(err).__name__ in text else f"{type(err).__name__}: {text}"
 
 
+def _topic_infos(reader) -> list:
+    """``reader.topics`` sorted; a bag whose index cannot be read (a damaged metadata.yaml:
+    a message count that is not a number) is a FileFormatError."""
+    try:
+        return sorted(reader.topics.items())
+    except _reader_errors() as err:
+        raise FileFormatError(f"cannot read the bag's topics: {_describe(err)}",
+                              path=str(getattr(reader, "paths", ["?"])[0])) from err
+
+
 def _topic_types(reader) -> dict[str, str]:
     out: dict[str, str] = {}
-    for name, info in sorted(reader.topics.items()):
+    for name, info in _topic_infos(reader):
         if info.msgtype is not None:
             out[name] = info.msgtype
         else:

@@ -77,7 +77,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from dashkb.errors import InvalidInputError
+from dashkb.errors import FileFormatError, InvalidInputError
 from dashkb.perception.occupancy import (
     InverseSensorModel,
     LogOddsGrid,
@@ -808,7 +808,7 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
     Returns:
         A :class:`SlamResult`.
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans}")
@@ -817,8 +817,7 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
     total = stream.meta.get("scans") if isinstance(getattr(stream, "meta", None), dict) else None
     if max_scans is not None and isinstance(total, int):
         total = min(total, int(max_scans))
-    # disable=None: tqdm shows the bar only on a terminal
-    bar = tqdm(total=total, unit="scan", disable=None if progress else True, desc="slam", leave=False)
+    bar = progress_bar(total, unit="scan", desc="slam", enabled=progress)
     ts, odo, ref, path_at, idxs, neffs = [], [], [], [], [], []
     path = 0.0
     prev_ref: Pose2D | None = None
@@ -855,6 +854,11 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
                 break
     finally:
         bar.close()
+    if slam.processed == 0:
+        problems = len(getattr(stream, "problems", ()) or ())
+        skipped = f" ({problems} malformed message{'s' * (problems != 1)} skipped)" if problems else ""
+        raise FileFormatError(f"no laser scans to map: the source holds {slam.scans} usable scans{skipped}",
+                              path=str(getattr(stream, "source", "") or "") or None)
     wall = time.perf_counter() - t0
     poses = slam.best_trajectory()
     neff_hist = np.array(neffs, float)

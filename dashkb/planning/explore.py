@@ -51,12 +51,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from dashkb.abox.kb import KnowledgeBase
 from dashkb.abox.mapping import Mapper, MappingConfig, draw_knowledge
 from dashkb.errors import InvalidInputError
-from dashkb.perception.io import json_default
+from dashkb.perception.io import json_default, progress_bar
 from dashkb.perception.sensors import Pose2D
 from dashkb.planning.changes import kb_changes, kb_snapshot
 from dashkb.planning.frontier import door_bet_probability, expectations_from_window, room_prior
@@ -199,8 +198,8 @@ class ExploreLoop:
         try:
             if self._gen is None:
                 self._t0 = time.perf_counter()
-                self._bar = tqdm(total=self.config.max_steps, unit="action", desc=f"explore {self.goal}",
-                                 disable=None if self.progress else True, leave=False)
+                self._bar = progress_bar(self.config.max_steps, unit="action", desc=f"explore {self.goal}",
+                                         enabled=self.progress)
                 self._gen = self._run()
                 cmd = next(self._gen)
             else:

@@ -375,11 +375,10 @@ def build_cold_place_dataset(
     edges = ring_edges()
     cells = np.empty((total, N_ANGLES, N_RINGS), dtype=np.uint8)
     resolution = None
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     maps_log = logging.getLogger("dashkb.perception.maps")
-    with tqdm(total=total, desc=f"places {bdir.name}", unit="place", disable=None if progress else True,
-              leave=False) as bar:
+    with progress_bar(total, desc=f"places {bdir.name}", unit="place", enabled=progress) as bar:
         for floor in sorted({f for _, f, _, _ in plan}, key=_floor_key):
             # each floor's map is loaded once; COLD's map.yaml names map.pgm, map.png is used
             level = maps_log.level

@@ -400,7 +400,7 @@ def build_world_place_dataset(
         >>> len(ds) > 0, sorted(set(ds.classes.tolist())) <= ["corridor", "doorway", "small_office"]
         (True, True)
     """
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     from dashkb.perception.world import World
     from dashkb.tbox.ontology import known_classes
@@ -440,7 +440,7 @@ def build_world_place_dataset(
             offset = (0.0, 0.0) if gen is None else tuple(float(v) for v in gen.uniform(0.0, spacing, 2))
             plan.append((w, offset, _lattice_points(w, spacing, clearance, offset), _doorway_centres(w)))
         total = sum(len(p) + len(d) for _, _, p, d in plan)
-        with tqdm(total=total, desc="places", unit="place", disable=None if progress else True, leave=False) as bar:
+        with progress_bar(total, desc="places", unit="place", enabled=progress) as bar:
             for w, offset, lattice, doors in plan:
                 pts = np.concatenate([lattice, doors]) if len(doors) else lattice
                 block = np.empty((len(pts), N_ANGLES, N_RINGS), dtype=np.uint8)
@@ -521,7 +521,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     import logging
     import warnings
 
-    from tqdm import tqdm
+    from dashkb.perception.io import progress_bar
 
     from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
     from dashkb.perception.simulator import path_grid_from_map
@@ -560,8 +560,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     per_seq = {}
     maps_log = logging.getLogger("dashkb.perception.maps")
     index = {seq: i for i, (seq, *_rest) in enumerate(plan)}
-    bar = tqdm(total=len(plan), desc=f"drives {bdir.name}", unit="sequence", disable=None if progress else True,
-               leave=False)
+    bar = progress_bar(len(plan), desc=f"drives {bdir.name}", unit="sequence", enabled=progress)
     for floor in sorted({f for _, f, _, _ in plan}, key=_floor_key):
         world = pg = None
         for seq, f, topo, rows in plan:

@@ -17,7 +17,7 @@ from dashkb.abox import kb as kb_module
 from dashkb.abox.kb import FORMAT_VERSION, KnowledgeBase
 from dashkb.abox.store import EmbeddedStore, OxigraphServer, RemoteStore, oxigraph_binary
 from dashkb.cli import main
-from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, StoreError
+from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, RefusedError, StoreError
 from dashkb.perception.maps import FREE, OCCUPIED, OccupancyMap
 
 CORRIDOR_ROOM = [(0.8 + 0.6 + 0.5) / 3, (0.1 + 0.2 + 0.3) / 3, (0.05 + 0.1 + 0.1) / 3, (0.05 + 0.1 + 0.1) / 3]
@@ -508,3 +508,123 @@ def test_move_nodes_moves_positions_keeps_cells_and_paths_and_writes_through(tmp
         kb.move_nodes({7: (0.0, 0.0)})
     with pytest.raises(InvalidInputError, match="xy must be finite"):
         kb.move_nodes({a: (math.nan, 0.0)})
+
+
+def _damage(target, edit_manifest=None, edit_arrays=None, layers_bytes=None):
+    """Change a saved knowledge base and update its checksums to match the damage."""
+    import hashlib
+    import io as _io
+
+    if edit_arrays is not None:
+        with np.load(target / "layers.npz") as z:
+            a = {k: z[k] for k in z.files}
+        edit_arrays(a)
+        buf = _io.BytesIO()
+        np.savez_compressed(buf, **a)
+        (target / "layers.npz").write_bytes(buf.getvalue())
+    if layers_bytes is not None:
+        (target / "layers.npz").write_bytes(layers_bytes((target / "layers.npz").read_bytes()))
+    m = json.loads((target / "manifest.json").read_text())
+    for name in ("layers.npz", "abox.nt"):
+        m["files"][name]["sha256"] = hashlib.sha256((target / name).read_bytes()).hexdigest()
+    if edit_manifest is not None:
+        m = edit_manifest(m)
+    (target / "manifest.json").write_text(json.dumps(m))
+    return target
+
+
+@pytest.mark.parametrize("damage, message", [
+    (dict(layers_bytes=lambda b: b[: len(b) // 2]), "layers.npz: not a readable npz: BadZipFile: "),
+    (dict(edit_arrays=lambda a: a["node_kind"].__setitem__(0, 99)),
+     "layers.npz: array 'node_kind' row 0 (99) breaks the rule: a node kind is 0 (place) or 1 (placeholder), below 2"),
+    (dict(edit_arrays=lambda a: a.pop("edge_ends")), "layers.npz: array 'edge_ends' is missing"),
+    (dict(edit_arrays=lambda a: a["edge_ends"].__setitem__((0, 1), 12345)),
+     "layers.npz: array 'edge_ends' row 0 ("),
+    (dict(edit_arrays=lambda a: a["node_xy"].__setitem__((1, 0), np.nan)),
+     "layers.npz: array 'node_xy' row 1 ([nan, "),
+    (dict(edit_manifest=lambda m: [m]), "manifest.json: the manifest must be a JSON object, got list"),
+    (dict(edit_manifest=lambda m: {**m, "files": None}),
+     "manifest.json: field 'files' must be an object of file entries, got None"),
+    (dict(edit_manifest=lambda m: {**m, "topology": {**m["topology"], "origin": "here"}}),
+     "manifest.json: field topology.'origin' must be [x, y] (finite numbers), got 'here'"),
+    (dict(edit_manifest=lambda m: {**m, "semantics": {**m["semantics"], "classes": 3}}),
+     "manifest.json: field semantics.'classes' must be a list of distinct class names, got 3"),
+])
+def test_damaged_content_with_matching_checksums_is_refused(tmp_path, damage, message):
+    target = _rich_kb().save(tmp_path / "kb")
+    _damage(target, **damage)
+    with pytest.raises(FileFormatError) as info:
+        KnowledgeBase.load(target)
+    assert str(info.value).startswith(f"{target}/{message}"), str(info.value)
+
+
+def test_sparql_service_is_refused_unless_allowed(tmp_path, capsys):
+    import http.server
+    import threading
+
+    hits = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_POST(self):  # noqa: N802 - http.server's name
+            hits.append(self.path)
+            self.send_response(500)
+            self.end_headers()
+
+        do_GET = do_POST  # noqa: N815
+
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.HTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{httpd.server_port}/sparql"
+        target = _rich_kb().save(tmp_path / "kb")
+        q = tmp_path / "q.rq"
+        q.write_text(f"SELECT * WHERE {{\n  ?s ?p ?o .\n  SERVICE <{url}> {{ ?s ?p ?o }}\n}}\n")
+        assert main(["query", str(target), "--sparql", str(q)]) == 2
+        assert capsys.readouterr().err == (
+            f"dashkb query: error: {q}:3: SPARQL SERVICE <{url}> would send the query to another server over the "
+            "network; refused (allow it with allow_service=True, on the command line --allow-service)\n")
+        assert hits == []  # nothing was sent
+        kb = KnowledgeBase.load(target)
+        with pytest.raises(RefusedError, match=r"^line 1: SPARQL SERVICE SILENT <"):
+            kb.sparql(f"SELECT * {{ SERVICE SILENT <{url}> {{ ?s ?p ?o }} }}")
+        assert kb.sparql("SELECT ?s WHERE { ?s rdfs:label 'SERVICE' } # SERVICE <http://x>").rows == ()
+        # allowed: the request is made, and its failure is a clear error, not a traceback
+        assert main(["query", str(target), "--sparql", str(q), "--allow-service"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"dashkb query: error: a SPARQL SERVICE call of {q} failed: ") and len(hits) == 1, err
+    finally:
+        httpd.shutdown()
+
+
+def test_a_save_removes_the_leftovers_of_saves_killed_before_their_swap(tmp_path):
+    import subprocess
+    import sys
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    stale = tmp_path / f".kb.new-{gone.pid}-0123abcd"
+    live = tmp_path / f".kb.new-{os.getppid()}-4567cdef"  # a save in progress elsewhere
+    for d in (stale, live):
+        d.mkdir()
+        (d / "layers.npz").write_bytes(b"x" * 1000)
+    _rich_kb().save(tmp_path / "kb")
+    assert not stale.exists() and live.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["kb", live.name])
+
+
+def test_saved_files_follow_the_umask(tmp_path):
+    from dashkb.perception.io import atomic_write_text
+
+    old = os.umask(0o027)
+    try:
+        p = atomic_write_text(tmp_path / "a.json", "{}")
+        assert p.stat().st_mode & 0o777 == 0o640
+        os.umask(0o022)
+        target = _rich_kb().save(tmp_path / "kb")
+        assert atomic_write_text(tmp_path / "b.json", "{}").stat().st_mode & 0o777 == 0o644
+        assert {f.stat().st_mode & 0o777 for f in target.iterdir()} == {0o644}
+    finally:
+        os.umask(old)

@@ -187,3 +187,36 @@ def test_explore_and_ask_plan_for_the_reachable_targets_and_list_the_rest():
     assert r.status is PlanStatus.UNSOLVABLE and r.left_out == (2,) and "not reachable" in r.reason
     # goals of one node are not filtered: an unreachable at: goal stays unsolvable
     assert place_facts(w, "at:2").left_out == () and not solve_flat(w, "at:2").solved
+
+
+def test_a_one_second_limit_that_ends_fast_downwards_translator_is_a_timeout():
+    # the driver's CPU limit ends the translator with SIGXCPU (exit code 232), not 21/23
+    r = solve_flat(_hard_explore_view(), "explore", planner="fast-downward-opt", timeout=1.0)
+    assert r.status is PlanStatus.TIMEOUT and r.reason == "fast-downward-opt found no plan within 1 s"
+
+
+def test_a_planner_that_ignores_its_time_limit_is_ended_at_the_deadline():
+    import time
+
+    v = _hard_explore_view()
+    t0 = time.perf_counter()
+    r = solve_flat(v, "explore", planner="pyperplan-opt", timeout=1.0)
+    wall = time.perf_counter() - t0
+    assert r.status is PlanStatus.TIMEOUT and not r.steps
+    assert r.reason == "pyperplan-opt found no plan within 1 s (ended at the deadline)"
+    assert wall < 8, wall  # up_pyperplan alone was still searching at 45 s
+
+
+def test_a_planner_in_its_child_process_still_solves():
+    r = solve_flat(two_room_view(), "at:18", planner="pyperplan", timeout=60)
+    assert r.solved and r.steps and r.validated is True
+
+
+def test_an_unknown_planner_is_refused_by_the_commands(tmp_path, capsys):
+    from dashkb.cli import main
+
+    assert main(["explore", "--world", "tiny:two-rooms", "--goal", "explore", "--planner", "nosuch",
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dashkb explore: error: planner 'nosuch' is not installed; installed: "), err
+    assert not (tmp_path / "o").exists()
