@@ -542,8 +542,12 @@ class SlamResult:
             the time, not in the count).
         resamples: how many times the filter resampled.
         neff: (K,) effective sample size after each processed scan.
-        config: the configuration used.
-        stats: further counts (tiles, copies, matcher evaluations).
+        config: the configuration used (a :class:`SlamConfig` or a
+            :class:`~dashkb.perception.pose_graph.GraphSlamConfig`).
+        stats: further counts (tiles, copies, matcher evaluations; loop closures).
+        warnings: ``{"scan": int, "message": str}`` where the SLAM seemed lost (match scores
+            collapsed, the effective sample size stayed low, a closure was rejected).
+        method: ``"rbpf"`` or ``"graph"``.
     """
 
     timestamps: np.ndarray
@@ -562,6 +566,8 @@ class SlamResult:
     neff: np.ndarray
     config: SlamConfig
     stats: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    method: str = "rbpf"
 
 
 class _ScanBeams:
@@ -619,8 +625,12 @@ class RbpfSlam:
 
     Use :meth:`add` (or :meth:`add_odometry` and :meth:`add_scan`) per message; the current
     estimate is :meth:`best_pose`, :meth:`best_grid`, :meth:`best_crop`,
-    :meth:`best_trajectory`.
+    :meth:`best_trajectory` (= :meth:`trajectory`, the corrected pose of every processed scan,
+    as :class:`~dashkb.perception.pose_graph.GraphSlam` has it). ``warnings`` lists
+    ``{"scan", "message"}`` where the filter seemed lost.
     """
+
+    method = "rbpf"
 
     def __init__(self, config: SlamConfig | None = None, rng: np.random.Generator | int | None = None) -> None:
         self.config = config or SlamConfig()
@@ -647,6 +657,10 @@ class RbpfSlam:
         self.match_evals = 0
         self.neff = float(self.n)
         self.slam_s = 0.0
+        self.warnings: list[dict] = []
+        self._low_neff_run = 0
+        self._scores: list[float] = []
+        self._collapsed = False
 
     # -- messages ------------------------------------------------------------------------------
     def add(self, msg: LaserScan | Odometry) -> bool:
@@ -722,6 +736,7 @@ class RbpfSlam:
         inv2l2 = res * res / (2 * c.likelihood_sigma ** 2)
         null_ll = c.null_ll()
         ll = np.zeros(self.n)
+        scores = np.zeros(self.n)
         for i in range(self.n):
             table = self.maps.tables[i]
             x0 = (self.poses[i, 0] - ox) / res
@@ -735,6 +750,7 @@ class RbpfSlam:
                 int(c.kernel_size), bool(c.free_cell_check), inv2s2, inv2l2, null_ll,
                 c.linear_odometry_reliability * res * res, c.angular_odometry_reliability)
             self.match_evals += evals
+            scores[i] = score
             if score > c.min_score:
                 self.poses[i] = (x * res + ox, y * res + oy, float(wrap_angle(th)))
                 x0, y0, th0 = x, y, th
@@ -748,6 +764,24 @@ class RbpfSlam:
         w = np.exp(gain * (self.log_w - self.log_w.max()))
         self.weights = w / w.sum()
         self.neff = float(1.0 / np.sum(self.weights ** 2))
+        self._self_check(float(scores.max()) / max(len(beams.bx), 1))
+
+    def _self_check(self, score: float) -> None:
+        """Warn when the best match score collapses (below a third of the median of the
+        previous scores) or N_eff stays below a quarter of the particles for 10 scans."""
+        scan = int(self.scans - 1)
+        if len(self._scores) >= 10:
+            med = float(np.median(self._scores[-100:]))
+            collapsed = score < med / 3.0
+            if collapsed and not self._collapsed:
+                self.warnings.append({"scan": scan, "message": f"scan match score collapsed to {score:.2f} "
+                                                               f"per beam (median so far {med:.2f})"})
+            self._collapsed = collapsed
+        self._scores.append(score)
+        self._low_neff_run = self._low_neff_run + 1 if self.neff < 0.25 * self.n else 0
+        if self._low_neff_run == 10:
+            self.warnings.append({"scan": scan, "message": f"effective sample size below {0.25 * self.n:.1f} "
+                                                           f"for 10 processed scans (now {self.neff:.1f})"})
 
     def _record_nodes(self) -> None:
         self._node_poses.append(self.poses.copy())
@@ -781,6 +815,20 @@ class RbpfSlam:
         """The best particle's map inside a world rectangle [m] (cell-aligned)."""
         return self.maps.crop(self.best_index, x_min, y_min, x_max, y_max)
 
+    def stats(self) -> dict:
+        """Counts of the run: tiles, copies, matcher evaluations, the final N_eff."""
+        return {
+            "tiles_in_use": self.maps.tiles_in_use(),
+            "tiles_allocated": int(self.maps.copies),
+            "map_memory_bytes": self.maps.memory_bytes(),
+            "match_evaluations": int(self.match_evals),
+            "final_neff": float(self.neff),
+        }
+
+    def trajectory(self) -> np.ndarray:
+        """(K, 3) the corrected poses of every processed scan: the best particle's ancestry."""
+        return self.best_trajectory()
+
     def best_trajectory(self) -> np.ndarray:
         """(K, 3) poses of the best particle at every processed scan (its ancestry)."""
         k = len(self._node_poses)
@@ -792,10 +840,24 @@ class RbpfSlam:
         return out
 
 
-def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
+def make_slam(config=None, rng: np.random.Generator | int | None = 0):
+    """The SLAM a configuration describes: :class:`RbpfSlam` for a :class:`SlamConfig` (or
+    None), :class:`~dashkb.perception.pose_graph.GraphSlam` for a
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig`."""
+    from dashkb.perception.pose_graph import GraphSlam, GraphSlamConfig
+
+    if isinstance(config, GraphSlamConfig):
+        return GraphSlam(config, rng)
+    if config is not None and not isinstance(config, SlamConfig):
+        raise InvalidInputError(f"config must be a SlamConfig or a GraphSlamConfig, got {type(config).__name__}")
+    return RbpfSlam(config, rng)
+
+
+def run_slam(stream: SensorStream, config=None, *,
              rng: np.random.Generator | int | None = 0, progress: bool = True,
              max_scans: int | None = None) -> SlamResult:
-    """Run the RBPF over a whole stream.
+    """Run a SLAM over a whole stream: the RBPF, or the graph SLAM for a
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig` (:func:`make_slam`).
 
     Args:
         stream: the source (scans and odometry in time order). Reference poses of the scans
@@ -812,7 +874,7 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans}")
-    slam = RbpfSlam(config, rng)
+    slam = make_slam(config, rng)
     t0 = time.perf_counter()
     total = stream.meta.get("scans") if isinstance(getattr(stream, "meta", None), dict) else None
     if max_scans is not None and isinstance(total, int):
@@ -855,17 +917,13 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
                 break
     finally:
         bar.close()
-    wall = time.perf_counter() - t0
     poses = slam.best_trajectory()
     neff_hist = np.array(neffs, float)
-    grid = slam.best_grid()
-    stats = {
-        "tiles_in_use": slam.maps.tiles_in_use(),
-        "tiles_allocated": int(slam.maps.copies),
-        "map_memory_bytes": slam.maps.memory_bytes(),
-        "match_evaluations": int(slam.match_evals),
-        "final_neff": float(slam.neff),
-    }
+    t_map = time.process_time()
+    grid = slam.best_grid()  # the graph rebuilds its map here: counted in the SLAM's time
+    slam.slam_s += time.process_time() - t_map
+    wall = time.perf_counter() - t0
+    stats = slam.stats()
     k = len(ts)
     return SlamResult(
         timestamps=np.array(ts, float),
@@ -884,6 +942,8 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
         neff=neff_hist,
         config=slam.config,
         stats=stats,
+        warnings=list(slam.warnings),
+        method=slam.method,
     )
 
 
@@ -942,25 +1002,28 @@ def _load_grid(pm: ParticleMaps, grid: LogOddsGrid) -> None:
 # -- outputs (what `dashkb map` writes) --------------------------------------------------------
 
 def slam_summary(result: SlamResult, *, min_distance: float = 1.0, max_distance: float = 10.0) -> dict:
-    """The figures of a run, as ``dashkb map --json`` writes them: ``scans``, ``processed``,
+    """The figures of a run, as ``dashkb map --json`` writes them: ``method`` (``"rbpf"`` or
+    ``"graph"``), ``scans``, ``processed``,
     ``wall_s``, ``ms_per_scan`` (filter CPU time per processed scan [ms]), ``ms_per_scan_wall``
     (wall time of the whole run per processed scan), ``particles``, ``resolution``,
-    ``resamples``, ``stats``, and, when the source has reference poses, ``slam`` and
+    ``resamples``, ``stats``, ``warnings`` (``{"scan", "message"}``), and, when the source has reference poses, ``slam`` and
     ``odometry``: ``{"trans_err_m": {"mean", "std"}, "rot_err_deg": {"mean", "std"}, "pairs"}``
     (relative pose errors on pairs of processed scans 1 to 10 m apart along the reference
     path; :mod:`dashkb.perception.evaluation`)."""
     from dashkb.perception.evaluation import relative_pose_errors
 
     out = {
+        "method": result.method,
         "scans": int(result.scans),
         "processed": int(result.processed),
         "wall_s": float(result.wall_s),
         "ms_per_scan": float(result.ms_per_scan),
         "ms_per_scan_wall": 1000.0 * float(result.wall_s) / max(int(result.processed), 1),
-        "particles": int(result.config.particles),
+        "particles": int(result.config.particles) if hasattr(result.config, "particles") else None,
         "resolution": float(result.config.resolution),
         "resamples": int(result.resamples),
         "stats": dict(result.stats),
+        "warnings": [dict(w) for w in result.warnings],
     }
     if result.reference is not None:
         kw = dict(min_distance=min_distance, max_distance=max_distance)
