@@ -94,10 +94,10 @@ def diagnose_odometry(stream: Iterable) -> list[dict]:
         jump_r = max(MIN_JUMP_RAD, 10.0 * float(np.percentile(turns, 99)))
     for i in np.flatnonzero(gap | (steps > jump_m) | (turns > jump_r)) if len(steps) else []:
         if gap[i]:
-            first = int(before[i])
+            first, n = int(before[i]), int(scans_inside[i])
+            which = f"scan {first}" if n == 1 else f"scans {first}-{first + n - 1}"
             msg = (f"odometry gap: no reading for {dt[i]:.2f} s (threshold {thr:.2f} s) over "
-                   f"{int(scans_inside[i])} scan{'s' if scans_inside[i] != 1 else ''} "
-                   f"(scans {first}-{first + int(scans_inside[i]) - 1}); the odometry moved "
+                   f"{n} scan{'s' if n != 1 else ''} ({which}); the odometry moved "
                    f"{steps[i]:.2f} m and turned {math.degrees(turns[i]):.1f} deg across it")
         else:
             msg = (f"odometry jump: {steps[i]:.2f} m and {math.degrees(turns[i]):.1f} deg between two "

@@ -20,7 +20,7 @@ exhaustively and exactly, with Olson's multi-resolution scheme:
    scored, until the next bound is no better than the best fine score found
    (branch and bound: the result is the exhaustive search's maximum).
 
-Then :func:`refine_match` climbs the bilinearly interpolated table from the grid optimum
+Then :func:`refine_match` climbs the table smoothed by a cubic B-spline from the grid optimum
 (steps of half a cell and half an angular step, halved ``refinements`` times, as the RBPF's
 hill climber), for a sub-cell pose.
 
@@ -29,10 +29,10 @@ window with 180 beams takes about a millisecond.
 
 Examples:
     >>> import numpy as np
-    >>> pts = np.array([[1.0, y] for y in np.linspace(-1, 1, 41)] + [[x, 1.0] for x in np.linspace(-1, 1, 41)])
-    >>> table = correlative_table(pts, 0.05)
-    >>> m = correlative_match(table, pts - [0.2, -0.1], (0.0, 0.0, 0.0), 0.5, 0.2)
-    >>> round(m.x, 2), round(m.y, 2), round(m.theta, 2), m.score > 0.95
+    >>> wall = np.array([[1.01, y] for y in np.linspace(-1, 1, 41)] + [[x, 1.01] for x in np.linspace(-1, 1, 41)])
+    >>> table = correlative_table(wall, 0.05)
+    >>> m = correlative_match(table, wall - [0.2, -0.1], (0.0, 0.0, 0.0), 0.5, 0.2)
+    >>> round(m.x, 2), round(m.y, 2), round(m.theta, 2), m.score > 0.9
     (0.2, -0.1, 0.0, True)
 """
 
@@ -330,7 +330,8 @@ def correlative_match(table: CorrelativeTable, points: np.ndarray, centre, linea
     """The best pose of scan points (k, 2) [m, robot frame] against a table, searched
     exhaustively over ``centre +- (linear_window, linear_window, angular_window)`` ([m],
     [rad]) on the table's cells and ``angular_step`` (module docstring), then refined
-    (:func:`refine_match`) unless ``refine`` is False.
+    (:func:`refine_match`) unless ``refine`` is False. The score is the refined pose's
+    smoothed score (:func:`match_score`), or the grid score without refinement.
 
     Raises:
         InvalidInputError: a negative window or a non-positive step.
@@ -352,14 +353,26 @@ def correlative_match(table: CorrelativeTable, points: np.ndarray, centre, linea
                               cx, cy, cth, nt, na, dth)
     result = MatchResult(float(x), float(y), float(th), float(s) / len(pts), int(ev))
     if refine:
+        # the refined score is the smoothed one (never below the smoothed score at the
+        # grid optimum, where the climb starts)
         r = refine_match(table, pts, (x, y, th), linear_step=0.5 * res, angular_step=0.5 * dth)
-        if r.score >= result.score:
-            result = MatchResult(r.x, r.y, r.theta, r.score, result.evaluations + r.evaluations)
+        result = MatchResult(r.x, r.y, r.theta, r.score, result.evaluations + r.evaluations)
     return result
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bspline_weights(t):
+    t2 = t * t
+    t3 = t2 * t
+    return ((1.0 - t) ** 3 / 6.0, (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0,
+            (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t3 / 6.0)
 
 
 @njit(cache=True, nogil=True)
 def _interp_score(values, ox, oy, res, px, py, x, y, th):
+    """Sum over the points of the table smoothed by a cubic B-spline (the cell values its
+    coefficients): continuous in the pose, with no dip between cell centres as bilinear
+    interpolation has."""
     h, w = values.shape
     co = math.cos(th)
     si = math.sin(th)
@@ -369,12 +382,15 @@ def _interp_score(values, ox, oy, res, px, py, x, y, th):
         gy = (y + si * px[k] + co * py[k] - oy) / res - 0.5
         c = int(math.floor(gx))
         r = int(math.floor(gy))
-        if r < 0 or c < 0 or r + 1 >= h or c + 1 >= w:
+        if r < 1 or c < 1 or r + 2 >= h or c + 2 >= w:
             continue
-        fx = gx - c
-        fy = gy - r
-        s += ((1 - fy) * ((1 - fx) * values[r, c] + fx * values[r, c + 1])
-              + fy * ((1 - fx) * values[r + 1, c] + fx * values[r + 1, c + 1]))
+        wx0, wx1, wx2, wx3 = _bspline_weights(gx - c)
+        wy0, wy1, wy2, wy3 = _bspline_weights(gy - r)
+        for i in range(4):
+            wy = wy0 if i == 0 else (wy1 if i == 1 else (wy2 if i == 2 else wy3))
+            row = r - 1 + i
+            s += wy * (wx0 * values[row, c - 1] + wx1 * values[row, c] + wx2 * values[row, c + 1]
+                       + wx3 * values[row, c + 2])
     return s
 
 
@@ -416,10 +432,10 @@ def _climb(values, ox, oy, res, px, py, x, y, th, lstep, astep, refinements):
 
 def refine_match(table: CorrelativeTable, points: np.ndarray, start, *, linear_step: float | None = None,
                  angular_step: float = math.radians(0.25), refinements: int = 4) -> MatchResult:
-    """Hill-climb the bilinearly interpolated table from ``start`` (x, y, theta): moves of
+    """Hill-climb the B-spline-smoothed table from ``start`` (x, y, theta): moves of
     +-``linear_step`` in x and y (default half a cell) and +-``angular_step`` in heading,
     the best while it improves, the steps halved ``refinements`` times. The score is the
-    interpolated mean table value at the points."""
+    smoothed mean table value at the points."""
     pts = _check_points(points)
     sx, sy, sth = (float(v) for v in (start.as_array() if hasattr(start, "as_array") else start))
     if len(pts) == 0:
@@ -432,7 +448,7 @@ def refine_match(table: CorrelativeTable, points: np.ndarray, start, *, linear_s
 
 
 def match_score(table: CorrelativeTable, points: np.ndarray, pose) -> float:
-    """The (interpolated) mean table value of scan points at a pose, in [0, 1]."""
+    """The (B-spline-smoothed) mean table value of scan points at a pose, in [0, 1]."""
     pts = _check_points(points)
     if len(pts) == 0:
         return 0.0
