@@ -39,10 +39,15 @@ def _add_data(p: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------------------------------------
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    from dashkb.perception.diagnosis import diagnose_odometry
+    from dashkb.perception.sensors import SensorStream
     from dashkb.perception.sources import open_source, summarize
 
     stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=args.odom_topic)
-    summary = summarize(stream)
+    messages = list(stream)
+    summary = summarize(SensorStream(messages, source=stream.source, meta=stream.meta, problems=stream.problems))
+    # the odometry diagnosis: {"line": None, "time": t or None, "message"} after the reader's lines
+    summary["problems"] = summary["problems"] + diagnose_odometry(messages)
     print(f"{args.path}")
     print(f"  format:      {summary['format']}")
     print(f"  scans:       {summary['scans']}")
@@ -61,7 +66,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
     probs = summary["problems"]
     print(f"  problems:    {len(probs)}")
     for p in probs[:50]:
-        print(f"    line {p['line']}: {p['message']}")
+        where = (f"line {p['line']}" if p.get("line") is not None
+                 else f"t={p['time']:.3f} s" if p.get("time") is not None else "log")
+        print(f"    {where}: {p['message']}")
     if len(probs) > 50:
         print(f"    ... and {len(probs) - 50} more (all are in --json)")
     _write_json(args.json, summary)
