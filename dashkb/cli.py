@@ -349,25 +349,48 @@ def _cmd_test(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------
 
 def _cmd_map(args: argparse.Namespace) -> int:
+    from dashkb.errors import InvalidInputError
+    from dashkb.perception.pose_graph import GraphSlamConfig
     from dashkb.perception.slam import SlamConfig, run_slam, slam_summary, thinned_log_config, write_slam_outputs
     from dashkb.perception.sources import open_source
 
-    overrides = {"particles": args.particles, "resolution": args.resolution,
-                 "linear_update": args.linear_update, "angular_update": args.angular_update,
-                 "kernel_size": args.kernel}
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    config = thinned_log_config(**overrides) if args.preset == "thinned" else SlamConfig(**overrides)
+    if args.slam == "graph":
+        bad = [f"--{k}" for k, v in (("particles", args.particles), ("kernel", args.kernel), ("preset", args.preset))
+               if v is not None]
+        if bad:
+            raise InvalidInputError(f"{', '.join(bad)} apply to --slam rbpf only")
+        overrides = {"resolution": args.resolution, "linear_update": args.linear_update,
+                     "angular_update": args.angular_update}
+        config = GraphSlamConfig(**{k: v for k, v in overrides.items() if v is not None})
+    else:
+        overrides = {"particles": args.particles, "resolution": args.resolution,
+                     "linear_update": args.linear_update, "angular_update": args.angular_update,
+                     "kernel_size": args.kernel}
+        overrides = {k: v for k, v in overrides.items() if v is not None}
+        # the RBPF's default is the configuration that processes every scan (thinned logs and
+        # dense ones alike: see dashkb.perception.slam); gmapping is one flag away
+        config = SlamConfig(**overrides) if args.preset == "gmapping" else thinned_log_config(**overrides)
     stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=args.odom_topic)
     result = run_slam(stream, config, rng=args.seed, progress=True, max_scans=args.max_scans)
     paths = write_slam_outputs(result, args.out)
     summary = slam_summary(result)
-    print(f"{args.path}: {summary['scans']} scans, {summary['processed']} processed, "
-          f"{summary['ms_per_scan']:.1f} ms per processed scan (filter CPU), {summary['wall_s']:.1f} s wall")
+    print(f"{args.path}: {summary['method']} SLAM, {summary['scans']} scans, {summary['processed']} processed, "
+          f"{summary['ms_per_scan']:.1f} ms per processed scan (SLAM CPU), {summary['wall_s']:.1f} s wall")
     for key in ("slam", "odometry"):
         if key in summary:
             e = summary[key]
             print(f"  {key:<9} relative error: {e['trans_err_m']['mean']:.3f} +- {e['trans_err_m']['std']:.3f} m, "
                   f"{e['rot_err_deg']['mean']:.2f} +- {e['rot_err_deg']['std']:.2f} deg ({e['pairs']} pairs 1-10 m apart)")
+    if result.method == "graph":
+        st = summary["stats"]
+        print(f"  loop closures: {st['loop_closures']} accepted of {st['loop_attempts']} searches, "
+              f"{st['loops_rejected']} rejected by the robust kernel")
+    warns = summary["warnings"]
+    print(f"  warnings:  {len(warns)}")
+    for w in warns[:10]:
+        print(f"    scan {w['scan']}: {w['message']}")
+    if len(warns) > 10:
+        print(f"    ... and {len(warns) - 10} more (all are in --json)")
     for p in paths.values():
         print(f"  wrote {p}")
     _write_json(args.json, summary)
@@ -632,21 +655,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(p)
     p.set_defaults(func=_cmd_test)
 
-    p = sub.add_parser("map", help="build an occupancy-grid map from a laser log or bag (RBPF SLAM, GMapping)")
+    p = sub.add_parser("map", help="build an occupancy-grid map from a laser log or bag (graph SLAM on GTSAM, or RBPF)")
     p.add_argument("path", help="a CARMEN log (.log, .log.gz, .clf) or a ROS 1/2 bag")
     p.add_argument("--out", required=True, help="output folder: map.yaml + map.pgm, map.png, trajectory.csv")
-    p.add_argument("--particles", type=int, default=None, help="number of particles (default 30)")
+    p.add_argument("--slam", choices=("graph", "rbpf"), default="graph",
+                   help="graph: correlative scan matching and loop closure on a GTSAM pose graph (default); "
+                        "rbpf: the Rao-Blackwellized particle filter (GMapping)")
+    p.add_argument("--particles", type=int, default=None, help="rbpf: number of particles (default 30)")
     p.add_argument("--resolution", type=float, default=None, help="cell size in m (default 0.05)")
     p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
     p.add_argument("--seed", type=int, default=0, help="seed of the filter's randomness (default 0)")
     p.add_argument("--linear-update", type=float, default=None,
-                   help="process a scan after this much travel in m (default 1.0; 0 = every scan)")
+                   help="process a scan after this much travel in m (graph 0.25, rbpf 0 = every scan; "
+                        "always when the odometry is missing or stale)")
     p.add_argument("--angular-update", type=float, default=None,
-                   help="... or this much turning in rad (default 0.5; 0 = every scan)")
-    p.add_argument("--preset", choices=("gmapping", "thinned"), default="gmapping",
-                   help="parameters: GMapping's defaults, or those for thinned logs such as the Radish "
-                        "corrected CARMEN logs (every scan processed, 2-cell kernel); default gmapping")
-    p.add_argument("--kernel", type=int, default=None, help="scan-matching search kernel in cells (default 1; thinned 2)")
+                   help="... or this much turning in rad (graph 0.2, rbpf 0)")
+    p.add_argument("--preset", choices=("gmapping", "thinned"), default=None,
+                   help="rbpf: parameters: GMapping's defaults, or thinned (every scan processed, 2-cell kernel, "
+                        "motion per odometry reading; the default)")
+    p.add_argument("--kernel", type=int, default=None, help="rbpf: scan-matching search kernel in cells (default 2)")
     p.add_argument("--scan-topic", default=None, help="bag topic of sensor_msgs/LaserScan (default: the only one)")
     p.add_argument("--odom-topic", default=None, help="bag topic of nav_msgs/Odometry (default: the only one)")
     _add_json(p)

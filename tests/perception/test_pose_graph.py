@@ -137,3 +137,23 @@ def test_config_is_validated():
         GraphSlamConfig(search_linear=0.0)
     with pytest.raises(InvalidInputError, match="edge_sigma"):
         GraphSlamConfig(edge_sigma=(0.1, 0.1))
+
+
+def test_cli_map_graph_is_the_default(tmp_path, capsys):
+    from dashkb.cli import main
+    from dashkb.perception.io import default_data_dir
+
+    log = default_data_dir() / "carmen-radish-corrected" / "aces-corrected.log.gz"
+    if not log.is_file():
+        pytest.skip(f"{log} absent")
+    js = tmp_path / "map.json"
+    assert main(["map", str(log), "--out", str(tmp_path / "out"), "--max-scans", "40", "--json", str(js)]) == 0
+    data = json.loads(js.read_text())
+    assert data["method"] == "graph" and data["particles"] is None
+    assert data["scans"] == 40 and 30 <= data["processed"] <= 40
+    assert data["slam"]["trans_err_m"]["mean"] < 0.5 * data["odometry"]["trans_err_m"]["mean"]
+    assert isinstance(data["warnings"], list) and set(data["stats"]) >= {"loop_closures", "loops_rejected"}
+    assert (tmp_path / "out" / "map.pgm").is_file()
+    assert "graph SLAM" in capsys.readouterr().out
+    assert main(["map", str(log), "--out", str(tmp_path / "x"), "--particles", "3"]) != 0
+    assert "--particles apply to --slam rbpf only" in capsys.readouterr().err

@@ -289,7 +289,7 @@ def test_cli_map_writes_the_files_and_json(tmp_path):
 
     out = tmp_path / "out"
     js = tmp_path / "map.json"
-    rc = main(["map", str(INTEL), "--out", str(out), "--particles", "3", "--max-scans", "25",
+    rc = main(["map", str(INTEL), "--out", str(out), "--slam", "rbpf", "--particles", "3", "--max-scans", "25",
                "--linear-update", "0", "--angular-update", "0", "--json", str(js), "--seed", "1"])
     assert rc == 0
     for name in ("map.yaml", "map.pgm", "map.png", "trajectory.csv"):
