@@ -350,8 +350,7 @@ def _cmd_test(args: argparse.Namespace) -> int:
 
 def _cmd_map(args: argparse.Namespace) -> int:
     from dashkb.errors import InvalidInputError
-    from dashkb.perception.pose_graph import GraphSlamConfig
-    from dashkb.perception.slam import SlamConfig, run_slam, slam_summary, thinned_log_config, write_slam_outputs
+    from dashkb.perception.slam import SlamConfig, default_slam_config, run_slam, slam_summary, write_slam_outputs
     from dashkb.perception.sources import open_source
 
     if args.slam == "graph":
@@ -361,7 +360,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"{', '.join(bad)} apply to --slam rbpf only")
         overrides = {"resolution": args.resolution, "linear_update": args.linear_update,
                      "angular_update": args.angular_update}
-        config = GraphSlamConfig(**{k: v for k, v in overrides.items() if v is not None})
+        config = default_slam_config("graph", **{k: v for k, v in overrides.items() if v is not None})
     else:
         overrides = {"particles": args.particles, "resolution": args.resolution,
                      "linear_update": args.linear_update, "angular_update": args.angular_update,
@@ -369,7 +368,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
         overrides = {k: v for k, v in overrides.items() if v is not None}
         # the RBPF's default is the configuration that processes every scan (thinned logs and
         # dense ones alike: see dashkb.perception.slam); gmapping is one flag away
-        config = SlamConfig(**overrides) if args.preset == "gmapping" else thinned_log_config(**overrides)
+        config = SlamConfig(**overrides) if args.preset == "gmapping" else default_slam_config("rbpf", **overrides)
     stream = open_source(args.path, scan_topic=args.scan_topic, odom_topic=args.odom_topic)
     result = run_slam(stream, config, rng=args.seed, progress=True, max_scans=args.max_scans)
     paths = write_slam_outputs(result, args.out)

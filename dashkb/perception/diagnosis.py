@@ -17,8 +17,9 @@ messages do not carry their line; ``time`` is the stream's clock [s]):
 
 :class:`OdometryMonitor` is the same rule applied online, scan by scan, as the SLAMs need it:
 ``status(scan)`` says whether the odometry at a scan is ``"ok"``, ``"stale"`` (no reading for
-longer than the gap threshold, or the reading after such a gap) or ``"none"`` (no reading
-yet, or too few of them so far). The filters widen their search when it is not ``"ok"`` and
+longer than the gap threshold; or no reading since the previous scan in a log where readings
+come between at least 80 % of the last 50 pairs of scans; or any scan after such a gap until
+the SLAM has used a reading after it, :meth:`OdometryMonitor.consumed`) or ``"none"`` (no reading yet, or too few of them so far). The filters widen their search when it is not ``"ok"`` and
 predict from their previous matches when there is none.
 
 Examples:
@@ -122,6 +123,9 @@ class OdometryMonitor:
         self._intervals: list[float] = []
         self._after_gap = False
         self._stale_since_reading = False
+        self._since_scan = 0           # readings since the previous scan
+        self._fresh = False            # a reading arrived between the previous scan and this one
+        self._fresh_history: list[bool] = []
 
     def gap_threshold(self) -> float:
         """The current gap threshold [s]."""
@@ -132,13 +136,19 @@ class OdometryMonitor:
             if self.last_time is not None:
                 d = msg.timestamp - self.last_time
                 if d > 0:
-                    self._after_gap = self._stale_since_reading or d > self.gap_threshold()
+                    self._after_gap = self._after_gap or self._stale_since_reading or d > self.gap_threshold()
                     self._intervals.append(d)
             self.last_time = msg.timestamp
             self.last_pose = msg.pose
             self.readings += 1
+            self._since_scan += 1
             self._stale_since_reading = False
         elif isinstance(msg, LaserScan):
+            if self.scans:
+                self._fresh = self._since_scan > 0
+                self._fresh_history.append(self._fresh)
+                del self._fresh_history[:-50]
+            self._since_scan = 0
             self.scans += 1
 
     def status(self, scan: LaserScan) -> str:
@@ -147,6 +157,11 @@ class OdometryMonitor:
         if self.readings == 0 or (self.scans >= 10 and self.readings < 0.5 * self.scans):
             return "none"
         if self.last_time is not None and scan.timestamp - self.last_time > self.gap_threshold():
+            self._stale_since_reading = True
+            return "stale"
+        hist = self._fresh_history[:-1]
+        if not self._fresh and len(hist) >= 5 and sum(hist) >= 0.8 * len(hist):
+            # readings come between (almost) every two scans of this log, and none came
             self._stale_since_reading = True
             return "stale"
         if self._after_gap:

@@ -280,13 +280,15 @@ class GraphSlam:
         else:
             m = None
             wide = True
+            # the motion prior: the last node-to-node motion again, and standing still
             if len(self._poses) >= 2:
                 centres.append(_compose(last, _between(self._poses[-2], last)))
             centres.append(last.copy())
         if wide:
             self.wide_searches += 1
             for ctr in centres:
-                w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=dth)
+                # twice the angular step over the wide window; the refinement recovers it
+                w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth)
                 self.match_evals += w.evaluations
                 if m is None or w.score > m.score:
                     m = w

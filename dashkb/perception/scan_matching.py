@@ -220,10 +220,11 @@ def scan_points(scan, *, max_range: float | None = None, min_spacing: float = 0.
     return pts
 
 
-def default_angular_step(points: np.ndarray, resolution: float, *, lo: float = math.radians(0.1),
+def default_angular_step(points: np.ndarray, resolution: float, *, lo: float = math.radians(0.25),
                          hi: float = math.radians(1.0)) -> float:
     """The heading step [rad] over which the scan's far points (90th percentile of the
-    ranges) move by one cell, clipped to [0.1, 1] deg."""
+    ranges) move by one cell, clipped to [0.25, 1] deg (the refinement then finds the
+    heading between the steps)."""
     pts = np.asarray(points, float).reshape(-1, 2)
     if len(pts) == 0:
         return hi

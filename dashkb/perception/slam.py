@@ -93,6 +93,8 @@ __all__ = [
     "SlamResult",
     "RbpfSlam",
     "run_slam",
+    "make_slam",
+    "default_slam_config",
     "sample_motion_model_odometry",
     "odometry_motion_decomposition",
     "low_variance_resample",
@@ -838,6 +840,20 @@ class RbpfSlam:
             out[step] = self._node_poses[step][node]
             node = int(self._node_parents[step][node])
         return out
+
+
+def default_slam_config(method: str = "graph", **overrides):
+    """The configuration ``dashkb map --slam METHOD`` runs with no preset: ``"graph"``, the
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig` defaults; ``"rbpf"``,
+    :func:`thinned_log_config` (every scan processed: right for thinned logs and dense ones
+    alike, see the module docstring)."""
+    from dashkb.perception.pose_graph import GraphSlamConfig
+
+    if method == "graph":
+        return GraphSlamConfig(**overrides)
+    if method == "rbpf":
+        return thinned_log_config(**overrides)
+    raise InvalidInputError(f"method must be 'graph' or 'rbpf', got {method!r}")
 
 
 def make_slam(config=None, rng: np.random.Generator | int | None = 0):
