@@ -18,7 +18,9 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    current estimates. The window is ``search_linear`` x ``search_angular`` around a good
    odometry prediction, ``wide_linear`` x ``wide_angular`` otherwise, and also when the match
    at the odometry window is poor (score below ``retry_score``: the odometry disagrees with
-   the scan). The match adds a between factor from the previous node (sigmas ``edge_sigma``).
+   the scan). As Karto, the odometry window's search prefers poses near the prediction
+   (Karto's deviation penalty, :data:`~dashkb.perception.scan_matching.KARTO_PENALTY`); the
+   wide and loop-closure searches do not. The match adds a between factor from the previous node (sigmas ``edge_sigma``).
    A match that stays poor keeps the prediction and the factor is the odometry's (or the
    motion prior's) with ``weak_sigma``; it is reported in ``warnings``.
 4. **Loop closure.** Every ``loop_every`` [m] of travel, the earlier nodes within
@@ -53,6 +55,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.diagnosis import OdometryMonitor
 from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, crop_log_odds_grid, empty_log_odds_grid, integrate_scan
 from dashkb.perception.scan_matching import (
+    KARTO_PENALTY,
     correlative_match,
     correlative_table,
     default_angular_step,
@@ -274,7 +277,8 @@ class GraphSlam:
         centres: list[np.ndarray] = []
         if good:
             centres.append(_compose(last, delta))
-            m = correlative_match(table, pts, centres[0], c.search_linear, c.search_angular, angular_step=dth)
+            m = correlative_match(table, pts, centres[0], c.search_linear, c.search_angular, angular_step=dth,
+                                  penalty=KARTO_PENALTY)
             self.match_evals += m.evaluations
             wide = m.score < c.retry_score
         else:

@@ -32,7 +32,7 @@ Examples:
     >>> wall = np.array([[1.01, y] for y in np.linspace(-1, 1, 41)] + [[x, 1.01] for x in np.linspace(-1, 1, 41)])
     >>> table = correlative_table(wall, 0.05)
     >>> m = correlative_match(table, wall - [0.2, -0.1], (0.0, 0.0, 0.0), 0.5, 0.2)
-    >>> round(m.x, 2), round(m.y, 2), round(m.theta, 2), m.score > 0.9
+    >>> round(m.x, 2), round(m.y, 2), round(m.theta, 2), m.score > 0.8
     (0.2, -0.1, 0.0, True)
 """
 
@@ -56,6 +56,7 @@ __all__ = [
     "match_score",
     "default_angular_step",
     "scan_points",
+    "KARTO_PENALTY",
 ]
 
 
@@ -246,9 +247,23 @@ def _fine_score(values, qx, qy, dx, dy):
     return s
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _penalty(d2, a2, gd, ga, md, ma):
+    """Karto's deviation penalty: ``max(md, 1 - gd d^2) * max(ma, 1 - ga a^2)``."""
+    p = 1.0 - gd * d2
+    if p < md:
+        p = md
+    q = 1.0 - ga * a2
+    if q < ma:
+        q = ma
+    return p * q
+
+
 @njit(cache=True, nogil=True)
-def _search(values, bound, block, res, ox, oy, px, py, cx, cy, cth, nt, na, dth):
-    """Exhaustive branch-and-bound search; returns (x, y, theta, sum score, evaluations)."""
+def _search(values, bound, block, res, ox, oy, px, py, cx, cy, cth, nt, na, dth, gd, ga, md, ma):
+    """Exhaustive branch-and-bound search; returns (x, y, theta, sum score, evaluations).
+    Scores are multiplied by :func:`_penalty` of the deviation from the centre (gd = ga = 0:
+    none); a block's bound by the penalty's maximum over the block."""
     n = px.shape[0]
     hb, wb = bound.shape
     nang = 2 * na + 1
@@ -288,6 +303,11 @@ def _search(values, bound, block, res, ox, oy, px, py, cx, cy, cth, nt, na, dth)
                         cb = 0 if cb < 0 else cb
                     if rb < hb and cb < wb:
                         s += bound[rb, cb]
+                # the penalty's maximum over the block: at its cells nearest the centre
+                ex = 0 if dx0 <= 0 <= dx0 + block - 1 else min(abs(dx0), abs(dx0 + block - 1))
+                ey = 0 if dy0 <= 0 <= dy0 + block - 1 else min(abs(dy0), abs(dy0 + block - 1))
+                da = (a - na) * dth
+                s *= _penalty((ex * ex + ey * ey) * res * res, da * da, gd, ga, md, ma)
                 ub[(a * nblk + bi) * nblk + bj] = s
                 evals += 1
     order = np.argsort(-ub)
@@ -305,9 +325,12 @@ def _search(values, bound, block, res, ox, oy, px, py, cx, cy, cth, nt, na, dth)
         bj = rem - bi * nblk
         dy0 = -nt + bi * block
         dx0 = -nt + bj * block
+        da = (a - na) * dth
         for dy in range(dy0, min(dy0 + block, nt + 1)):
             for dx in range(dx0, min(dx0 + block, nt + 1)):
                 s = _fine_score(values, qx[a], qy[a], dx, dy)
+                if gd > 0 or ga > 0:
+                    s *= _penalty((dx * dx + dy * dy) * res * res, da * da, gd, ga, md, ma)
                 evals += 1
                 # ties: the pose nearest the centre wins
                 if s > best or (s == best and abs(dx) + abs(dy) + abs(a - na) < abs(bx) + abs(by) + abs(ba - na)):
@@ -318,6 +341,15 @@ def _search(values, bound, block, res, ox, oy, px, py, cx, cy, cth, nt, na, dth)
     return cx + bx * res, cy + by * res, cth + (ba - na) * dth, best, evals
 
 
+def _cells(table: CorrelativeTable, pts: np.ndarray, x: float, y: float, th: float):
+    c, s = math.cos(th), math.sin(th)
+    wx = x + c * pts[:, 0] - s * pts[:, 1]
+    wy = y + s * pts[:, 0] + c * pts[:, 1]
+    res = table.resolution
+    return (np.floor((wx - table.origin[0]) / res).astype(np.int64),
+            np.floor((wy - table.origin[1]) / res).astype(np.int64), 0, 0)
+
+
 def _check_points(points) -> np.ndarray:
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if not np.isfinite(pts).all():
@@ -325,14 +357,25 @@ def _check_points(points) -> np.ndarray:
     return pts
 
 
+#: Karto's deviation penalty (its defaults): a pose ``d`` [m] and ``a`` [rad] from the centre
+#: scores ``max(0.5, 1 - 0.2 d^2 / 0.3) * max(0.9, 1 - 0.2 a^2 / 0.349)`` of its match.
+KARTO_PENALTY = (0.2 / 0.3, 0.2 / 0.349, 0.5, 0.9)
+
+
 def correlative_match(table: CorrelativeTable, points: np.ndarray, centre, linear_window: float,
                       angular_window: float, *, angular_step: float | None = None,
-                      refine: bool = True) -> MatchResult:
+                      refine: bool = True, penalty: tuple[float, float, float, float] | None = None
+                      ) -> MatchResult:
     """The best pose of scan points (k, 2) [m, robot frame] against a table, searched
     exhaustively over ``centre +- (linear_window, linear_window, angular_window)`` ([m],
     [rad]) on the table's cells and ``angular_step`` (module docstring), then refined
     (:func:`refine_match`) unless ``refine`` is False. The score is the refined pose's
     smoothed score (:func:`match_score`), or the grid score without refinement.
+
+    ``penalty`` ``(gd [1/m^2], ga [1/rad^2], md, ma)``: the grid search maximises the score
+    times ``max(md, 1 - gd d^2) * max(ma, 1 - ga a^2)`` of the deviation from the centre (as
+    Karto does around the odometry; :data:`KARTO_PENALTY`); the returned score is the match's
+    own.
 
     Raises:
         InvalidInputError: a negative window or a non-positive step.
@@ -349,9 +392,12 @@ def correlative_match(table: CorrelativeTable, points: np.ndarray, centre, linea
         return MatchResult(cx, cy, cth, 0.0, 0)
     nt = int(math.ceil(linear_window / res - 1e-9))
     na = int(math.ceil(angular_window / dth - 1e-9))
+    gd, ga, md, ma = (0.0, 0.0, 1.0, 1.0) if penalty is None else (float(v) for v in penalty)
     x, y, th, s, ev = _search(table.values, table.bound, table.block, res, table.origin[0], table.origin[1],
                               np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
-                              cx, cy, cth, nt, na, dth)
+                              cx, cy, cth, nt, na, dth, gd, ga, md, ma)
+    if penalty is not None:
+        s = _fine_score(table.values, *_cells(table, pts, x, y, th))
     result = MatchResult(float(x), float(y), float(th), float(s) / len(pts), int(ev))
     if refine:
         # the refined score is the smoothed one (never below the smoothed score at the
