@@ -168,6 +168,11 @@ class OdometryMonitor:
             return "stale"
         return "ok"
 
+    @property
+    def after_gap(self) -> bool:
+        """The latest reading ends a gap (and the SLAM has not consumed one since)."""
+        return self._after_gap
+
     def consumed(self) -> None:
         """The SLAM used the current reading as its odometry reference: a gap before it
         no longer matters for the next scan."""

@@ -78,6 +78,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dashkb.errors import InvalidInputError
+from dashkb.perception.diagnosis import OdometryMonitor
 from dashkb.perception.occupancy import (
     InverseSensorModel,
     LogOddsGrid,
@@ -660,6 +661,10 @@ class RbpfSlam:
         self.neff = float(self.n)
         self.slam_s = 0.0
         self.warnings: list[dict] = []
+        self.monitor = OdometryMonitor()
+        self.proposals = 0
+        self._prev_best: np.ndarray | None = None
+        self._last_step: np.ndarray | None = None
         self._low_neff_run = 0
         self._scores: list[float] = []
         self._collapsed = False
@@ -678,6 +683,12 @@ class RbpfSlam:
         """Record an odometry reading (the pose used for the next scan); with
         ``motion_per_odometry`` (after the first scan) move the particles by it."""
         self._odom = odom.pose
+        self.monitor.add(odom)
+        if self.monitor.after_gap and self.processed > 0:
+            # the motion across an odometry gap is the correlative proposal's to find: the
+            # particles are not moved by the jump, the reading becomes the new reference
+            self._odom_prev = odom.pose
+            return
         if self.config.motion_per_odometry and self.processed > 0:
             t0 = time.process_time()
             self._move_to(odom.pose)
@@ -701,6 +712,8 @@ class RbpfSlam:
         t0 = time.process_time()
         c = self.config
         self.scans += 1
+        self.monitor.add(scan)
+        status = self.monitor.status(scan)
         odom = self._odom if self._odom is not None else (self._odom_prev or Pose2D(0.0, 0.0, 0.0))
         first = self.processed == 0
         if first:
@@ -711,15 +724,24 @@ class RbpfSlam:
             self.processed += 1
             self.slam_s += time.process_time() - t0
             return True
-        self._move_to(odom)
-        if self._travel < c.linear_update and self._turn < c.angular_update:
-            self.slam_s += time.process_time() - t0
-            return False
+        if status == "ok":
+            self._move_to(odom)
+            if self._travel < c.linear_update and self._turn < c.angular_update:
+                self.slam_s += time.process_time() - t0
+                return False
+        else:
+            self._odom_prev = odom
         self._travel = 0.0
         self._turn = 0.0
         beams = _ScanBeams(scan, c, self.model)
+        self._propose(scan, beams, status)
         self._match_and_weigh(beams)
+        self.monitor.consumed()
         self._record_nodes()
+        b = self.best_index
+        if self._prev_best is not None:
+            self._last_step = Pose2D(*self._prev_best).inverse().compose(Pose2D(*self.poses[b])).as_array()
+        self._prev_best = self.poses[b].copy()
         if self.neff < c.resample_threshold * self.n:
             idx = low_variance_resample(self.weights, self.rng)
             self._resample(idx)
@@ -730,6 +752,56 @@ class RbpfSlam:
         return True
 
     # -- internals -----------------------------------------------------------------------------
+    def _propose(self, scan: LaserScan, beams: _ScanBeams, status: str) -> None:
+        """The correlative proposal: when the odometry is missing or stale, or the best
+        particle's scan matches poorly at its predicted pose (under a third of the median
+        score so far: the odometry disagrees with the scan), the best particle's map is
+        searched over the wide window (:class:`~dashkb.perception.pose_graph.GraphSlamConfig`'s
+        ``wide_linear`` x ``wide_angular``) around its prediction, and without odometry also
+        around the motion prior (its last step again); the particle cloud is moved rigidly so
+        that the best particle stands at the match. The hill climber then refines each
+        particle as usual."""
+        from dashkb.perception.pose_graph import GraphSlamConfig
+        from dashkb.perception.scan_matching import correlative_match, correlative_table_from_grid, scan_points
+
+        c = self.config
+        b = self.best_index
+        pred = self.poses[b].copy()
+        if status == "ok":
+            if len(self._scores) < 10 or len(beams.bx) == 0:
+                return
+            res = c.resolution
+            ox, oy = self.maps.origin
+            sc, _ = _score(self.maps.tables[b], self.maps.bits, self.maps.shift, beams.bx, beams.by, beams.fx,
+                           beams.fy, (pred[0] - ox) / res, (pred[1] - oy) / res, pred[2], int(c.kernel_size),
+                           bool(c.free_cell_check), res * res / (2 * c.match_sigma ** 2),
+                           res * res / (2 * c.likelihood_sigma ** 2), c.null_ll())
+            if sc / len(beams.bx) >= float(np.median(self._scores[-100:])) / 3.0:
+                return
+        g = GraphSlamConfig()
+        reach = min(c.max_usable_range or 30.0, scan.range_max, 30.0) + g.wide_linear
+        crop = self.maps.crop(b, pred[0] - reach, pred[1] - reach, pred[0] + reach, pred[1] + reach)
+        table = correlative_table_from_grid(crop, occupied_log_odds=float(self.maps.occupied_log_odds))
+        pts = scan_points(scan, max_range=min(c.max_usable_range or 30.0, 30.0), min_spacing=2 * c.resolution)
+        centres = [pred]
+        if status != "ok" and self._last_step is not None:
+            centres.insert(0, Pose2D(*pred).compose(Pose2D(*self._last_step)).as_array())
+        best = None
+        for ctr in centres:
+            m = correlative_match(table, pts, ctr, g.wide_linear, g.wide_angular)
+            if best is None or m.score > best.score:
+                best = m
+        self.proposals += 1
+        if best.score < g.poor_score:
+            return
+        # move the cloud rigidly: T = match (+) pred^-1
+        t = Pose2D(*best.as_array()).compose(Pose2D(*pred).inverse())
+        ct, st = math.cos(t.theta), math.sin(t.theta)
+        x, y = self.poses[:, 0].copy(), self.poses[:, 1].copy()
+        self.poses[:, 0] = t.x + ct * x - st * y
+        self.poses[:, 1] = t.y + st * x + ct * y
+        self.poses[:, 2] = wrap_angle(self.poses[:, 2] + t.theta)
+
     def _match_and_weigh(self, beams: _ScanBeams) -> None:
         c = self.config
         res = c.resolution
@@ -825,6 +897,7 @@ class RbpfSlam:
             "map_memory_bytes": self.maps.memory_bytes(),
             "match_evaluations": int(self.match_evals),
             "final_neff": float(self.neff),
+            "correlative_proposals": int(self.proposals),
         }
 
     def trajectory(self) -> np.ndarray:
