@@ -6,6 +6,7 @@ Usage::
     .venv/bin/python benchmarks/slam.py [--data DIR] [--logs intel,fr079,...] [--slams graph,rbpf]
                                         [--conditions odometry,no-odometry,gaps,drift]
                                         [--max-scans N] [--seed 0] [--jobs 1] [--json FILE]
+                                        [--set graph.search_linear=0.5 ...]
 
 Each run is :func:`dashkb.perception.slam.run_slam` with
 :func:`~dashkb.perception.slam.default_slam_config` (what ``dashkb map --slam graph|rbpf``
@@ -121,7 +122,7 @@ def degrade(messages: list, condition: str, rng: np.random.Generator, *, clock: 
 
 def _run(job: tuple) -> dict:
     """One (log, condition, slam) run; returns its summary."""
-    path, name, condition, method, seed, max_scans = job
+    path, name, condition, method, seed, max_scans, overrides = job
     from dashkb.perception.carmen import read_carmen
     from dashkb.perception.sensors import SensorStream
     from dashkb.perception.slam import default_slam_config, run_slam, slam_summary
@@ -131,7 +132,8 @@ def _run(job: tuple) -> dict:
     rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
     msgs, info = degrade(messages, condition, rng, clock=str(stream.meta.get("clock", "timestamp")))
     t0 = time.perf_counter()
-    result = run_slam(SensorStream(msgs, source=str(path), meta=stream.meta), default_slam_config(method),
+    config = default_slam_config(method, **overrides.get(method, {}))
+    result = run_slam(SensorStream(msgs, source=str(path), meta=stream.meta), config,
                       rng=seed, progress=False, max_scans=max_scans)
     s = slam_summary(result)
     s.update(log=name, condition=condition, degraded=info, wall_run_s=time.perf_counter() - t0)
@@ -154,8 +156,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-scans", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=1, help="runs in parallel (each is single-threaded)")
+    ap.add_argument("--set", action="append", default=[], metavar="SLAM.KEY=VALUE",
+                    help="override a default, e.g. graph.search_linear=0.5 (for measuring a choice)")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the figures to FILE as JSON")
     args = ap.parse_args(argv)
+    overrides: dict = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        method, _, field = key.partition(".")
+        overrides.setdefault(method, {})[field] = eval(value, {"math": math})  # numbers, tuples, math.radians(...)
 
     from dashkb.perception.io import atomic_write_text, default_data_dir
 
@@ -177,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         for cond in conds:
             for method in slams:
-                jobs.append((str(log), name, cond, method, args.seed, args.max_scans))
+                jobs.append((str(log), name, cond, method, args.seed, args.max_scans, overrides))
     if args.jobs > 1:
         import multiprocessing as mp
 
@@ -245,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{sum(1 for v in c.values() if v is True)} targets met, {len(failed)} missed"
               + (": " + "; ".join(failed) if failed else ""))
     if args.json:
-        payload = {"seed": args.seed, "max_scans": args.max_scans,
+        payload = {"seed": args.seed, "max_scans": args.max_scans, "overrides": overrides,
                    "runs": [r for r in results], "targets": checks}
         atomic_write_text(args.json, json.dumps(payload, indent=2, default=float) + "\n")
     return 0

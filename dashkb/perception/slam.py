@@ -35,6 +35,19 @@ own occupancy grid. One step, at each laser scan:
 The estimate is the trajectory and map of the particle with the highest accumulated
 log-likelihood (its ancestry, kept as a tree of per-step poses).
 
+**Bad odometry.** The filter watches its odometry
+(:class:`~dashkb.perception.diagnosis.OdometryMonitor`). When the odometry is missing or
+stale at a scan (or the first reading after a gap arrives), or the best particle's scan
+matches poorly at its predicted pose, the scan is processed whatever the thresholds, the jump
+across the gap is not applied, and the *correlative proposal* moves the particle cloud:
+correlative scan matching (:mod:`~dashkb.perception.scan_matching`) of the best particle's
+map over a wide window around its prediction (and around its last step repeated, the motion
+prior without odometry). The hill climber then refines every particle as before.
+``warnings`` report a collapsed match score or an effective sample size that stays low.
+
+The other SLAM of the package is the pose graph of :mod:`~dashkb.perception.pose_graph`;
+:func:`run_slam` runs either, :func:`default_slam_config` is what ``dashkb map`` runs.
+
 Thinned logs. The Radish "corrected" CARMEN logs keep only a subset of the scans (Intel: 910
 of about 13.6 thousand; ACES, CSAIL: 440 and 406): consecutive scans are 0.5-1.8 m and up to
 1.4 rad apart (Intel: median 1.0 m over its first 300 scans, 0.67 m over all, 0.38 rad).
