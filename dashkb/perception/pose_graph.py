@@ -77,7 +77,7 @@ class GraphSlamConfig:
             ``range_max`` when smaller).
         point_spacing: the matched end points are thinned to this spacing (2 cells).
         linear_update, angular_update: node thresholds (0.25 m, 0.2 rad).
-        search_linear, search_angular: sequential window around good odometry (0.3 m, 20 deg).
+        search_linear, search_angular: sequential window around good odometry (0.5 m, 30 deg).
         wide_linear, wide_angular: window without trustworthy odometry (1.5 m, 60 deg).
         retry_score: a sequential match below this score is searched again in the wide
             window (0.5).
@@ -90,7 +90,7 @@ class GraphSlamConfig:
         loop_min_chain: ... and this much path behind (10 m).
         loop_map_radius: nodes within this distance of the candidate make its map (4 m).
         loop_linear, loop_angular: loop-closure window (2 m, 30 deg).
-        loop_score: smallest score of an accepted closure (0.6).
+        loop_score: smallest score of an accepted closure (0.7).
         loop_sigma: sigmas of a closure edge (0.1 m, 0.1 m, 2 deg), under a Cauchy kernel.
         loop_reject: whitened residual above which a closure counts as rejected (3).
         log_odds_hit, log_odds_miss, log_odds_min, log_odds_max, no_return_free_range: the
@@ -103,8 +103,8 @@ class GraphSlamConfig:
     point_spacing: float | None = None
     linear_update: float = 0.25
     angular_update: float = 0.2
-    search_linear: float = 0.3
-    search_angular: float = math.radians(20.0)
+    search_linear: float = 0.5
+    search_angular: float = math.radians(30.0)
     wide_linear: float = 1.5
     wide_angular: float = math.radians(60.0)
     retry_score: float = 0.5
@@ -119,7 +119,7 @@ class GraphSlamConfig:
     loop_map_radius: float = 4.0
     loop_linear: float = 2.0
     loop_angular: float = math.radians(30.0)
-    loop_score: float = 0.6
+    loop_score: float = 0.7
     loop_sigma: tuple[float, float, float] = (0.1, 0.1, math.radians(2.0))
     loop_reject: float = 3.0
     log_odds_hit: float = 0.85
