@@ -37,8 +37,7 @@ log-likelihood (its ancestry, kept as a tree of per-step poses).
 
 **Bad odometry.** The filter watches its odometry
 (:class:`~dashkb.perception.diagnosis.OdometryMonitor`). When the odometry is missing or
-stale at a scan (or the first reading after a gap arrives), or the best particle's scan
-matches poorly at its predicted pose, the scan is processed whatever the thresholds, the jump
+stale at a scan (or the first reading after a gap arrives), the scan is processed whatever the thresholds, the jump
 across the gap is not applied, and the *correlative proposal* moves the particle cloud:
 correlative scan matching (:mod:`~dashkb.perception.scan_matching`) of the best particle's
 map over a wide window around its prediction (and around its last step repeated, the motion
@@ -766,9 +765,7 @@ class RbpfSlam:
 
     # -- internals -----------------------------------------------------------------------------
     def _propose(self, scan: LaserScan, beams: _ScanBeams, status: str) -> None:
-        """The correlative proposal: when the odometry is missing or stale, or the best
-        particle's scan matches poorly at its predicted pose (under a third of the median
-        score so far: the odometry disagrees with the scan), the best particle's map is
+        """The correlative proposal: when the odometry is missing or stale, the best particle's map is
         searched over the wide window (:class:`~dashkb.perception.pose_graph.GraphSlamConfig`'s
         ``wide_linear`` x ``wide_angular``) around its prediction, and without odometry also
         around the motion prior (its last step again); the particle cloud is moved rigidly so
@@ -781,16 +778,7 @@ class RbpfSlam:
         b = self.best_index
         pred = self.poses[b].copy()
         if status == "ok":
-            if len(self._scores) < 10 or len(beams.bx) == 0:
-                return
-            res = c.resolution
-            ox, oy = self.maps.origin
-            sc, _ = _score(self.maps.tables[b], self.maps.bits, self.maps.shift, beams.bx, beams.by, beams.fx,
-                           beams.fy, (pred[0] - ox) / res, (pred[1] - oy) / res, pred[2], int(c.kernel_size),
-                           bool(c.free_cell_check), res * res / (2 * c.match_sigma ** 2),
-                           res * res / (2 * c.likelihood_sigma ** 2), c.null_ll())
-            if sc / len(beams.bx) >= float(np.median(self._scores[-100:])) / 3.0:
-                return
+            return
         g = GraphSlamConfig()
         reach = min(c.max_usable_range or 30.0, scan.range_max, 30.0) + g.wide_linear
         crop = self.maps.crop(b, pred[0] - reach, pred[1] - reach, pred[0] + reach, pred[1] + reach)
