@@ -36,9 +36,9 @@ The estimate is the trajectory and map of the particle with the highest accumula
 log-likelihood (its ancestry, kept as a tree of per-step poses).
 
 **Bad odometry.** The filter watches its odometry
-(:class:`~dashkb.perception.diagnosis.OdometryMonitor`). When the odometry is missing or
-stale at a scan (or the first reading after a gap arrives), the scan is processed whatever the thresholds, the jump
-across the gap is not applied, and the *correlative proposal* moves the particle cloud:
+(:class:`~dashkb.perception.diagnosis.OdometryMonitor`). When there is none (no reading yet,
+or fewer readings than half the scans), the scan is processed whatever the thresholds and
+the *correlative proposal* moves the particle cloud:
 correlative scan matching (:mod:`~dashkb.perception.scan_matching`) of the best particle's
 map over a wide window around its prediction (and around its last step repeated, the motion
 prior without odometry). The hill climber then refines every particle as before.
@@ -696,11 +696,6 @@ class RbpfSlam:
         ``motion_per_odometry`` (after the first scan) move the particles by it."""
         self._odom = odom.pose
         self.monitor.add(odom)
-        if self.monitor.after_gap and self.processed > 0:
-            # the motion across an odometry gap is the correlative proposal's to find: the
-            # particles are not moved by the jump, the reading becomes the new reference
-            self._odom_prev = odom.pose
-            return
         if self.config.motion_per_odometry and self.processed > 0:
             t0 = time.process_time()
             self._move_to(odom.pose)
@@ -725,7 +720,9 @@ class RbpfSlam:
         c = self.config
         self.scans += 1
         self.monitor.add(scan)
-        status = self.monitor.status(scan)
+        # only a missing odometry uses the correlative proposal: treating "stale" scans so
+        # (Intel's odometry pauses while the robot stands) made Intel 0.129 m against 0.057 m
+        status = "none" if self.monitor.status(scan) == "none" else "ok"
         odom = self._odom if self._odom is not None else (self._odom_prev or Pose2D(0.0, 0.0, 0.0))
         first = self.processed == 0
         if first:
@@ -765,7 +762,7 @@ class RbpfSlam:
 
     # -- internals -----------------------------------------------------------------------------
     def _propose(self, scan: LaserScan, beams: _ScanBeams, status: str) -> None:
-        """The correlative proposal: when the odometry is missing or stale, the best particle's map is
+        """The correlative proposal: when the odometry is missing, the best particle's map is
         searched over the wide window (:class:`~dashkb.perception.pose_graph.GraphSlamConfig`'s
         ``wide_linear`` x ``wide_angular``) around its prediction, and without odometry also
         around the motion prior (its last step again); the particle cloud is moved rigidly so
