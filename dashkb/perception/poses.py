@@ -513,5 +513,6 @@ def map_with_poses(stream: SensorStream, track: PoseTrack, config=None, *, progr
         config=mapper.config,
         stats={"integrated": mapper.integrated, "skipped": len(mapper.skipped),
                "tiles_in_use": mapper.maps.tiles_in_use()},
+        method="poses",
     )
     return result, mapper.skipped

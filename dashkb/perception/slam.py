@@ -35,6 +35,18 @@ own occupancy grid. One step, at each laser scan:
 The estimate is the trajectory and map of the particle with the highest accumulated
 log-likelihood (its ancestry, kept as a tree of per-step poses).
 
+**Bad odometry.** The filter watches its odometry
+(:class:`~dashkb.perception.diagnosis.OdometryMonitor`). When there is none (no reading yet,
+or fewer readings than half the scans), the scan is processed whatever the thresholds and
+the *correlative proposal* moves the particle cloud:
+correlative scan matching (:mod:`~dashkb.perception.scan_matching`) of the best particle's
+map over a wide window around its prediction (and around its last step repeated, the motion
+prior without odometry). The hill climber then refines every particle as before.
+``warnings`` report a collapsed match score or an effective sample size that stays low.
+
+The other SLAM of the package is the pose graph of :mod:`~dashkb.perception.pose_graph`;
+:func:`run_slam` runs either, :func:`default_slam_config` is what ``dashkb map`` runs.
+
 Thinned logs. The Radish "corrected" CARMEN logs keep only a subset of the scans (Intel: 910
 of about 13.6 thousand; ACES, CSAIL: 440 and 406): consecutive scans are 0.5-1.8 m and up to
 1.4 rad apart (Intel: median 1.0 m over its first 300 scans, 0.67 m over all, 0.38 rad).
@@ -78,6 +90,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.perception.diagnosis import OdometryMonitor
 from dashkb.perception.occupancy import (
     InverseSensorModel,
     LogOddsGrid,
@@ -93,6 +106,8 @@ __all__ = [
     "SlamResult",
     "RbpfSlam",
     "run_slam",
+    "make_slam",
+    "default_slam_config",
     "sample_motion_model_odometry",
     "odometry_motion_decomposition",
     "low_variance_resample",
@@ -542,8 +557,12 @@ class SlamResult:
             the time, not in the count).
         resamples: how many times the filter resampled.
         neff: (K,) effective sample size after each processed scan.
-        config: the configuration used.
-        stats: further counts (tiles, copies, matcher evaluations).
+        config: the configuration used (a :class:`SlamConfig` or a
+            :class:`~dashkb.perception.pose_graph.GraphSlamConfig`).
+        stats: further counts (tiles, copies, matcher evaluations; loop closures).
+        warnings: ``{"scan": int, "message": str}`` where the SLAM seemed lost (match scores
+            collapsed, the effective sample size stayed low, a closure was rejected).
+        method: ``"rbpf"``, ``"graph"``, or ``"poses"`` (the user's own poses, no SLAM).
     """
 
     timestamps: np.ndarray
@@ -562,6 +581,8 @@ class SlamResult:
     neff: np.ndarray
     config: SlamConfig
     stats: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    method: str = "rbpf"
 
 
 class _ScanBeams:
@@ -619,8 +640,12 @@ class RbpfSlam:
 
     Use :meth:`add` (or :meth:`add_odometry` and :meth:`add_scan`) per message; the current
     estimate is :meth:`best_pose`, :meth:`best_grid`, :meth:`best_crop`,
-    :meth:`best_trajectory`.
+    :meth:`best_trajectory` (= :meth:`trajectory`, the corrected pose of every processed scan,
+    as :class:`~dashkb.perception.pose_graph.GraphSlam` has it). ``warnings`` lists
+    ``{"scan", "message"}`` where the filter seemed lost.
     """
+
+    method = "rbpf"
 
     def __init__(self, config: SlamConfig | None = None, rng: np.random.Generator | int | None = None) -> None:
         self.config = config or SlamConfig()
@@ -647,6 +672,14 @@ class RbpfSlam:
         self.match_evals = 0
         self.neff = float(self.n)
         self.slam_s = 0.0
+        self.warnings: list[dict] = []
+        self.monitor = OdometryMonitor()
+        self.proposals = 0
+        self._prev_best: np.ndarray | None = None
+        self._last_step: np.ndarray | None = None
+        self._low_neff_run = 0
+        self._scores: list[float] = []
+        self._collapsed = False
 
     # -- messages ------------------------------------------------------------------------------
     def add(self, msg: LaserScan | Odometry) -> bool:
@@ -662,6 +695,7 @@ class RbpfSlam:
         """Record an odometry reading (the pose used for the next scan); with
         ``motion_per_odometry`` (after the first scan) move the particles by it."""
         self._odom = odom.pose
+        self.monitor.add(odom)
         if self.config.motion_per_odometry and self.processed > 0:
             t0 = time.process_time()
             self._move_to(odom.pose)
@@ -685,6 +719,10 @@ class RbpfSlam:
         t0 = time.process_time()
         c = self.config
         self.scans += 1
+        self.monitor.add(scan)
+        # only a missing odometry uses the correlative proposal: treating "stale" scans so
+        # (Intel's odometry pauses while the robot stands) made Intel 0.129 m against 0.057 m
+        status = "none" if self.monitor.status(scan) == "none" else "ok"
         odom = self._odom if self._odom is not None else (self._odom_prev or Pose2D(0.0, 0.0, 0.0))
         first = self.processed == 0
         if first:
@@ -695,15 +733,24 @@ class RbpfSlam:
             self.processed += 1
             self.slam_s += time.process_time() - t0
             return True
-        self._move_to(odom)
-        if self._travel < c.linear_update and self._turn < c.angular_update:
-            self.slam_s += time.process_time() - t0
-            return False
+        if status == "ok":
+            self._move_to(odom)
+            if self._travel < c.linear_update and self._turn < c.angular_update:
+                self.slam_s += time.process_time() - t0
+                return False
+        else:
+            self._odom_prev = odom
         self._travel = 0.0
         self._turn = 0.0
         beams = _ScanBeams(scan, c, self.model)
+        self._propose(scan, beams, status)
         self._match_and_weigh(beams)
+        self.monitor.consumed()
         self._record_nodes()
+        b = self.best_index
+        if self._prev_best is not None:
+            self._last_step = Pose2D(*self._prev_best).inverse().compose(Pose2D(*self.poses[b])).as_array()
+        self._prev_best = self.poses[b].copy()
         if self.neff < c.resample_threshold * self.n:
             idx = low_variance_resample(self.weights, self.rng)
             self._resample(idx)
@@ -714,6 +761,45 @@ class RbpfSlam:
         return True
 
     # -- internals -----------------------------------------------------------------------------
+    def _propose(self, scan: LaserScan, beams: _ScanBeams, status: str) -> None:
+        """The correlative proposal: when the odometry is missing, the best particle's map is
+        searched over the wide window (:class:`~dashkb.perception.pose_graph.GraphSlamConfig`'s
+        ``wide_linear`` x ``wide_angular``) around its prediction, and without odometry also
+        around the motion prior (its last step again); the particle cloud is moved rigidly so
+        that the best particle stands at the match. The hill climber then refines each
+        particle as usual."""
+        from dashkb.perception.pose_graph import GraphSlamConfig
+        from dashkb.perception.scan_matching import correlative_match, correlative_table_from_grid, scan_points
+
+        c = self.config
+        b = self.best_index
+        pred = self.poses[b].copy()
+        if status == "ok":
+            return
+        g = GraphSlamConfig()
+        reach = min(c.max_usable_range or 30.0, scan.range_max, 30.0) + g.wide_linear
+        crop = self.maps.crop(b, pred[0] - reach, pred[1] - reach, pred[0] + reach, pred[1] + reach)
+        table = correlative_table_from_grid(crop, occupied_log_odds=float(self.maps.occupied_log_odds))
+        pts = scan_points(scan, max_range=min(c.max_usable_range or 30.0, 30.0), min_spacing=2 * c.resolution)
+        centres = [pred]
+        if status != "ok" and self._last_step is not None:
+            centres.insert(0, Pose2D(*pred).compose(Pose2D(*self._last_step)).as_array())
+        best = None
+        for ctr in centres:
+            m = correlative_match(table, pts, ctr, g.wide_linear, g.wide_angular)
+            if best is None or m.score > best.score:
+                best = m
+        self.proposals += 1
+        if best.score < g.poor_score:
+            return
+        # move the cloud rigidly: T = match (+) pred^-1
+        t = Pose2D(*best.as_array()).compose(Pose2D(*pred).inverse())
+        ct, st = math.cos(t.theta), math.sin(t.theta)
+        x, y = self.poses[:, 0].copy(), self.poses[:, 1].copy()
+        self.poses[:, 0] = t.x + ct * x - st * y
+        self.poses[:, 1] = t.y + st * x + ct * y
+        self.poses[:, 2] = wrap_angle(self.poses[:, 2] + t.theta)
+
     def _match_and_weigh(self, beams: _ScanBeams) -> None:
         c = self.config
         res = c.resolution
@@ -722,6 +808,7 @@ class RbpfSlam:
         inv2l2 = res * res / (2 * c.likelihood_sigma ** 2)
         null_ll = c.null_ll()
         ll = np.zeros(self.n)
+        scores = np.zeros(self.n)
         for i in range(self.n):
             table = self.maps.tables[i]
             x0 = (self.poses[i, 0] - ox) / res
@@ -735,6 +822,7 @@ class RbpfSlam:
                 int(c.kernel_size), bool(c.free_cell_check), inv2s2, inv2l2, null_ll,
                 c.linear_odometry_reliability * res * res, c.angular_odometry_reliability)
             self.match_evals += evals
+            scores[i] = score
             if score > c.min_score:
                 self.poses[i] = (x * res + ox, y * res + oy, float(wrap_angle(th)))
                 x0, y0, th0 = x, y, th
@@ -748,6 +836,24 @@ class RbpfSlam:
         w = np.exp(gain * (self.log_w - self.log_w.max()))
         self.weights = w / w.sum()
         self.neff = float(1.0 / np.sum(self.weights ** 2))
+        self._self_check(float(scores.max()) / max(len(beams.bx), 1))
+
+    def _self_check(self, score: float) -> None:
+        """Warn when the best match score collapses (below a third of the median of the
+        previous scores) or N_eff stays below a quarter of the particles for 10 scans."""
+        scan = int(self.scans - 1)
+        if len(self._scores) >= 10:
+            med = float(np.median(self._scores[-100:]))
+            collapsed = score < med / 3.0
+            if collapsed and not self._collapsed:
+                self.warnings.append({"scan": scan, "message": f"scan match score collapsed to {score:.2f} "
+                                                               f"per beam (median so far {med:.2f})"})
+            self._collapsed = collapsed
+        self._scores.append(score)
+        self._low_neff_run = self._low_neff_run + 1 if self.neff < 0.25 * self.n else 0
+        if self._low_neff_run == 10:
+            self.warnings.append({"scan": scan, "message": f"effective sample size below {0.25 * self.n:.1f} "
+                                                           f"for 10 processed scans (now {self.neff:.1f})"})
 
     def _record_nodes(self) -> None:
         self._node_poses.append(self.poses.copy())
@@ -781,6 +887,21 @@ class RbpfSlam:
         """The best particle's map inside a world rectangle [m] (cell-aligned)."""
         return self.maps.crop(self.best_index, x_min, y_min, x_max, y_max)
 
+    def stats(self) -> dict:
+        """Counts of the run: tiles, copies, matcher evaluations, the final N_eff."""
+        return {
+            "tiles_in_use": self.maps.tiles_in_use(),
+            "tiles_allocated": int(self.maps.copies),
+            "map_memory_bytes": self.maps.memory_bytes(),
+            "match_evaluations": int(self.match_evals),
+            "final_neff": float(self.neff),
+            "correlative_proposals": int(self.proposals),
+        }
+
+    def trajectory(self) -> np.ndarray:
+        """(K, 3) the corrected poses of every processed scan: the best particle's ancestry."""
+        return self.best_trajectory()
+
     def best_trajectory(self) -> np.ndarray:
         """(K, 3) poses of the best particle at every processed scan (its ancestry)."""
         k = len(self._node_poses)
@@ -792,10 +913,38 @@ class RbpfSlam:
         return out
 
 
-def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
+def default_slam_config(method: str = "graph", **overrides):
+    """The configuration ``dashkb map --slam METHOD`` runs with no preset: ``"graph"``, the
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig` defaults; ``"rbpf"``,
+    :func:`thinned_log_config` (every scan processed: right for thinned logs and dense ones
+    alike, see the module docstring)."""
+    from dashkb.perception.pose_graph import GraphSlamConfig
+
+    if method == "graph":
+        return GraphSlamConfig(**overrides)
+    if method == "rbpf":
+        return thinned_log_config(**overrides)
+    raise InvalidInputError(f"method must be 'graph' or 'rbpf', got {method!r}")
+
+
+def make_slam(config=None, rng: np.random.Generator | int | None = 0):
+    """The SLAM a configuration describes: :class:`RbpfSlam` for a :class:`SlamConfig` (or
+    None), :class:`~dashkb.perception.pose_graph.GraphSlam` for a
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig`."""
+    from dashkb.perception.pose_graph import GraphSlam, GraphSlamConfig
+
+    if isinstance(config, GraphSlamConfig):
+        return GraphSlam(config, rng)
+    if config is not None and not isinstance(config, SlamConfig):
+        raise InvalidInputError(f"config must be a SlamConfig or a GraphSlamConfig, got {type(config).__name__}")
+    return RbpfSlam(config, rng)
+
+
+def run_slam(stream: SensorStream, config=None, *,
              rng: np.random.Generator | int | None = 0, progress: bool = True,
              max_scans: int | None = None) -> SlamResult:
-    """Run the RBPF over a whole stream.
+    """Run a SLAM over a whole stream: the RBPF, or the graph SLAM for a
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig` (:func:`make_slam`).
 
     Args:
         stream: the source (scans and odometry in time order). Reference poses of the scans
@@ -812,7 +961,7 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
 
     if max_scans is not None and int(max_scans) < 1:
         raise InvalidInputError(f"max_scans must be >= 1, got {max_scans}")
-    slam = RbpfSlam(config, rng)
+    slam = make_slam(config, rng)
     t0 = time.perf_counter()
     total = stream.meta.get("scans") if isinstance(getattr(stream, "meta", None), dict) else None
     if max_scans is not None and isinstance(total, int):
@@ -859,17 +1008,13 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
         skipped = f" ({problems} malformed message{'s' * (problems != 1)} skipped)" if problems else ""
         raise FileFormatError(f"no laser scans to map: the source holds {slam.scans} usable scans{skipped}",
                               path=str(getattr(stream, "source", "") or "") or None)
-    wall = time.perf_counter() - t0
     poses = slam.best_trajectory()
     neff_hist = np.array(neffs, float)
-    grid = slam.best_grid()
-    stats = {
-        "tiles_in_use": slam.maps.tiles_in_use(),
-        "tiles_allocated": int(slam.maps.copies),
-        "map_memory_bytes": slam.maps.memory_bytes(),
-        "match_evaluations": int(slam.match_evals),
-        "final_neff": float(slam.neff),
-    }
+    t_map = time.process_time()
+    grid = slam.best_grid()  # the graph rebuilds its map here: counted in the SLAM's time
+    slam.slam_s += time.process_time() - t_map
+    wall = time.perf_counter() - t0
+    stats = slam.stats()
     k = len(ts)
     return SlamResult(
         timestamps=np.array(ts, float),
@@ -888,6 +1033,8 @@ def run_slam(stream: SensorStream, config: SlamConfig | None = None, *,
         neff=neff_hist,
         config=slam.config,
         stats=stats,
+        warnings=list(slam.warnings),
+        method=slam.method,
     )
 
 
@@ -919,25 +1066,28 @@ def match_scan(grid: LogOddsGrid, scan: LaserScan, initial: Pose2D, config: Slam
 # -- outputs (what `dashkb map` writes) --------------------------------------------------------
 
 def slam_summary(result: SlamResult, *, min_distance: float = 1.0, max_distance: float = 10.0) -> dict:
-    """The figures of a run, as ``dashkb map --json`` writes them: ``scans``, ``processed``,
+    """The figures of a run, as ``dashkb map --json`` writes them: ``method`` (``"rbpf"`` or
+    ``"graph"``), ``scans``, ``processed``,
     ``wall_s``, ``ms_per_scan`` (filter CPU time per processed scan [ms]), ``ms_per_scan_wall``
     (wall time of the whole run per processed scan), ``particles``, ``resolution``,
-    ``resamples``, ``stats``, and, when the source has reference poses, ``slam`` and
+    ``resamples``, ``stats``, ``warnings`` (``{"scan", "message"}``), and, when the source has reference poses, ``slam`` and
     ``odometry``: ``{"trans_err_m": {"mean", "std"}, "rot_err_deg": {"mean", "std"}, "pairs"}``
     (relative pose errors on pairs of processed scans 1 to 10 m apart along the reference
     path; :mod:`dashkb.perception.evaluation`)."""
     from dashkb.perception.evaluation import relative_pose_errors
 
     out = {
+        "method": result.method,
         "scans": int(result.scans),
         "processed": int(result.processed),
         "wall_s": float(result.wall_s),
         "ms_per_scan": float(result.ms_per_scan),
         "ms_per_scan_wall": 1000.0 * float(result.wall_s) / max(int(result.processed), 1),
-        "particles": int(result.config.particles),
+        "particles": int(result.config.particles) if hasattr(result.config, "particles") else None,
         "resolution": float(result.config.resolution),
         "resamples": int(result.resamples),
         "stats": dict(result.stats),
+        "warnings": [dict(w) for w in result.warnings],
     }
     if result.reference is not None:
         kw = dict(min_distance=min_distance, max_distance=max_distance)
