@@ -177,10 +177,11 @@ def test_info_reports_garbage_appended_to_a_log_line_by_line(carmen_dir, tmp_pat
     d = json.loads(out.read_text())
     assert d["scans"] == 440  # nothing lost
     junk_lines = [ln for ln in junk.decode("utf-8", "replace").splitlines() if ln.split()]
-    assert len(d["problems"]) == len(junk_lines) > 0
+    lines = _reader_problems(d)  # the odometry diagnosis adds ACES's one real gap (line null)
+    assert len(lines) == len(junk_lines) > 0
     assert all(p["line"] > n and p["message"].startswith("not a CARMEN message: the line starts with ")
-               for p in d["problems"])
-    first = d["problems"][0]
+               for p in lines)
+    first = lines[0]
     assert f"line {first['line']}: {first['message']}" in capsys.readouterr().out
 
 
@@ -193,14 +194,20 @@ def test_info_reports_a_log_cut_in_its_last_field(carmen_dir, tmp_path):
     log.write_text("\n".join(lines[:-1] + [cut]))
     out = tmp_path / "info.json"
     assert main(["info", str(log), "--json", str(out)]) == 0
-    assert json.loads(out.read_text())["problems"] == [{
+    assert _reader_problems(json.loads(out.read_text())) == [{
         "line": len(lines),
         "message": f"the file ends in the middle of this line: field logger_timestamp {last[-1][:-2]!r} is cut "
                    f"short of the timestamp {last[-3]!r}; the line was read as it stands"}]
     intact = tmp_path / "intact.log"  # no newline at the end but nothing cut (freiburg-101 is so)
     intact.write_text("\n".join(lines))
     assert main(["info", str(intact), "--json", str(out)]) == 0
-    assert json.loads(out.read_text())["problems"] == []
+    assert _reader_problems(json.loads(out.read_text())) == []
+
+
+def _reader_problems(info: dict) -> list[dict]:
+    """The reader's problems of ``dashkb info --json`` (each with its line), without the
+    odometry diagnosis's (``line`` null, with a ``time``)."""
+    return [p for p in info["problems"] if p["line"] is not None]
 
 
 def test_the_model_line_says_which_dgsm_and_where_it_came_from():

@@ -14,6 +14,9 @@ from __future__ import annotations
 
 import ipaddress
 
+import foxglove
+from foxglove import Channel, Context, Schema
+
 from dashkb.abox.ros_messages import TOPICS, typestore
 from dashkb.errors import InvalidInputError
 
@@ -36,9 +39,6 @@ class LiveServer:
     """
 
     def __init__(self, port: int = DEFAULT_PORT, *, host: str = LOOPBACK, name: str = "dashkb"):
-        import foxglove
-        from foxglove import Channel, Context, Schema
-
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise InvalidInputError(f"port must be an integer in 0..65535, got {port!r}")
         try:
