@@ -631,12 +631,9 @@ def _print_explore(summary: dict) -> None:
     if summary["novel_places"]:
         n_aff = sum(1 for a in summary["ask_affordances"] if a["affordance"])
         print(f"  novel places {summary['novel_places']} ({n_aff} with a human-interaction affordance)")
-    model = summary.get("model") or {}
-    what = model.get("path") or model.get("source") or "the default model"
-    if model.get("description"):
-        what += f" ({model['description']})"
     thr = summary.get("novelty_threshold")
-    print(f"  model: {what}; novelty threshold: {'none' if thr is None else f'{thr:.2f}'} (log-likelihood)")
+    print(f"{_model_line(summary.get('model'))}; novelty threshold: {'none' if thr is None else f'{thr:.2f}'} "
+          "(log-likelihood)")
     for a in summary.get("asked", []):
         who = f" ({a['who']})" if a.get("who") else ""
         print(f"  asked a person at n{a['place']}{who}: {a['answer'] if a['answer'] is not None else 'did not know'}")
@@ -649,8 +646,6 @@ def _print_explore(summary: dict) -> None:
 
         print(f"  with semantic expectations: {e['status']}{_truth(e)}, {e['distance_m']:.1f} m; nearest placeholder: "
               f"{n['status']}{_truth(n)}, {n['distance_m']:.1f} m")
-    if "model" in summary:
-        print(_model_line(summary["model"]))
     print(f"  knowledge base: {summary['kb']}")
     for f in summary["figures"]:
         print(f"  figure: {f}")
