@@ -35,8 +35,7 @@ from dashkb.planning.problems import domain_path, pddl_problem_text
 from dashkb.planning.solve import DEFAULT_PLANNER, PlanResult
 from dashkb.planning.view import planning_view_from_kb
 from dashkb.simulation import default_start_pose, simulated_loop, true_outcome
-from dashkb.tbox.dgsm import DGSM
-from dashkb.tbox.models import default_model
+from dashkb.tbox.models import default_model, load_trained
 
 __all__ = ["run_explore", "run_plan", "run_demo", "load_model", "ASK_MODES"]
 
@@ -45,23 +44,13 @@ ASK_MODES = ("simulated", "terminal", "none")
 
 
 def load_model(world_name: str, model_path, data_dir, cache_dir, progress: bool, training: str = "auto"):
-    """The DGSM of a run and its info: ``model_path`` (a saved DGSM, with the info beside it),
+    """The DGSM of a run and its info: ``model_path`` (a saved DGSM with the info beside it,
+    :func:`~dashkb.tbox.models.load_trained`; ``source`` "file" unless that info says otherwise),
     else the default model for the world (:func:`~dashkb.tbox.models.default_model`)."""
     if model_path is not None:
-        model = DGSM.load(model_path)
-        info = {"path": str(model_path)}
-        # the info beside it: MODEL.meta.json (`dashkb train`) or MODEL.json (a default-model entry)
-        for meta in (Path(str(model_path) + ".meta.json"), Path(model_path).with_suffix(".json")):
-            if meta.is_file():
-                try:
-                    info.update({k: v for k, v in json.loads(meta.read_text()).items()
-                                 if isinstance(v, (str, int, float, bool))})
-                except json.JSONDecodeError:
-                    pass
-                info["path"] = str(model_path)
-                break
+        model, info = load_trained(model_path)
         thr = getattr(model, "novelty_threshold_", None)
-        if thr is not None:
+        if thr is not None:  # the model's own threshold, as stored with its weights
             info["novelty_threshold"] = float(thr)
         return model, info
     return default_model(world_name, training=training, data_dir=data_dir, cache_dir=cache_dir, progress=progress)

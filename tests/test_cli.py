@@ -217,3 +217,15 @@ def test_the_model_line_says_which_dgsm_and_where_it_came_from():
         "  model: cached default model /c/m.dgsm (generated floors)"
     assert _model_line({"source": "file", "path": "mine.dgsm"}) == "  model: model file mine.dgsm"
     assert _model_line({"path": "mine.dgsm"}) == "  model: model file mine.dgsm"
+
+
+def test_a_model_file_given_to_explore_is_named_with_its_source(tmp_path):
+    from dashkb.jobs import load_model
+    from dashkb.tbox.dgsm import DGSM
+    from dashkb.tbox.models import shipped_model_path
+
+    path = tmp_path / "mine.dgsm"
+    DGSM.load(shipped_model_path()).save(path)  # a model file with no info beside it
+    model, info = load_model("tiny:office_corridor", path, None, None, False)
+    assert info["source"] == "file" and info["path"] == str(path) and info["name"] == "mine"
+    assert info.get("novelty_threshold") == getattr(model, "novelty_threshold_", None)
