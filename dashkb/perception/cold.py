@@ -16,7 +16,6 @@ code means (its name, the DGSM class it maps to) is the ontology's business
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
+from dashkb.perception.io import read_json_file
 from dashkb.perception.maps import load_map_yaml
 from dashkb.perception.sensors import readonly_array
 from dashkb.perception.world import Room, World, room_code_from_id
@@ -138,14 +138,7 @@ def load_room_labels(path: str | os.PathLike, *, tol: float = _CHAIN_TOL) -> lis
     p = Path(path)
     if not math.isfinite(tol) or tol < 0:
         raise InvalidInputError(f"tol must be a finite number >= 0 [m], got {tol!r}")
-    if not p.is_file():
-        raise FileFormatError("no such labels file", path=str(p))
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as exc:
-        raise FileFormatError(f"not UTF-8 text: {exc}", path=str(p)) from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(f"not valid JSON: {exc.msg} (column {exc.colno})", path=str(p), line=exc.lineno) from None
+    data = read_json_file(p, "labels file")
     if not isinstance(data, dict) or not isinstance(data.get("rooms"), dict):
         raise FileFormatError('expected an object {"rooms": {room_id: {"outline": [...]}, ...}}', path=str(p))
     rooms: list[Room] = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
@@ -111,3 +112,20 @@ def json_default(obj):
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_json_file(path: str | os.PathLike, what: str = "file"):
+    """The JSON value of a UTF-8 file; a missing file, bad text or bad JSON is a
+    ``FileFormatError`` naming the file (and the line, for bad JSON). ``what`` names the file
+    in the missing-file message (``"no such labels file"``)."""
+    from dashkb.errors import FileFormatError
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileFormatError(f"no such {what}", path=str(p))
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"not UTF-8 text: {exc}", path=str(p)) from None
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"not valid JSON: {exc.msg} (column {exc.colno})", path=str(p), line=exc.lineno) from None

@@ -66,6 +66,12 @@ __all__ = [
     "place_panels",
     "example_indices",
     "with_classes",
+    "PLACE_FIELDS",
+    "dataset_from_rows",
+    "labeller",
+    "floor_key",
+    "floor_of_sequence",
+    "topomap_place_fields",
 ]
 
 #: The ``format`` entry of a place dataset file.
@@ -76,7 +82,7 @@ FORMAT_VERSION: int = 1
 UNLABELLED_CODE: str = "UN"
 
 # per-place fields: name -> (numpy dtype kind(s), trailing shape); N is the number of places
-_PLACE_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
+PLACE_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
     "cells": ("u", (N_ANGLES, N_RINGS)),  # trailing shape checked against ring_edges too
     "poses": ("f", (2,)),
     "floors": ("U", ()),
@@ -138,7 +144,7 @@ class PlaceDataset:
         object.__setattr__(self, "cells", readonly_array(cells))
         object.__setattr__(self, "ring_edges", readonly_array(edges))
         object.__setattr__(self, "heading", float(self.heading))
-        for name, (kind, trail) in _PLACE_FIELDS.items():
+        for name, (kind, trail) in PLACE_FIELDS.items():
             if name == "cells":
                 continue
             arr = np.asarray(getattr(self, name))
@@ -212,7 +218,7 @@ class PlaceDataset:
             if idx.shape != (len(self),):
                 raise InvalidInputError(f"a boolean mask must have shape ({len(self)},), got {idx.shape}")
             idx = np.flatnonzero(idx)
-        kw = {name: getattr(self, name)[idx] for name in _PLACE_FIELDS}
+        kw = {name: getattr(self, name)[idx] for name in PLACE_FIELDS}
         return PlaceDataset(ring_edges=self.ring_edges, heading=self.heading, class_names=self.class_names,
                             building=self.building, params=dict(self.params), **kw)
 
@@ -239,7 +245,7 @@ def cold_floor_dirs(cold_root: Path, building: str) -> tuple[Path, dict[str, Pat
     return bdir, floors
 
 
-def _floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]) -> str:
+def floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]) -> str:
     """Which floor folder a sequence belongs to: the floor in its name (``floor6_base_x`` ->
     ``6``) if that folder exists, else the longest folder name the sequence name starts with
     (followed by ``_`` or the end)."""
@@ -259,7 +265,7 @@ def _floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]
     return best
 
 
-def _labeller(extra=()):
+def labeller(extra=()):
     """A cached function: COLD category code -> (category label, DGSM class key or ``""``);
     a code the ontology (with the ``extra`` Turtle files) does not know is its own label, with
     no class."""
@@ -279,7 +285,7 @@ def _labeller(extra=()):
     return label
 
 
-def _dataset_from_rows(cells: np.ndarray, edges: np.ndarray, out: dict, *, building: str,
+def dataset_from_rows(cells: np.ndarray, edges: np.ndarray, out: dict, *, building: str,
                        params: dict, class_names=None) -> PlaceDataset:
     """A :class:`PlaceDataset` (heading 0) from the per-place lists the builders collect
     (``class_names`` default: the ontology's known classes)."""
@@ -366,11 +372,11 @@ def build_cold_place_dataset(
         rows = np.flatnonzero(~topo.placeholder)
         if max_places_per_sequence is not None:
             rows = rows[: int(max_places_per_sequence)]
-        plan.append((seq, _floor_of_sequence(seq, topo.floor, floors), topo, rows))
+        plan.append((seq, floor_of_sequence(seq, topo.floor, floors), topo, rows))
     starts = np.cumsum([0] + [len(rows) for *_, rows in plan])
     total = int(starts[-1])
 
-    label = _labeller()
+    label = labeller()
 
     edges = ring_edges()
     cells = np.empty((total, N_ANGLES, N_RINGS), dtype=np.uint8)
@@ -379,7 +385,7 @@ def build_cold_place_dataset(
 
     maps_log = logging.getLogger("dashkb.perception.maps")
     with progress_bar(total, desc=f"places {bdir.name}", unit="place", enabled=progress) as bar:
-        for floor in sorted({f for _, f, _, _ in plan}, key=_floor_key):
+        for floor in sorted({f for _, f, _, _ in plan}, key=floor_key):
             # each floor's map is loaded once; COLD's map.yaml names map.pgm, map.png is used
             level = maps_log.level
             maps_log.setLevel(logging.ERROR)
@@ -400,23 +406,11 @@ def build_cold_place_dataset(
                     bar.update(1)
             del grid
 
-    out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
-    for seq, floor, topo, rows in plan:
-        for r in rows:
-            code = str(topo.codes[r])
-            name, cls = label(code)
-            out["poses"].append(topo.poses[r])
-            out["floors"].append(floor)
-            out["sequences"].append(seq)
-            out["node_ids"].append(int(topo.node_ids[r]))
-            out["room_ids"].append(str(topo.room_ids[r]))
-            out["codes"].append(code)
-            out["categories"].append(name)
-            out["classes"].append(cls)
+    out = topomap_place_fields(plan, label)
     params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
               "source_resolution": resolution, "heading": 0.0, "source": "cold-graphspn",
               "origin": "the centre of the map pixel holding the node pose"}
-    return _dataset_from_rows(cells, edges, out, building=bdir.name, params=params)
+    return dataset_from_rows(cells, edges, out, building=bdir.name, params=params)
 
 
 # -- file format ---------------------------------------------------------------------------------
@@ -437,7 +431,7 @@ def save_dataset(dataset: PlaceDataset, path: str | os.PathLike) -> Path:
         "building": np.array(dataset.building),
         "params": np.array(json.dumps(dataset.params, sort_keys=True)),
     }
-    for name in _PLACE_FIELDS:
+    for name in PLACE_FIELDS:
         arr = getattr(dataset, name)
         if arr.dtype.kind == "U" and arr.size == 0:
             arr = arr.astype("<U1")
@@ -503,7 +497,7 @@ def load_dataset(path: str | os.PathLike) -> PlaceDataset:
                 f"from ring_edges), got {cells.dtype} {cells.shape}", path=str(p))
         n = cells.shape[0]
         kw = {"cells": cells}
-        for name, (kind, trail) in _PLACE_FIELDS.items():
+        for name, (kind, trail) in PLACE_FIELDS.items():
             if name == "cells":
                 continue
             arr = get(name)
@@ -532,7 +526,27 @@ def load_dataset(path: str | os.PathLike) -> PlaceDataset:
 
 # -- splits and counts ---------------------------------------------------------------------------
 
-def _floor_key(f: str):
+
+def topomap_place_fields(plan, label) -> dict[str, list]:
+    """The per-place fields but ``cells`` of the places of topological maps, in ``plan`` order:
+    ``plan`` holds ``(sequence, floor, topomap, rows)`` (the rows of the topomap's nodes that
+    are places), ``label(code) -> (category name, class)``."""
+    out: dict[str, list] = {name: [] for name in PLACE_FIELDS if name != "cells"}
+    for seq, floor, topo, rows in plan:
+        for r in rows:
+            code = str(topo.codes[r])
+            name, cls = label(code)
+            out["poses"].append(topo.poses[r])
+            out["floors"].append(floor)
+            out["sequences"].append(seq)
+            out["node_ids"].append(int(topo.node_ids[r]))
+            out["room_ids"].append(str(topo.room_ids[r]))
+            out["codes"].append(code)
+            out["categories"].append(name)
+            out["classes"].append(cls)
+    return out
+
+def floor_key(f: str):
     return (0, int(f), f) if f.isdigit() else (1, 0, f)
 
 
@@ -561,7 +575,7 @@ def leave_one_floor_out(dataset: PlaceDataset, floors: Iterable[str] | None = No
     """
     if not isinstance(dataset, PlaceDataset):
         raise InvalidInputError(f"leave_one_floor_out needs a PlaceDataset, got {type(dataset).__name__}")
-    present = sorted(set(dataset.floors.tolist()), key=_floor_key)
+    present = sorted(set(dataset.floors.tolist()), key=floor_key)
     chosen = present if floors is None else [str(f) for f in floors]
     missing = [f for f in chosen if f not in present]
     if missing:
@@ -583,7 +597,7 @@ def dataset_counts(dataset: PlaceDataset) -> dict:
     Categories are counted by their code; classes are the DGSM classes with ``novel`` and
     ``unlabelled`` for the rest.
     """
-    floors = sorted(set(dataset.floors.tolist()), key=_floor_key)
+    floors = sorted(set(dataset.floors.tolist()), key=floor_key)
     cls = np.where(dataset.is_known, dataset.classes, np.where(dataset.is_unlabelled, "unlabelled", "novel"))
     class_order = list(dataset.class_names) + ["novel", "unlabelled"]
 
@@ -706,7 +720,7 @@ def with_classes(dataset: PlaceDataset, classes: Iterable[str], *, ontology=(), 
         raise InvalidInputError(f"classes {missing} have no places in the dataset; its categories as class keys: "
                                 f"{', '.join(held)}")
     cls = np.where(labelled & np.isin(place_keys, names), place_keys, "")
-    kw = {name: getattr(dataset, name) for name in _PLACE_FIELDS}
+    kw = {name: getattr(dataset, name) for name in PLACE_FIELDS}
     kw["classes"] = cls
     return PlaceDataset(ring_edges=dataset.ring_edges, heading=dataset.heading, class_names=names,
                         building=dataset.building, params={**dataset.params, "classes": list(names)}, **kw)

@@ -43,9 +43,17 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.perception.io import read_json_file
 from dashkb.perception.polar import N_ANGLES, N_RINGS, polar_grid_from_occupancy_map, ring_edges
 from dashkb.perception.visibility import DEFAULT_VISIBILITY, VisibilityParams
-from dashkb.tbox.dataset import _PLACE_FIELDS, UNLABELLED_CODE, PlaceDataset, _dataset_from_rows, _labeller
+from dashkb.tbox.dataset import (
+    PLACE_FIELDS,
+    UNLABELLED_CODE,
+    PlaceDataset,
+    dataset_from_rows,
+    labeller,
+    topomap_place_fields,
+)
 
 __all__ = [
     "UNLABELLED_ROOM_ID",
@@ -91,14 +99,7 @@ def load_room_categories(path: str | os.PathLike, *, ontology=()) -> list:
     from dashkb.tbox.ontology import categories, category_from_name
 
     p = Path(path)
-    if not p.is_file():
-        raise FileFormatError("no such labels file", path=str(p))
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as exc:
-        raise FileFormatError(f"not UTF-8 text: {exc}", path=str(p)) from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(f"not valid JSON: {exc.msg} (column {exc.colno})", path=str(p), line=exc.lineno) from None
+    data = read_json_file(p, "labels file")
     rooms_field = data.get("rooms") if isinstance(data, dict) else None
     known = categories(ontology)
     if isinstance(rooms_field, dict):  # the COLD form
@@ -429,8 +430,8 @@ def build_world_place_dataset(
     if grids not in GRIDS:
         raise InvalidInputError(f"grids must be one of {GRIDS}, got {grids!r}")
     edges = ring_edges()
-    label = _labeller(ontology)
-    out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
+    label = labeller(ontology)
+    out: dict[str, list] = {name: [] for name in PLACE_FIELDS if name != "cells"}
     per_world = {}
     blocks = []
     if grids == "map":
@@ -479,7 +480,7 @@ def build_world_place_dataset(
               "origin": "the centre of the map pixel holding the place"}
     if ontology:
         params["ontology"] = [str(p) for p in ((ontology,) if isinstance(ontology, (str, Path)) else ontology)]
-    return _dataset_from_rows(cells, edges, out, building="worlds", params=params,
+    return dataset_from_rows(cells, edges, out, building="worlds", params=params,
                               class_names=known_classes(ontology))
 
 
@@ -493,7 +494,7 @@ def build_map_place_dataset(map_yaml: str | os.PathLike, labels: str | os.PathLi
     ds = build_world_place_dataset([world], spacing=spacing, clearance=clearance, rng=rng, grids=grids,
                                    ontology=ontology, progress=progress)
     params = {**ds.params, "source": "map", "map_yaml": str(map_yaml), "labels": str(labels)}
-    kw = {f: getattr(ds, f) for f in _PLACE_FIELDS}
+    kw = {f: getattr(ds, f) for f in PLACE_FIELDS}
     return PlaceDataset(ring_edges=ds.ring_edges, heading=ds.heading, class_names=ds.class_names,
                         building=world.name, params=params, **kw)
 
@@ -525,7 +526,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
 
     from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
     from dashkb.perception.simulator import path_grid_from_map
-    from dashkb.tbox.dataset import _floor_key, _floor_of_sequence, cold_floor_dirs
+    from dashkb.tbox.dataset import cold_floor_dirs, floor_key, floor_of_sequence
 
     root = Path(cold_root)
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
@@ -543,7 +544,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
         rows = np.flatnonzero(~topo.placeholder)
         if max_places_per_sequence is not None:
             rows = rows[: int(max_places_per_sequence)]
-        plan.append((seq, _floor_of_sequence(seq, topo.floor, floors), topo, rows))
+        plan.append((seq, floor_of_sequence(seq, topo.floor, floors), topo, rows))
     import dataclasses
     import hashlib
 
@@ -553,15 +554,14 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     slam = SlamConfig(linear_update=0.25, angular_update=0.25) if slam is None else slam
     slam_tag = hashlib.sha256(json.dumps(dataclasses.asdict(slam), sort_keys=True, default=str).encode()
                               ).hexdigest()[:8]
-    label = _labeller()
+    label = labeller()
     edges = ring_edges()
-    out: dict[str, list] = {name: [] for name in _PLACE_FIELDS if name != "cells"}
     blocks = {}
     per_seq = {}
     maps_log = logging.getLogger("dashkb.perception.maps")
     index = {seq: i for i, (seq, *_rest) in enumerate(plan)}
     bar = progress_bar(len(plan), desc=f"drives {bdir.name}", unit="sequence", enabled=progress)
-    for floor in sorted({f for _, f, _, _ in plan}, key=_floor_key):
+    for floor in sorted({f for _, f, _, _ in plan}, key=floor_key):
         world = pg = None
         for seq, f, topo, rows in plan:
             if f != floor:
@@ -597,18 +597,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
                 np.savez_compressed(cache / f"{tag}.npz", cells=cells, info=np.array(json.dumps(info)))
             bar.update(1)
     bar.close()
-    for seq, floor, topo, rows in plan:
-        for r in rows:
-            code = str(topo.codes[r])
-            name, cls = label(code)
-            out["poses"].append(topo.poses[r])
-            out["floors"].append(floor)
-            out["sequences"].append(seq)
-            out["node_ids"].append(int(topo.node_ids[r]))
-            out["room_ids"].append(str(topo.room_ids[r]))
-            out["codes"].append(code)
-            out["categories"].append(name)
-            out["classes"].append(cls)
+    out = topomap_place_fields(plan, label)
     cells = np.concatenate([blocks[seq] for seq, *_ in plan]) if plan else np.zeros((0, N_ANGLES, N_RINGS), np.uint8)
     params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
               "heading": 0.0, "source": "cold-graphspn", "grids": "drive", "drive_seed": int(rng),
@@ -616,4 +605,4 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
                        "angular_update": float(slam.angular_update)},
               "sequences": per_seq,
               "origin": "the node pose moved by the robot's pose error at the nearest processed scan"}
-    return _dataset_from_rows(cells, edges, out, building=bdir.name, params=params)
+    return dataset_from_rows(cells, edges, out, building=bdir.name, params=params)
