@@ -28,12 +28,13 @@ arguments as RDF terms; :meth:`~KnowledgeBase.sparql` and :meth:`~KnowledgeBase.
 raw SPARQL (read-only), and a malformed query raises with the parser's message and line.
 
 **Save and load** (:meth:`~KnowledgeBase.save`, :meth:`~KnowledgeBase.load`): one directory
-holding ``manifest.json`` (format name and version, ids, parameters, SHA-256 of the other
-files), ``layers.npz`` (the numeric layers, no pickles) and ``abox.nt`` (the RDF view as
-N-Triples). It is written atomically: the new version is written and fsynced in a sibling
-folder, then swapped in with one ``renameat2(RENAME_EXCHANGE)`` where the kernel offers it,
-else with two renames, the old version kept as ``.{name}.old`` in between (which
-:meth:`~KnowledgeBase.load` falls back to); a crash at any point leaves a loadable version.
+holding ``manifest.json``, ``layers.npz`` and ``abox.nt``, replaced atomically
+(:mod:`dashkb.abox.kb_files`).
+
+**Where the parts live.** This module holds the state, its validation, the mutations and the
+query facade; the RDF synchronisation (rendering, write-through diffing, derived rooms and
+regions, batches) is :class:`~dashkb.abox.kb_sync.RdfSync` and saving and loading is
+:class:`~dashkb.abox.kb_files.Persistence`, both parts of :class:`KnowledgeBase`.
 
 Examples:
     >>> kb = KnowledgeBase("doc")
@@ -48,56 +49,36 @@ Examples:
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import hashlib
-import io
 import json
 import math
 import os
-import shutil
-import sys
-import time
-import uuid
-import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 
 from dashkb.abox import rdf
+from dashkb.abox.kb_files import FORMAT_NAME, FORMAT_VERSION, Persistence, grid_shape
+from dashkb.abox.kb_sync import RdfSync
 from dashkb.abox.queries import run_named
 from dashkb.abox.semantic import Room, SemanticLayer
 from dashkb.abox.store import EmbeddedStore, QueryResult
-from dashkb.abox.topological import TopologicalLayer, TopologyParams, UpdateReport
+from dashkb.abox.topological import TopologicalLayer, UpdateReport
 from dashkb.abox.vocab import TBOX_GRAPH
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError
 from dashkb.perception.sensors import Pose2D
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "KnowledgeBase"]
 
-#: The ``format`` of a saved knowledge base's manifest.
-FORMAT_NAME = "dashkb.knowledge_base"
-#: Its version; :meth:`KnowledgeBase.load` refuses others.
-FORMAT_VERSION = 1
-_MANIFEST, _LAYERS, _ABOX = "manifest.json", "layers.npz", "abox.nt"
-_KINDS = ("place", "placeholder")
-
 
 # ---------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------
 
-def _grid_shape() -> tuple[int, int]:
-    from dashkb.perception.polar import N_ANGLES, N_RINGS
-
-    return (N_ANGLES, N_RINGS)
-
-
 def _check_grid(place: int, grid) -> tuple[np.ndarray, float]:
     cells = np.asarray(getattr(grid, "cells", grid))
     heading = float(getattr(grid, "heading", 0.0))
-    shape = _grid_shape()
+    shape = grid_shape()
     if cells.shape != shape:
         raise InvalidInputError(f"the peripersonal grid of place {place} must have shape {shape}, got {cells.shape}")
     if cells.dtype != np.uint8:
@@ -127,133 +108,11 @@ def _as_pose(pose) -> Pose2D | None:
     return out
 
 
-def _dataclass_to_json(obj) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(obj)))
-
-
-def _dataclass_from_json(default, data: dict):
-    """Rebuild a (nested) frozen dataclass like ``default`` from its asdict() form."""
-    kwargs = {}
-    for f in dataclasses.fields(default):
-        if f.name not in data:
-            continue
-        cur = getattr(default, f.name)
-        val = data[f.name]
-        kwargs[f.name] = _dataclass_from_json(cur, val) if dataclasses.is_dataclass(cur) else val
-    unknown = set(data) - {f.name for f in dataclasses.fields(default)}
-    if unknown:
-        raise FileFormatError(f"unknown parameter(s) {sorted(unknown)} of {type(default).__name__}")
-    return type(default)(**kwargs)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_dir(path: Path) -> None:
-    if os.name == "nt":  # pragma: no cover - directories cannot be opened on Windows
-        return
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Atomically exchange two paths with Linux's renameat2(RENAME_EXCHANGE); False if unsupported."""
-    if not sys.platform.startswith("linux"):
-        return False
-    import ctypes
-    import errno
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        fn = libc.renameat2
-    except (OSError, AttributeError):
-        return False
-    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-    at_fdcwd, rename_exchange = -100, 2
-    if fn(at_fdcwd, os.fsencode(str(a)), at_fdcwd, os.fsencode(str(b)), rename_exchange) == 0:
-        return True
-    err = ctypes.get_errno()
-    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EXDEV):
-        return False
-    raise OSError(err, os.strerror(err), str(a))
-
-
-def _old_dir(target: Path) -> Path:
-    return target.parent / f".{target.name}.old"
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):  # alive, another user's
-        return True
-    return True
-
-
-def _remove_stale_new_dirs(target: Path) -> list[Path]:
-    """Remove the ``.NAME.new-PID-*`` folders of saves whose process is gone (killed before
-    its swap); a save in progress in a live process is left alone. Returns what was removed."""
-    removed = []
-    prefix = f".{target.name}.new-"
-    for d in target.parent.iterdir():
-        if not d.name.startswith(prefix):
-            continue
-        pid_text = d.name[len(prefix):].partition("-")[0]
-        if not pid_text.isdigit() or not d.is_dir():
-            continue
-        pid = int(pid_text)
-        if pid != os.getpid() and not _pid_alive(pid):
-            shutil.rmtree(d, ignore_errors=True)
-            removed.append(d)
-    return removed
-
-
-def _swap_into_place(new: Path, target: Path) -> None:
-    """Make ``new`` the directory ``target`` (see the module docstring); ``new`` is consumed."""
-    parent = target.parent
-    old = _old_dir(target)
-    if not target.exists():
-        os.rename(new, target)
-        _fsync_dir(parent)
-        if old.exists():
-            shutil.rmtree(old, ignore_errors=True)
-        return
-    if _exchange(new, target):
-        _fsync_dir(parent)
-        shutil.rmtree(new, ignore_errors=True)  # now the previous version
-        return
-    if old.exists():  # garbage of an earlier interrupted swap: target is complete
-        shutil.rmtree(old)
-    os.rename(target, old)
-    _fsync_dir(parent)
-    os.rename(new, target)
-    _fsync_dir(parent)
-    shutil.rmtree(old, ignore_errors=True)
-
-
 # ---------------------------------------------------------------------------------------------
 # the knowledge base
 # ---------------------------------------------------------------------------------------------
 
-class KnowledgeBase:
+class KnowledgeBase(RdfSync, Persistence):
     """The DASH knowledge base of one robot (see the module docstring).
 
     Args:
@@ -311,22 +170,6 @@ class KnowledgeBase:
         self._rooms_dirty = True
         self._regions_dirty = True
 
-    def _derive_all(self) -> None:
-        """Compute rooms and regions and their lines from scratch (no staging)."""
-        g = self.topology.graph
-        self._rooms = self.semantics.rooms(g)
-        self._room_lines = {r.id: rdf.room_lines(self.minter, r, self.semantics.classes, self._class_iris)
-                            for r in self._rooms}
-        self._region_lines = {rid: rdf.region_lines(self.minter, g, rid, places)
-                              for rid, places in rdf.navigation_regions(g).items()}
-        self._rooms_dirty = self._regions_dirty = False
-
-    def _write_all(self) -> None:
-        """Replace the store's ABox graph by a fresh rendering (and load the TBox)."""
-        self.store.load_tbox()
-        self._derive_all()
-        self.store.replace_graph(self.graph_iri, self._render_all())
-
     def __repr__(self) -> str:
         g = self.topology.graph
         return (f"KnowledgeBase({self.kb_id!r}: {len(self.topology.places())} places, "
@@ -367,148 +210,6 @@ class KnowledgeBase:
         """The current rooms (recomputed if the layers changed)."""
         self._refresh_derived()
         return list(self._rooms)
-
-    # -- rendering ---------------------------------------------------------------------------
-    def _render(self, key: tuple) -> list[str]:
-        kind = key[0]
-        g = self.topology.graph
-        if kind == "node":
-            return rdf.node_lines(self.minter, g, key[1]) if key[1] in g else []
-        if kind == "path":
-            return rdf.path_lines(self.minter, g, key[1], key[2]) if g.has_edge(key[1], key[2]) else []
-        if kind == "sem":
-            return rdf.semantic_lines(self.minter, self.semantics, key[1], self._class_iris)
-        if kind == "grid":
-            cells = self._grids.get(key[1])
-            return [] if cells is None else rdf.grid_lines(self.minter, key[1], cells)
-        if kind == "robot":
-            return rdf.robot_lines(self.minter, self._pose, self.topology.current_place)
-        if kind == "kb":
-            return rdf.kb_lines(self.minter, self.semantics.novelty_threshold)
-        raise InvalidInputError(f"unknown entity {key!r}")  # pragma: no cover
-
-    def _render_all(self) -> list[str]:
-        out: list[str] = []
-        for key in rdf.entity_keys(self.topology.graph, self.semantics, self._grids, []):
-            out += self._render(key)
-        for lines in self._room_lines.values():
-            out += lines
-        for lines in self._region_lines.values():
-            out += lines
-        return out
-
-    def rendered_lines(self) -> set[str]:
-        """A fresh rendering of the whole ABox from the Python layers (rooms recomputed)."""
-        return set(rdf.abox_lines(self.kb_id, self.topology, self.semantics, self._grids, self._pose))
-
-    def rdf_lines(self) -> set[str]:
-        """The ABox graph as the store holds it (after a flush), as canonical N-Triples lines."""
-        self.flush()
-        return self.store.graph_lines(self.graph_iri)
-
-    def in_step(self) -> bool:
-        """Whether the store's ABox equals a fresh rendering of the layers."""
-        return self.rdf_lines() == self.rendered_lines()
-
-    def sync(self) -> int:
-        """Bring the store in step with the layers after changes that bypassed the API.
-
-        Returns:
-            The number of triples added or removed.
-        """
-        self._pending_del.clear()
-        self._pending_ins.clear()
-        self._derive_all()
-        current = self.store.graph_lines(self.graph_iri)
-        fresh = set(self._render_all())
-        delete, insert = current - fresh, fresh - current
-        self.store.apply(self.graph_iri, sorted(delete), sorted(insert))
-        return len(delete) + len(insert)
-
-    # -- write-through machinery --------------------------------------------------------------
-    def _stage(self, before: set[str], after: set[str]) -> None:
-        for line in before - after:
-            if line in self._pending_ins:
-                self._pending_ins.discard(line)
-            else:
-                self._pending_del.add(line)
-        for line in after - before:
-            if line in self._pending_del:
-                self._pending_del.discard(line)
-            else:
-                self._pending_ins.add(line)
-
-    @contextlib.contextmanager
-    def _tracking(self, keys: Iterable[tuple], *, rooms: bool = False, regions: bool = False):
-        keys = set(keys)
-        before: set[str] = set()
-        for k in keys:
-            before.update(self._render(k))
-        extra: set[tuple] = set()
-        try:
-            yield extra
-        finally:
-            after: set[str] = set()
-            for k in keys | extra:
-                after.update(self._render(k))
-            self._stage(before, after)
-            if rooms:
-                self._rooms_dirty = True
-            if regions:
-                self._regions_dirty = True
-        if self._batch_depth == 0 and self.autoflush:
-            self.flush()
-
-    def _incident(self, n: int) -> list[tuple]:
-        return [("path", *sorted((n, m))) for m in self.topology.graph.neighbors(n)]
-
-    def _refresh_derived(self) -> None:
-        """Recompute rooms and regions if what they depend on changed; stage the difference."""
-        g = self.topology.graph
-        if self._rooms_dirty:
-            rooms = self.semantics.rooms(g)
-            lines = {r.id: rdf.room_lines(self.minter, r, self.semantics.classes, self._class_iris) for r in rooms}
-            self._stage({ln for ls in self._room_lines.values() for ln in ls},
-                        {ln for ls in lines.values() for ln in ls})
-            self._rooms, self._room_lines = rooms, lines
-            self._rooms_dirty = False
-        if self._regions_dirty:
-            lines = {rid: rdf.region_lines(self.minter, g, rid, places)
-                     for rid, places in rdf.navigation_regions(g).items()}
-            self._stage({ln for ls in self._region_lines.values() for ln in ls},
-                        {ln for ls in lines.values() for ln in ls})
-            self._region_lines = lines
-            self._regions_dirty = False
-
-    def flush(self) -> None:
-        """Send the pending changes (and recomputed rooms and regions) to the store in one update."""
-        self._refresh_derived()
-        if not self._pending_del and not self._pending_ins:
-            return
-        # sorted: deterministic update text; on a failure the changes stay pending
-        self.store.apply(self.graph_iri, sorted(self._pending_del), sorted(self._pending_ins))
-        self._pending_del.clear()
-        self._pending_ins.clear()
-
-    @contextlib.contextmanager
-    def batch(self):
-        """Group mutations: the store gets them in one update when the outermost block ends.
-
-        Examples:
-            >>> kb = KnowledgeBase("batch")
-            >>> with kb.batch():
-            ...     ids = [kb.add_place((0.8 * i, 0.0)) for i in range(3)]
-            ...     kb.add_path(ids[0], ids[1], 1.0)
-            >>> len(kb.path_affordances(ids[0]))
-            1
-        """
-        self._batch_depth += 1
-        try:
-            yield self
-        finally:
-            self._batch_depth -= 1
-        if self._batch_depth == 0:
-            self.flush()
 
     # -- validation --------------------------------------------------------------------------
     def _require_node(self, n) -> int:
@@ -867,236 +568,3 @@ class KnowledgeBase:
 
         self.flush()
         return rdflib.Graph(store=OxigraphStore(store=self.store.store), identifier=rdflib.URIRef(self.graph_iri))
-
-    # -- save / load -------------------------------------------------------------------------
-    def _arrays(self) -> dict[str, np.ndarray]:
-        g = self.topology.graph
-        nodes = list(g.nodes(data=True))
-        edges = list(g.edges(data=True))
-        sem_ids, sem_p, sem_ll, sem_novel = self.semantics.arrays()
-        grid_ids = np.array(sorted(self._grids), dtype=np.int64)
-        shape = _grid_shape()
-        return {
-            "node_ids": np.array([n for n, _ in nodes], dtype=np.int64),
-            "node_kind": np.array([_KINDS.index(d["kind"]) for _, d in nodes], dtype=np.uint8),
-            "node_xy": np.array([d["xy"] for _, d in nodes], dtype=np.float64).reshape(-1, 2),
-            "node_lattice": np.array([d["lattice"] for _, d in nodes], dtype=np.int64).reshape(-1, 2),
-            "node_created": np.array([d["created"] for _, d in nodes], dtype=np.int64),
-            "node_visited": np.array([-1 if d["visited"] is None else d["visited"] for _, d in nodes], dtype=np.int64),
-            "edge_ends": np.array([(a, b) for a, b, _ in edges], dtype=np.int64).reshape(-1, 2),
-            "edge_probability": np.array([d["probability"] for *_, d in edges], dtype=np.float64),
-            "edge_travelled": np.array([d["travelled"] for *_, d in edges], dtype=bool),
-            "edge_length": np.array([d["length_m"] for *_, d in edges], dtype=np.float64),
-            "edge_views": np.array([(d.get("views", {}).get(a, -1), d.get("views", {}).get(b, -1))
-                                    for a, b, d in edges], dtype=np.int64).reshape(-1, 2),
-            "sem_ids": sem_ids,
-            "sem_probabilities": sem_p,
-            "sem_log_likelihood": sem_ll,
-            "sem_novel": sem_novel,
-            "grid_ids": grid_ids,
-            "grids": np.array([self._grids[i] for i in grid_ids], dtype=np.uint8).reshape(-1, *shape),
-            "grid_headings": np.array([self._headings[i] for i in grid_ids], dtype=np.float64),
-        }
-
-    def _manifest(self) -> dict:
-        t = self.topology
-        s = self.semantics
-        return {
-            "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
-            "kb_id": self.kb_id,
-            "saved_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "counts": {"places": len(t.places()), "placeholders": len(t.placeholders()),
-                       "paths": t.graph.number_of_edges(), "semantics": len(s), "grids": len(self._grids),
-                       "rooms": len(self.rooms())},
-            "topology": {"origin": list(t.lattice.origin), "params": _dataclass_to_json(t.params),
-                         "step": int(t.step), "next_id": int(t.next_id),
-                         "current_place": t.current_place, "graph_attributes": dict(t.graph.graph)},
-            "semantics": {"classes": list(s.classes), "novelty_threshold": s.novelty_threshold,
-                          "doorway_class": s.doorway_class, "room_novel_share": s.room_novel_share},
-            "pose": None if self._pose is None else [self._pose.x, self._pose.y, self._pose.theta],
-            "metadata": self._metadata,
-            "files": {},
-        }
-
-    def save(self, directory: str | os.PathLike) -> Path:
-        """Save to one directory, atomically (see the module docstring).
-
-        Args:
-            directory: the folder; an existing saved knowledge base there is replaced.
-
-        Returns:
-            The directory.
-
-        Raises:
-            InvalidInputError: ``directory`` exists and is not a saved knowledge base (it is not
-                overwritten).
-        """
-        self.flush()
-        target = Path(directory)
-        if target.exists() and (not target.is_dir() or (any(target.iterdir())
-                                                        and not (target / _MANIFEST).is_file())):
-            raise InvalidInputError(f"{target} exists and is not a saved knowledge base; not overwriting it")
-        parent = target.parent
-        parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_new_dirs(target)
-        new = parent / f".{target.name}.new-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        new.mkdir()
-        try:
-            self._write_version(new)
-            _swap_into_place(new, target)
-        except BaseException:
-            shutil.rmtree(new, ignore_errors=True)
-            raise
-        if target.exists() and not any(target.iterdir()):  # pragma: no cover - defensive
-            raise FileFormatError("the saved directory is empty", path=str(target))
-        return target
-
-    def _write_version(self, folder: Path) -> None:
-        manifest = self._manifest()
-        buf = io.BytesIO()
-        np.savez_compressed(buf, **self._arrays())
-        with open(folder / _LAYERS, "wb") as f:
-            f.write(buf.getbuffer())
-            f.flush()
-            os.fsync(f.fileno())
-        self.store.dump_graph(self.graph_iri, folder / _ABOX)
-        _fsync_file(folder / _ABOX)
-        for name in (_LAYERS, _ABOX):
-            manifest["files"][name] = {"sha256": _sha256(folder / name), "bytes": (folder / name).stat().st_size}
-        with open(folder / _MANIFEST, "w", encoding="utf-8") as f:
-            json.dump(manifest, f, indent=2, allow_nan=True)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        _fsync_dir(folder)
-
-    @staticmethod
-    def _resolve_saved(directory: Path) -> Path:
-        if (directory / _MANIFEST).is_file():
-            return directory
-        old = _old_dir(directory)
-        if not directory.exists() and (old / _MANIFEST).is_file():
-            warnings.warn(f"{directory} is absent; loading the previous version left by an interrupted save "
-                          f"({old})", RuntimeWarning, stacklevel=3)
-            return old
-        if directory.is_dir():
-            raise FileFormatError(f"no {_MANIFEST}: not a saved knowledge base", path=str(directory))
-        raise DataNotFoundError(f"no saved knowledge base at {directory}")
-
-    @classmethod
-    def load(cls, directory: str | os.PathLike, *, store=None, verify_rdf: bool = True,
-             autoflush: bool = True) -> KnowledgeBase:
-        """Load a saved knowledge base.
-
-        Args:
-            directory: the folder written by :meth:`save`.
-            store: the store to put the RDF view in (default: a new in-memory embedded store);
-                its ABox graph is replaced.
-            verify_rdf: check that the saved RDF equals a fresh rendering of the saved layers.
-            autoflush: see the class.
-
-        Raises:
-            DataNotFoundError: no saved knowledge base there.
-            FileFormatError: the manifest's format or version is not this one, a file is missing
-                or its checksum differs, an array has the wrong shape, or (``verify_rdf``) the RDF
-                does not match the layers. The message names the file.
-        """
-        from dashkb.abox.kb_checks import check_manifest
-
-        folder = cls._resolve_saved(Path(directory))
-        mpath = folder / _MANIFEST
-        try:
-            manifest = json.loads(mpath.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise FileFormatError(f"not a JSON manifest: {exc}", path=str(mpath)) from None
-        except OSError as exc:
-            raise FileFormatError(f"cannot read the manifest: {exc.strerror or exc}", path=str(mpath)) from None
-        if not isinstance(manifest, dict):
-            raise FileFormatError(f"the manifest must be a JSON object, got {type(manifest).__name__}",
-                                  path=str(mpath))
-        if manifest.get("format") != FORMAT_NAME:
-            raise FileFormatError(f"format is {manifest.get('format')!r}, expected {FORMAT_NAME!r}", path=str(mpath))
-        if manifest.get("version") != FORMAT_VERSION:
-            raise FileFormatError(f"version {manifest.get('version')!r} is not supported (this dashkb reads "
-                                  f"version {FORMAT_VERSION})", path=str(mpath))
-        for name in (_LAYERS, _ABOX):
-            if not (folder / name).is_file():
-                raise FileFormatError(f"{name} is missing", path=str(folder))
-        check_manifest(manifest, mpath, (_LAYERS, _ABOX))
-        for name in (_LAYERS, _ABOX):
-            p = folder / name
-            if _sha256(p) != manifest["files"][name]["sha256"]:
-                raise FileFormatError("checksum differs from the manifest's: the file is damaged", path=str(p))
-        try:
-            kb = cls._from_saved(folder, manifest, store, autoflush)
-        except FileFormatError:
-            raise
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as exc:
-            raise FileFormatError(f"inconsistent saved knowledge base: {type(exc).__name__}: {exc}",
-                                  path=str(folder)) from None
-        kb.store.load_tbox()
-        kb.store.load_graph(kb.graph_iri, folder / _ABOX)
-        if verify_rdf:
-            try:
-                text = (folder / _ABOX).read_text(encoding="utf-8")
-            except UnicodeDecodeError as exc:
-                raise FileFormatError(f"not UTF-8 N-Triples: {exc}", path=str(folder / _ABOX)) from None
-            saved = {ln for ln in text.splitlines() if ln.strip()}
-            fresh = set(kb._render_all())
-            if saved != fresh:
-                raise FileFormatError(f"the RDF view does not match the layers: {len(saved - fresh)} saved triples "
-                                      f"not rendered, {len(fresh - saved)} rendered triples not saved",
-                                      path=str(folder / _ABOX))
-        return kb
-
-    @classmethod
-    def _from_saved(cls, folder: Path, manifest: dict, store, autoflush: bool) -> KnowledgeBase:
-        from dashkb.abox.kb_checks import read_layers
-
-        lpath = folder / _LAYERS
-        a = read_layers(lpath, n_kinds=len(_KINDS), n_classes=len(manifest["semantics"]["classes"]),
-                        grid_shape=_grid_shape())
-        topo_m = manifest["topology"]
-        params = _dataclass_from_json(TopologyParams(), topo_m["params"])
-        topo = TopologicalLayer(origin=tuple(topo_m["origin"]), params=params)
-        g = topo.graph
-        g.graph.update(topo_m.get("graph_attributes", {}))
-        n_nodes = a["node_ids"].shape[0]
-        for name, shape in (("node_kind", (n_nodes,)), ("node_xy", (n_nodes, 2)), ("node_lattice", (n_nodes, 2)),
-                            ("node_created", (n_nodes,)), ("node_visited", (n_nodes,))):
-            if a[name].shape != shape:
-                raise FileFormatError(f"{name} has shape {a[name].shape}, expected {shape}", path=str(lpath))
-        for i in range(n_nodes):
-            n = int(a["node_ids"][i])
-            visited = int(a["node_visited"][i])
-            ij = (int(a["node_lattice"][i, 0]), int(a["node_lattice"][i, 1]))
-            g.add_node(n, kind=_KINDS[int(a["node_kind"][i])],
-                       xy=(float(a["node_xy"][i, 0]), float(a["node_xy"][i, 1])), lattice=ij,
-                       created=int(a["node_created"][i]), visited=None if visited < 0 else visited)
-        n_edges = a["edge_ends"].shape[0]
-        for i in range(n_edges):
-            u, v = (int(x) for x in a["edge_ends"][i])
-            views = {}
-            for end, k in ((u, int(a["edge_views"][i, 0])), (v, int(a["edge_views"][i, 1]))):
-                if k >= 0:
-                    views[end] = k
-            g.add_edge(u, v, probability=float(a["edge_probability"][i]), travelled=bool(a["edge_travelled"][i]),
-                       length_m=float(a["edge_length"][i]), views=views)
-        topo.reindex(int(topo_m["next_id"]))
-        topo.step = int(topo_m["step"])
-        cur = topo_m["current_place"]
-        topo.current_place = None if cur is None else int(cur)
-        sm = manifest["semantics"]
-        k = len(sm["classes"])
-        sem = SemanticLayer.from_arrays(sm["classes"], a["sem_ids"], a["sem_probabilities"].reshape(-1, k),
-                                        a["sem_log_likelihood"], novelty_threshold=float(sm["novelty_threshold"]),
-                                        doorway_class=sm["doorway_class"], room_novel_share=sm["room_novel_share"])
-        grid_ids = [int(i) for i in a["grid_ids"]]
-        grids = {i: a["grids"][k] for k, i in enumerate(grid_ids)}
-        headings = {i: float(a["grid_headings"][k]) for k, i in enumerate(grid_ids)}
-        kb = cls.__new__(cls)
-        kb._setup(manifest["kb_id"], topo, sem, grids, headings, manifest.get("pose"),
-                  manifest.get("metadata"), store, autoflush)
-        kb._derive_all()
-        return kb

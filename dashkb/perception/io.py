@@ -1,15 +1,28 @@
-"""Small file helpers shared by every writer in dashkb: atomic writes and data-folder lookup."""
+"""Small file helpers shared by every writer in dashkb: atomic writes of a file or a whole
+folder, fsync, checksums, progress bars and data-folder lookup.
+
+**A folder replaced atomically** (:func:`atomic_write_dir`): the new version is written and
+fsynced in a sibling folder ``.NAME.new-PID-*``, then swapped in with one
+``renameat2(RENAME_EXCHANGE)`` where the kernel offers it, else with two renames, the old version
+kept as ``.NAME.old`` (:func:`previous_version`) in between; a crash at any point leaves a
+complete version, either at ``NAME`` or at ``.NAME.old``."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
+import sys
 import tempfile
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "default_data_dir", "json_default", "progress_bar", "set_quiet"]
+__all__ = ["atomic_write", "atomic_write_dir", "atomic_write_text", "default_data_dir", "exchange_paths",
+           "fsync_path", "json_default", "previous_version", "progress_bar", "read_json_file",
+           "remove_stale_new_dirs", "set_quiet", "sha256_file", "write_synced"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
@@ -23,9 +36,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
         if hasattr(os, "fchmod"):  # mkstemp makes 0600; a written file follows the umask like open()'s
             os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
+            _fill_synced(f, write)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -34,6 +45,143 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
             pass
         raise
     return path
+
+
+def _fill_synced(f: BinaryIO, write: Callable[[BinaryIO], object]) -> None:
+    write(f)
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def write_synced(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
+    """Write a new file with ``write(f)`` and fsync it before returning: for the files of a
+    folder that :func:`atomic_write_dir` swaps in whole (the file itself is not atomic)."""
+    path = Path(path)
+    with open(path, "wb") as f:
+        _fill_synced(f, write)
+    return path
+
+
+def fsync_path(path: str | os.PathLike) -> None:
+    """fsync a file or a folder (a folder's entries; skipped on Windows, which cannot open one)."""
+    if os.name == "nt" and Path(path).is_dir():  # pragma: no cover
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes (hex), read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def exchange_paths(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Atomically exchange two paths with Linux's renameat2(RENAME_EXCHANGE); False where the
+    platform, the C library or the file system does not offer it."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    import errno
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(str(a)), at_fdcwd, os.fsencode(str(b)), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EXDEV):
+        return False
+    raise OSError(err, os.strerror(err), str(a))
+
+
+def previous_version(target: str | os.PathLike) -> Path:
+    """Where :func:`atomic_write_dir` keeps the old version of ``target`` during a two-rename swap."""
+    target = Path(target)
+    return target.parent / f".{target.name}.old"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # alive, another user's
+        return True
+    return True
+
+
+def remove_stale_new_dirs(target: str | os.PathLike) -> list[Path]:
+    """Remove the ``.NAME.new-PID-*`` folders of writes whose process is gone (killed before
+    its swap); a write in progress in a live process is left alone. Returns what was removed."""
+    target = Path(target)
+    removed = []
+    prefix = f".{target.name}.new-"
+    for d in target.parent.iterdir():
+        if not d.name.startswith(prefix):
+            continue
+        pid_text = d.name[len(prefix):].partition("-")[0]
+        if not pid_text.isdigit() or not d.is_dir():
+            continue
+        pid = int(pid_text)
+        if pid != os.getpid() and not _pid_alive(pid):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
+def _swap_into_place(new: Path, target: Path) -> None:
+    """Make ``new`` the folder ``target`` (see the module docstring); ``new`` is consumed."""
+    parent = target.parent
+    old = previous_version(target)
+    if not target.exists():
+        os.rename(new, target)
+        fsync_path(parent)
+        if old.exists():
+            shutil.rmtree(old, ignore_errors=True)
+        return
+    if exchange_paths(new, target):
+        fsync_path(parent)
+        shutil.rmtree(new, ignore_errors=True)  # now the previous version
+        return
+    if old.exists():  # garbage of an earlier interrupted swap: target is complete
+        shutil.rmtree(old)
+    os.rename(target, old)
+    fsync_path(parent)
+    os.rename(new, target)
+    fsync_path(parent)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def atomic_write_dir(target: str | os.PathLike, fill: Callable[[Path], object]) -> Path:
+    """Replace the folder ``target`` atomically (see the module docstring): ``fill(folder)``
+    writes the new version's files (fsynced, e.g. with :func:`write_synced`) into a fresh
+    sibling folder, which is fsynced and swapped in. On a failure the sibling is removed and
+    the previous version stays. Returns ``target``."""
+    target = Path(target)
+    parent = target.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_new_dirs(target)
+    new = parent / f".{target.name}.new-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    new.mkdir()
+    try:
+        fill(new)
+        fsync_path(new)
+        _swap_into_place(new, target)
+    except BaseException:
+        shutil.rmtree(new, ignore_errors=True)
+        raise
+    return target
 
 
 def current_umask() -> int:

@@ -18,6 +18,7 @@ from dashkb.abox.kb import FORMAT_VERSION, KnowledgeBase
 from dashkb.abox.store import EmbeddedStore, OxigraphServer, RemoteStore, oxigraph_binary
 from dashkb.cli import main
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, RefusedError, StoreError
+from dashkb.perception import io as file_io
 from dashkb.perception.maps import FREE, OCCUPIED, OccupancyMap
 
 CORRIDOR_ROOM = [(0.8 + 0.6 + 0.5) / 3, (0.1 + 0.2 + 0.3) / 3, (0.05 + 0.1 + 0.1) / 3, (0.05 + 0.1 + 0.1) / 3]
@@ -385,7 +386,7 @@ def test_a_crash_between_the_two_renames_is_recovered_on_load(tmp_path, monkeypa
     kb = _rich_kb()
     target = kb.save(tmp_path / "kb")
     kb.set_metadata("version", 2)
-    monkeypatch.setattr(kb_module, "_exchange", lambda a, b: False)  # no renameat2: two renames
+    monkeypatch.setattr(file_io, "exchange_paths", lambda a, b: False)  # no renameat2: two renames
     real_rename = os.rename
     calls = []
 
