@@ -170,6 +170,7 @@ class RdfSync:
         """Group mutations: the store gets them in one update when the outermost block ends.
 
         Examples:
+            >>> from dashkb.abox.kb import KnowledgeBase
             >>> kb = KnowledgeBase("batch")
             >>> with kb.batch():
             ...     ids = [kb.add_place((0.8 * i, 0.0)) for i in range(3)]
