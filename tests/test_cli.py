@@ -112,7 +112,7 @@ def test_an_unexpected_failure_is_one_line_with_its_own_exit_code(tmp_path, caps
     err = capsys.readouterr().err
     import re
 
-    assert re.fullmatch(re.escape("dashkb info: internal error: ValueError: boom at dashkb/cli.py:") + r"\d+"
+    assert re.fullmatch(re.escape("dashkb info: internal error: ValueError: boom at dashkb/cli/logs.py:") + r"\d+"
                         + re.escape(f" (_cmd_info) (on path {log}); run with --debug for the traceback\n"), err), err
 
 
@@ -211,12 +211,12 @@ def _reader_problems(info: dict) -> list[dict]:
 
 
 def test_the_model_line_says_which_dgsm_and_where_it_came_from():
-    from dashkb.cli import _model_line
+    from dashkb.cli.common import model_line
 
-    assert _model_line({"source": "cache", "path": "/c/m.dgsm", "description": "generated floors"}) == \
+    assert model_line({"source": "cache", "path": "/c/m.dgsm", "description": "generated floors"}) == \
         "  model: cached default model /c/m.dgsm (generated floors)"
-    assert _model_line({"source": "file", "path": "mine.dgsm"}) == "  model: model file mine.dgsm"
-    assert _model_line({"path": "mine.dgsm"}) == "  model: model file mine.dgsm"
+    assert model_line({"source": "file", "path": "mine.dgsm"}) == "  model: model file mine.dgsm"
+    assert model_line({"path": "mine.dgsm"}) == "  model: model file mine.dgsm"
 
 
 def test_a_model_file_given_to_explore_is_named_with_its_source(tmp_path):
