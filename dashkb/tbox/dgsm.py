@@ -35,16 +35,16 @@ Examples:
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
-from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.errors import InvalidInputError
+from dashkb.tbox.calibration import fit_temperature, log_normalise, log_sum_exp
+from dashkb.tbox.dgsm_mpe import DGSMDescriptors, DGSMExplanations
+from dashkb.tbox.model_file import DGSMFile
 from dashkb.tbox.spn import SPNStructure, class_mixture_structure, dgsm_class_structure
 
 __all__ = [
@@ -65,60 +65,7 @@ N_CELLS: int = N_ANGLES * N_RINGS
 #: Views (45 degree sectors) per place.
 N_VIEWS: int = 8
 
-_FORMAT = "dashkb-dgsm"
-_VERSION = 1
 _LEARNING = ("hard_em", "soft_em", "gd_ll", "gd_cll")
-
-
-def _log_sum_exp(j: np.ndarray) -> np.ndarray:
-    """(N, 1) ``log sum_k exp j[:, k]``, guarded (a row of -inf gives -inf, not NaN)."""
-    mx = j.max(axis=1, keepdims=True)
-    mx = np.where(np.isfinite(mx), mx, 0.0)
-    return mx + np.log(np.exp(j - mx).sum(axis=1, keepdims=True))
-
-
-def _log_normalise(j: np.ndarray) -> np.ndarray:
-    """Rows of log-weights to log-probabilities."""
-    return j - _log_sum_exp(j)
-
-
-def fit_temperature(joint_log: np.ndarray, labels: np.ndarray, *, bounds: tuple[float, float] = (1e-2, 1e4)) -> float:
-    """The temperature T that calibrates a classifier's posterior (temperature scaling, Guo et
-    al. 2017): the T minimising the mean negative log-likelihood of the labels under
-    ``softmax(joint_log / T)``, searched on log T within ``bounds``.
-
-    A DGSM's class posteriors are nearly one-hot (the classes' log-likelihoods over 1176 cells
-    differ by tens to hundreds of nats), also where it is wrong; a calibrated posterior gives
-    the planner's assumptive costs ``-log P`` their meaning.
-
-    Args:
-        joint_log: (N, K) ``log p(x, c)`` (e.g. ``class_log_likelihood + log prior``).
-        labels: (N,) column index of each sample's true class.
-
-    Examples:
-        >>> j = np.array([[0.0, -40.0], [0.0, -40.0], [-40.0, 0.0], [0.0, -40.0]])
-        >>> 10 < fit_temperature(j, np.array([0, 0, 1, 1])) < 100   # one in four wrong: softened
-        True
-    """
-    from scipy.optimize import minimize_scalar
-
-    j = np.asarray(joint_log, dtype=float)
-    y = np.asarray(labels).reshape(-1)
-    if j.ndim != 2 or j.shape[0] != y.size or y.size == 0:
-        raise InvalidInputError(f"fit_temperature wants (N, K) log-weights and N labels, got {j.shape} and {y.shape}")
-    if y.min() < 0 or y.max() >= j.shape[1]:
-        raise InvalidInputError(f"labels must be column indices in [0, {j.shape[1]}), got {y.min()}..{y.max()}")
-    ok = np.isfinite(j).all(axis=1)
-    j, y = j[ok], y[ok]
-    if y.size == 0:
-        return 1.0
-
-    def nll(log_t: float) -> float:
-        return float(-_log_normalise(j / math.exp(log_t))[np.arange(y.size), y].mean())
-
-    res = minimize_scalar(nll, bounds=(math.log(bounds[0]), math.log(bounds[1])), method="bounded",
-                          options={"xatol": 1e-3})
-    return float(math.exp(res.x))
 
 
 def view_cells(n_angles: int = N_ANGLES, n_rings: int = N_RINGS, n_views: int = N_VIEWS) -> list[np.ndarray]:
@@ -141,25 +88,7 @@ def view_cells(n_angles: int = N_ANGLES, n_rings: int = N_RINGS, n_views: int = 
     return out
 
 
-@dataclass(frozen=True)
-class DGSMDescriptors:
-    """Descriptors of places, read off the MPE explanation.
-
-    Attributes:
-        category: (N,) the class of the MPE explanation (a value of ``classes_``).
-        view: (N, n_views) int, the view descriptor D^V of each view: which of the
-            ``n_view_components`` view components the explanation uses.
-        place: (N, n_place_sums) int, the place descriptor D^P: the latent value (best child,
-            weights included, max-product values) of every place-level sum of the MPE class,
-            the class root last (-1 pads classes with fewer place sums).
-    """
-
-    category: np.ndarray
-    view: np.ndarray
-    place: np.ndarray
-
-
-class DGSM(ClassifierMixin, BaseEstimator):
+class DGSM(DGSMExplanations, DGSMFile, ClassifierMixin, BaseEstimator):
     """The Deep Generative Spatial Model, a scikit-learn estimator (classifier).
 
     ``get_params`` / ``set_params``, :func:`sklearn.base.clone` and model selection
@@ -194,40 +123,7 @@ class DGSM(ClassifierMixin, BaseEstimator):
     (Paper: 92.7 +- 6.2 %, AUC 0.81, completion 77.1 %. The shortfall in accuracy is in small
     offices taken for large ones on floor 4, large for small on floors 6 and 7.)
 
-    What did not help (split 4, 30 epochs unless said): rotation augmentation by 8 x 45
-    degrees (71 %, AUC 0.52: the map frame carries the building's axes), classic hard EM
-    without accumulation (58 %: collapses in 5 epochs), soft EM from the start (76 %: stays
-    near its symmetric start) or as 5 epochs of fine-tuning (76 %), discriminative
-    fine-tuning by Adam on the conditional likelihood (``finetune="gd_cll"``, 6 epochs at
-    0.01: 78 %; 3 epochs at 0.002: 83.6 %, no change), a start count of 0.1 (79 %), start counts per sum instead of per weight
-    (84 %, as 1 per weight), balanced class priors (+- 0.5 %), max-product classification
-    (80 %), UNKNOWN as missing in training (76 % mean of splits 4 and 6; better novelty),
-    an ensemble of 3 structure seeds (83.5 %). All four splits, the default otherwise, on the
-    dataset as the code of 2026-12-13 11:30 builds it (the default itself: 86.7 / 86.2 /
-    86.7 % with ``random_state`` 0 / 1 / 2, so differences below about 1 point are seed
-    noise): UNKNOWN cells marginalised at test time only, the model
-    trained with UNKNOWN as a state (``predict(grids, mask=grids == 2)``: 72.7 %),
-    ``pseudo_count=5`` (86.5 %), ``n_view_components=20`` (86.7 %), ``max_epochs=100`` (the
-    paper's stopping rule, which then fires after 26-64 epochs: 86.9 %), training grids also
-    turned by 180 degrees (``rotations=2``, which keeps the building's axes: 88.1 / 86.5 /
-    86.4 % for seeds 0 / 1 / 2, +0.5 on average), or, with the training grids augmented
-    before ``fit``, mirrored (x -> -x: 87.2 / 86.3 / 86.2 %) or under all four axis
-    symmetries (identity, both mirrors, half turn; 4 x the data: 87.8 / 86.7 / 87.6 %, +0.8
-    on average, the best we found; leave-one-floor-out inside the training floors at seed 0,
-    never the test floor, prefers the half turn and the four symmetries too: 87.2 and 87.0
-    against 85.9 %), dropping the ``floor6_base`` sequences from the dataset (84.2 %). Most
-    remaining errors are in three rooms whose size contradicts their label (``4-1PO-1``,
-    14.7 m2 and 3.1 m across y, against 2.3-2.7 m for the other small offices; ``6-MPO-1``,
-    3.4 m, and ``7-2PO-1``, 2.7 m, against 3.5-4.9 m for the other large offices): 52, 14 and
-    21 % of their places right; without them in the test sets the default reaches 89.5 %.
-    **Grids from the robot's own map** (as COLD-PlaceScans made theirs; ``dashkb dataset cold
-    --grids drive``: each sequence driven with the laser simulator, mapped by the RBPF with 10
-    particles and 0.5 m / 0.5 rad updates, ``benchmarks/cold_grid_sources.py``) do not close the
-    gap: on the same 966 places of the sequences ``floor*_cloudy_a1`` and ``floor*_cloudy_b``
-    the four splits give 81.9 / 90.8 / 71.7 / 86.1 % (82.6 +- 7.1 %, AUC 0.822, completion
-    78.1 %) with grids from the floor map and 76.1 / 88.8 / 69.1 / 83.4 % (79.4 +- 7.4 %, AUC
-    0.843, completion 76.9 %) with grids from the robot's map (UNKNOWN 36.8 % of the cells
-    against 31.9 %); on the ``a1`` sequences alone (481 places) 80.7 +- 7.4 % and 79.4 +- 8.3 %.
+    What else was tried, and the grids from the robot's own map: docs/decisions/0007.
 
     Args (hyper-parameters, stored as given):
         n_view_components: sums at the top of each view (the view descriptor's values).
@@ -742,7 +638,7 @@ class DGSM(ClassifierMixin, BaseEstimator):
         if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature > 0):
             raise InvalidInputError(f"temperature must be a finite number > 0, got {temperature!r}")
         j = self._joint(grids, mask) / float(temperature)
-        return _log_normalise(j)
+        return log_normalise(j)
 
     def predict_proba(self, grids, mask=None, *, temperature: float = 1.0) -> np.ndarray:
         """(N, n_classes) ``p(c | x)``, missing cells (``mask``) marginalised (``temperature``:
@@ -769,113 +665,7 @@ class DGSM(ClassifierMixin, BaseEstimator):
             j = self._joint(cells, unk if extra is None else unk | extra)
         else:
             j = self._joint(grids, mask)
-        return _log_sum_exp(j)[:, 0]
-
-    def _mpe(self, x, m, want_descriptors: bool = False):
-        """MPE over class, latents and missing cells: (states, class index, view, place).
-
-        One max-product pass of :meth:`joint_spn` with C missing gives every class's
-        ``max log S_c``; the class is the best child of the root (``log prior_c + max log
-        S_c``, the first on ties), and the downward pass runs on the samples of each class in
-        turn (it then visits only that class's sub-network).
-        """
-        import torch
-
-        joint = self.joint_spn()
-        groups = joint.structure.groups
-        n_cls = len(self.spns_)
-        xj, mj = self._joint_evidence(x, m)
-        up = joint.upward(xj, mj, mode="max", validate=False)
-        root_lw = joint.log_weights.detach()[-n_cls:]
-        best = (up.values[self._joint_cache["rows"]].T + root_lw).max(dim=1).indices
-        states = x.clone()
-        view = place = None
-        if want_descriptors:
-            sizes = [groups[f"place_sums/{k}"].size for k in range(n_cls)]
-            view = torch.zeros((x.shape[0], int(self.n_views)), dtype=torch.int64)
-            place = torch.full((x.shape[0], max(sizes)), -1, dtype=torch.int64)
-        for k in range(n_cls):
-            rows = torch.nonzero(best == k).squeeze(1)
-            if rows.numel() == 0:
-                continue
-            nodes = groups[f"view_components/{k}"] if want_descriptors else None
-            st, on, _ = joint.mpe_path(xj, mj, nodes, rows=rows, upward=up)
-            states[rows] = st[:, :-1]
-            if want_descriptors:
-                view[rows] = on.to(torch.int64).argmax(dim=-1)
-                place[rows, :sizes[k]] = joint.latent_argmax(
-                    xj[rows], mj[rows], groups[f"place_sums/{k}"], mode="max", upward=up.rows(rows))
-        return states, best, view, place
-
-    def complete(self, grids, mask) -> np.ndarray:
-        """Fill the masked cells with the MPE explanation; other cells are returned unchanged.
-
-        The explanation maximises over the class, all latent variables and the masked cells
-        (with ``unknown="missing"``, UNKNOWN cells are missing too but are left as UNKNOWN).
-
-        Args:
-            grids: (N, angles, rings) or (N, cells) cell states.
-            mask: bool array of the same shape, True = cell to fill.
-
-        Returns:
-            The grids, same shape and dtype, with the masked cells filled.
-        """
-        import torch
-
-        self._check_fitted()
-        if mask is None:
-            raise InvalidInputError("complete needs a mask (True = cell to fill)")
-        g = np.asarray(grids)
-        cells, shape = self._cells(g)
-        msk = self._mask(mask, shape, cells.shape[0])
-        x, m = self._evidence(cells, msk)
-        out = cells.copy()
-        with torch.no_grad():
-            for sl in self._batches(cells.shape[0]):
-                st, _, _, _ = self._mpe(x[sl], m[sl])
-                blk = out[sl]
-                mm = msk[sl]
-                blk[mm] = st.numpy()[mm]
-                out[sl] = blk
-        return out.reshape(shape).astype(g.dtype, copy=False)
-
-    def generate(self, category) -> np.ndarray:
-        """The prototypical grid of a class: the MPE explanation with no evidence given C.
-
-        Args:
-            category: a class label (a value of ``classes_``).
-
-        Returns:
-            (angles, rings) uint8 cell states (the paper's Fig. 7).
-        """
-        import torch
-
-        self._check_fitted()
-        hits = np.flatnonzero(self.classes_ == category)
-        if hits.size != 1:
-            raise InvalidInputError(f"category {category!r} is not one of the classes {self.classes_.tolist()}")
-        s = self.spns_[int(hits[0])]
-        n = self._n_cells
-        x = torch.zeros((1, n), dtype=torch.int64)
-        m = torch.ones((1, n), dtype=torch.bool)
-        st, _ = s.mpe(x, m)
-        return st.numpy().reshape(int(self.grid_shape[0]), int(self.grid_shape[1])).astype(np.uint8)
-
-    def descriptors(self, grids, mask=None) -> DGSMDescriptors:
-        """View and place descriptors of each grid (the latent values of the MPE explanation)."""
-        import torch
-
-        self._check_fitted()
-        cells, shape = self._cells(grids)
-        x, m = self._evidence(cells, self._mask(mask, shape, cells.shape[0]))
-        cats, views, places = [], [], []
-        with torch.no_grad():
-            for sl in self._batches(cells.shape[0]):
-                _, best, view, place = self._mpe(x[sl], m[sl], want_descriptors=True)
-                cats.append(self.classes_[best.numpy()])
-                views.append(view.numpy())
-                places.append(place.numpy())
-        return DGSMDescriptors(np.concatenate(cats), np.concatenate(views), np.concatenate(places))
+        return log_sum_exp(j)[:, 0]
 
     def to_spn(self) -> tuple[SPNStructure, np.ndarray]:
         """The whole model as one SPN over (cells, C): its structure and log-weights.
@@ -889,161 +679,3 @@ class DGSM(ClassifierMixin, BaseEstimator):
         lw = np.concatenate([s.log_weights.detach().numpy().astype(np.float64) for s in self.spns_]
                             + [np.log(self.class_prior_)])
         return structure, lw
-
-    # -- persistence ------------------------------------------------------------------------
-
-    def _config(self) -> dict:
-        params = self.get_params()
-        params["grid_shape"] = [int(v) for v in self.grid_shape]
-        return {
-            "format": _FORMAT,
-            "version": _VERSION,
-            "params": params,
-            "classes": [int(c) for c in self.classes_],
-            "structure_seeds": self.structure_seeds_,
-            "structure_digests": [s.structure.digest() for s in self.spns_],
-            "n_weights": self.n_weights_,
-            "training": [{"epochs": int(r.n_epochs), "converged": bool(r.converged),
-                          "objective": [float(v) for v in r.objective]} for r in self.fit_results_],
-            "fit_seconds": float(getattr(self, "fit_seconds_", 0.0)),
-        }
-
-    def save(self, path) -> None:
-        """Write the fitted model as plain tensors plus a JSON config, in one file.
-
-        The format is safetensors when the ``safetensors`` package is installed (the JSON in
-        its metadata under ``"dgsm_config"``), else a ``torch.save`` dict of tensors (the JSON
-        as a uint8 tensor ``"__config__"``), read back with ``torch.load(weights_only=True)``.
-        Structures are not stored: they are regenerated from their seeds and checked against
-        the stored digests, so a loaded model is bit-identical. The config records the SHA-256
-        of the tensors (``weights_sha256``), checked by :meth:`load`.
-        """
-        import torch
-
-        from dashkb.perception.io import atomic_write
-
-        self._check_fitted()
-        tensors = {
-            "classes": torch.as_tensor(np.asarray(self.classes_, dtype=np.int64)),
-            "class_prior": torch.as_tensor(np.asarray(self.class_prior_, dtype=np.float64)),
-        }
-        for k, s in enumerate(self.spns_):
-            tensors[f"log_weights.{k}"] = s.log_weights.detach().clone().contiguous()
-        from dashkb.tbox.model_file import DIGEST_KEY, weights_digest
-
-        config = self._config()
-        config = json.dumps({**config, DIGEST_KEY: weights_digest(tensors, config)})
-        try:
-            from safetensors.torch import save as st_save
-            data = st_save(tensors, metadata={"dgsm_config": config})
-        except ImportError:
-            import io
-
-            buf = io.BytesIO()
-            tensors["__config__"] = torch.frombuffer(bytearray(config.encode()), dtype=torch.uint8)
-            torch.save(tensors, buf)
-            data = buf.getvalue()
-        atomic_write(path, lambda f: f.write(data))
-
-    @classmethod
-    def load(cls, path) -> DGSM:
-        """Read a model written by :meth:`save` (never unpickles objects).
-
-        Every field and tensor is checked first (see :mod:`dashkb.tbox.model_file`): a
-        damaged or edited file is a FileFormatError naming the file and the field.
-        """
-        from dashkb.tbox.model_file import (check_config, check_digest, check_log_weights, check_structure_size,
-                                            check_tensors)
-
-        p = Path(path)
-        try:
-            raw = p.read_bytes()
-        except OSError as e:
-            raise FileFormatError(f"cannot read DGSM model: {e.strerror or e}", path=str(p)) from None
-        tensors, config = cls._read_file(raw, p)
-        if not isinstance(config, dict):
-            raise FileFormatError(f"the DGSM config must be a JSON object, got {type(config).__name__}", path=str(p))
-        check_digest(tensors, config, p)
-        params = check_config(config, p, set(cls().get_params()))
-        if config.get("format") != _FORMAT or config.get("version") != _VERSION:
-            raise FileFormatError(
-                f"not a {_FORMAT} v{_VERSION} model (format {config.get('format')!r}, "
-                f"version {config.get('version')!r})", path=str(p))
-        check_tensors(tensors, config, p)
-        try:
-            model = cls(**params)
-            model._check_params()
-        except (TypeError, ValueError) as e:
-            raise FileFormatError(f"the DGSM config's params are invalid: {e}", path=str(p)) from None
-        for k in range(len(config["classes"])):
-            check_structure_size(model.get_params(), int(tensors[f"log_weights.{k}"].shape[0]), p)
-        try:
-            structures = [model._structure(int(seed)) for seed in config["structure_seeds"]]
-        except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
-            raise FileFormatError(f"the DGSM config's params do not make a model: {type(e).__name__}: {e}",
-                                  path=str(p)) from None
-        from dashkb.tbox.engine import CompiledSPN, FitResult
-
-        spns = []
-        for k, (structure, seed, digest) in enumerate(zip(structures, config["structure_seeds"],
-                                                          config["structure_digests"])):
-            if structure.digest() != digest:
-                raise FileFormatError(
-                    f"class {k}: the structure regenerated from seed {seed} differs from the saved "
-                    f"one (digest {structure.digest()[:12]} != {digest[:12]})", path=str(p))
-            key = f"log_weights.{k}"
-            check_log_weights(key, tensors[key], structure, p)
-            spns.append(CompiledSPN(structure, log_weights=tensors[key], check=False))
-        model.classes_ = tensors["classes"].numpy().copy()
-        model.class_prior_ = tensors["class_prior"].numpy().copy()
-        model.structure_seeds_ = [int(s) for s in config["structure_seeds"]]
-        model.spns_ = spns
-        model.n_weights_ = [s.n_weights for s in spns]
-        model.n_features_in_ = model._n_cells
-        try:
-            model.fit_results_ = [FitResult(np.asarray(t["objective"], dtype=float), int(t["epochs"]),
-                                            bool(t["converged"]), 0.0) for t in config.get("training", [])]
-            model.fit_seconds_ = float(config.get("fit_seconds", 0.0))
-        except (TypeError, ValueError, KeyError) as e:
-            raise FileFormatError(f"the DGSM config's training record is malformed: {type(e).__name__}: {e}",
-                                  path=str(p)) from None
-        return model
-
-    @staticmethod
-    def _read_file(raw: bytes, p: Path) -> tuple[dict, object]:
-        """The tensors and the parsed JSON config of a model file's bytes."""
-        import torch
-
-        from dashkb.tbox.model_file import torch_load_message
-
-        if raw[:2] == b"PK":
-            import io
-
-            try:
-                tensors = torch.load(io.BytesIO(raw), weights_only=True)
-            except Exception as e:  # noqa: BLE001 - any failure is a format error
-                raise FileFormatError(f"not a DGSM model: {torch_load_message(e)}", path=str(p)) from None
-            if not isinstance(tensors, dict) or not isinstance(tensors.get("__config__"), torch.Tensor):
-                raise FileFormatError("not a DGSM model (no __config__ tensor)", path=str(p))
-            config_text = bytes(tensors.pop("__config__").numpy().tobytes())
-        else:
-            try:
-                from safetensors.torch import load as st_load
-            except ImportError as e:
-                raise FileFormatError("the model is a safetensors file and the safetensors "
-                                      "package is not installed", path=str(p)) from e
-            try:
-                tensors = st_load(raw)
-                header_len = int.from_bytes(raw[:8], "little")
-                header = json.loads(raw[8:8 + header_len])
-                config_text = header.get("__metadata__", {}).get("dgsm_config")
-            except Exception as e:  # noqa: BLE001
-                raise FileFormatError(f"not a DGSM model: {str(e).splitlines()[0] if str(e) else type(e).__name__}",
-                                      path=str(p)) from None
-            if not isinstance(config_text, str):
-                raise FileFormatError("not a DGSM model (no dgsm_config metadata)", path=str(p))
-        try:
-            config = json.loads(config_text)
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise FileFormatError(f"DGSM config is not JSON: {e}", path=str(p)) from None
-        return tensors, config

@@ -1,4 +1,5 @@
-"""Checks of a DGSM model file's content (used by :meth:`dashkb.tbox.dgsm.DGSM.load`).
+"""The DGSM model file: writing and reading it (:class:`DGSMFile`, the ``save`` and ``load`` of
+:class:`~dashkb.tbox.dgsm.DGSM`) and the checks of its content.
 
 A model file holds plain tensors and a JSON config. Every field is checked before it is used,
 so a damaged or hand-edited file is a :class:`~dashkb.errors.FileFormatError` naming the file
@@ -18,13 +19,23 @@ and the field, never a ``KeyError`` here or a NaN score later:
 from __future__ import annotations
 
 import hashlib
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dashkb.errors import FileFormatError
 
-__all__ = ["weights_digest", "check_digest", "check_config", "check_tensors", "check_structure_size",
+if TYPE_CHECKING:
+    from dashkb.tbox.dgsm import DGSM
+
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "DGSMFile", "weights_digest", "check_digest", "check_config", "check_tensors", "check_structure_size",
            "check_log_weights", "torch_load_message"]
+
+#: The ``format`` and ``version`` of a DGSM model file's config.
+FORMAT_NAME = "dashkb-dgsm"
+FORMAT_VERSION = 1
 
 #: How far a sum node's weights may sum from 1 (as ``|log sum w|``): float32 rounding of
 #: normalised weights stays below 1e-6; a damaged weight moves the sum far more.
@@ -207,3 +218,157 @@ def torch_load_message(exc: BaseException) -> str:
         return "the file holds Python objects other than plain tensors, which dashkb never unpickles"
     first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
     return first[:300]
+
+
+class DGSMFile:
+    """The ``save`` and ``load`` of :class:`~dashkb.tbox.dgsm.DGSM` (see the module docstring);
+    a part of the DGSM, not a class of its own."""
+
+    def _config(self) -> dict:
+        params = self.get_params()
+        params["grid_shape"] = [int(v) for v in self.grid_shape]
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "params": params,
+            "classes": [int(c) for c in self.classes_],
+            "structure_seeds": self.structure_seeds_,
+            "structure_digests": [s.structure.digest() for s in self.spns_],
+            "n_weights": self.n_weights_,
+            "training": [{"epochs": int(r.n_epochs), "converged": bool(r.converged),
+                          "objective": [float(v) for v in r.objective]} for r in self.fit_results_],
+            "fit_seconds": float(getattr(self, "fit_seconds_", 0.0)),
+        }
+
+    def save(self, path) -> None:
+        """Write the fitted model as plain tensors plus a JSON config, in one file.
+
+        The format is safetensors when the ``safetensors`` package is installed (the JSON in
+        its metadata under ``"dgsm_config"``), else a ``torch.save`` dict of tensors (the JSON
+        as a uint8 tensor ``"__config__"``), read back with ``torch.load(weights_only=True)``.
+        Structures are not stored: they are regenerated from their seeds and checked against
+        the stored digests, so a loaded model is bit-identical. The config records the SHA-256
+        of the tensors (``weights_sha256``), checked by :meth:`load`.
+        """
+        import torch
+
+        from dashkb.perception.io import atomic_write
+
+        self._check_fitted()
+        tensors = {
+            "classes": torch.as_tensor(np.asarray(self.classes_, dtype=np.int64)),
+            "class_prior": torch.as_tensor(np.asarray(self.class_prior_, dtype=np.float64)),
+        }
+        for k, s in enumerate(self.spns_):
+            tensors[f"log_weights.{k}"] = s.log_weights.detach().clone().contiguous()
+        config = self._config()
+        config = json.dumps({**config, DIGEST_KEY: weights_digest(tensors, config)})
+        try:
+            from safetensors.torch import save as st_save
+            data = st_save(tensors, metadata={"dgsm_config": config})
+        except ImportError:
+            import io
+
+            buf = io.BytesIO()
+            tensors["__config__"] = torch.frombuffer(bytearray(config.encode()), dtype=torch.uint8)
+            torch.save(tensors, buf)
+            data = buf.getvalue()
+        atomic_write(path, lambda f: f.write(data))
+
+    @classmethod
+    def load(cls, path) -> DGSM:
+        """Read a model written by :meth:`save` (never unpickles objects).
+
+        Every field and tensor is checked first (see :mod:`dashkb.tbox.model_file`): a
+        damaged or edited file is a FileFormatError naming the file and the field.
+        """
+        p = Path(path)
+        try:
+            raw = p.read_bytes()
+        except OSError as e:
+            raise FileFormatError(f"cannot read DGSM model: {e.strerror or e}", path=str(p)) from None
+        tensors, config = cls._read_file(raw, p)
+        if not isinstance(config, dict):
+            raise FileFormatError(f"the DGSM config must be a JSON object, got {type(config).__name__}", path=str(p))
+        check_digest(tensors, config, p)
+        params = check_config(config, p, set(cls().get_params()))
+        if config.get("format") != FORMAT_NAME or config.get("version") != FORMAT_VERSION:
+            raise FileFormatError(
+                f"not a {FORMAT_NAME} v{FORMAT_VERSION} model (format {config.get('format')!r}, "
+                f"version {config.get('version')!r})", path=str(p))
+        check_tensors(tensors, config, p)
+        try:
+            model = cls(**params)
+            model._check_params()
+        except (TypeError, ValueError) as e:
+            raise FileFormatError(f"the DGSM config's params are invalid: {e}", path=str(p)) from None
+        for k in range(len(config["classes"])):
+            check_structure_size(model.get_params(), int(tensors[f"log_weights.{k}"].shape[0]), p)
+        try:
+            structures = [model._structure(int(seed)) for seed in config["structure_seeds"]]
+        except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
+            raise FileFormatError(f"the DGSM config's params do not make a model: {type(e).__name__}: {e}",
+                                  path=str(p)) from None
+        from dashkb.tbox.engine import CompiledSPN, FitResult
+
+        spns = []
+        for k, (structure, seed, digest) in enumerate(zip(structures, config["structure_seeds"],
+                                                          config["structure_digests"])):
+            if structure.digest() != digest:
+                raise FileFormatError(
+                    f"class {k}: the structure regenerated from seed {seed} differs from the saved "
+                    f"one (digest {structure.digest()[:12]} != {digest[:12]})", path=str(p))
+            key = f"log_weights.{k}"
+            check_log_weights(key, tensors[key], structure, p)
+            spns.append(CompiledSPN(structure, log_weights=tensors[key], check=False))
+        model.classes_ = tensors["classes"].numpy().copy()
+        model.class_prior_ = tensors["class_prior"].numpy().copy()
+        model.structure_seeds_ = [int(s) for s in config["structure_seeds"]]
+        model.spns_ = spns
+        model.n_weights_ = [s.n_weights for s in spns]
+        model.n_features_in_ = model._n_cells
+        try:
+            model.fit_results_ = [FitResult(np.asarray(t["objective"], dtype=float), int(t["epochs"]),
+                                            bool(t["converged"]), 0.0) for t in config.get("training", [])]
+            model.fit_seconds_ = float(config.get("fit_seconds", 0.0))
+        except (TypeError, ValueError, KeyError) as e:
+            raise FileFormatError(f"the DGSM config's training record is malformed: {type(e).__name__}: {e}",
+                                  path=str(p)) from None
+        return model
+
+    @staticmethod
+    def _read_file(raw: bytes, p: Path) -> tuple[dict, object]:
+        """The tensors and the parsed JSON config of a model file's bytes."""
+        import torch
+
+        if raw[:2] == b"PK":
+            import io
+
+            try:
+                tensors = torch.load(io.BytesIO(raw), weights_only=True)
+            except Exception as e:  # noqa: BLE001 - any failure is a format error
+                raise FileFormatError(f"not a DGSM model: {torch_load_message(e)}", path=str(p)) from None
+            if not isinstance(tensors, dict) or not isinstance(tensors.get("__config__"), torch.Tensor):
+                raise FileFormatError("not a DGSM model (no __config__ tensor)", path=str(p))
+            config_text = bytes(tensors.pop("__config__").numpy().tobytes())
+        else:
+            try:
+                from safetensors.torch import load as st_load
+            except ImportError as e:
+                raise FileFormatError("the model is a safetensors file and the safetensors "
+                                      "package is not installed", path=str(p)) from e
+            try:
+                tensors = st_load(raw)
+                header_len = int.from_bytes(raw[:8], "little")
+                header = json.loads(raw[8:8 + header_len])
+                config_text = header.get("__metadata__", {}).get("dgsm_config")
+            except Exception as e:  # noqa: BLE001
+                raise FileFormatError(f"not a DGSM model: {str(e).splitlines()[0] if str(e) else type(e).__name__}",
+                                      path=str(p)) from None
+            if not isinstance(config_text, str):
+                raise FileFormatError("not a DGSM model (no dgsm_config metadata)", path=str(p))
+        try:
+            config = json.loads(config_text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise FileFormatError(f"DGSM config is not JSON: {e}", path=str(p)) from None
+        return tensors, config

@@ -345,9 +345,9 @@ def _hyper(hyper: dict | None) -> dict:
 
 def _versions() -> dict:
     import dashkb
-    from dashkb.tbox import dgsm
+    from dashkb.tbox import model_file
 
-    return {"dashkb": dashkb.__version__, "dgsm_format": [getattr(dgsm, "_FORMAT", "?"), getattr(dgsm, "_VERSION", 0)],
+    return {"dashkb": dashkb.__version__, "dgsm_format": [model_file.FORMAT_NAME, model_file.FORMAT_VERSION],
             "recipe": RECIPE_VERSION, "cache": [CACHE_FORMAT, CACHE_VERSION]}
 
 
