@@ -31,7 +31,8 @@ def _cmd_show_place(args: argparse.Namespace) -> int:
     from dashkb.perception.place_figure import draw_places
 
     if args.dataset:
-        from dashkb.tbox.dataset import example_indices, load_dataset, place_panels
+        from dashkb.tbox.dataset import example_indices, place_panels
+        from dashkb.tbox.dataset_file import load_dataset
 
         ds = load_dataset(args.dataset)
         indices = list(args.index or [])

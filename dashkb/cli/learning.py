@@ -39,7 +39,8 @@ def _cmd_dataset_map(args: argparse.Namespace) -> int:
 
 
 def _report_dataset(args: argparse.Namespace, ds, seconds: float) -> int:
-    from dashkb.tbox.dataset import dataset_counts, save_dataset
+    from dashkb.tbox.dataset import dataset_counts
+    from dashkb.tbox.dataset_file import save_dataset
 
     out = save_dataset(ds, args.out)
     counts = dataset_counts(ds)
@@ -90,7 +91,8 @@ def _dgsm_factory(args: argparse.Namespace):
 
 
 def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
-    from dashkb.tbox.dataset import build_cold_place_dataset, load_dataset
+    from dashkb.tbox.dataset import build_cold_place_dataset
+    from dashkb.tbox.dataset_file import load_dataset
     from dashkb.tbox.evaluation import AUTHORS_NOVEL_CODES, evaluate_cold, format_table
 
     root = cold_root(args.data)
@@ -138,7 +140,8 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
 
 def _train_dataset(args: argparse.Namespace):
     """The dataset of `dashkb train`, with --classes applied."""
-    from dashkb.tbox.dataset import load_dataset, with_classes
+    from dashkb.tbox.dataset import with_classes
+    from dashkb.tbox.dataset_file import load_dataset
 
     ds = load_dataset(args.dataset)
     if args.classes:
@@ -191,7 +194,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_test(args: argparse.Namespace) -> int:
-    from dashkb.tbox.dataset import load_dataset, with_classes
+    from dashkb.tbox.dataset import with_classes
+    from dashkb.tbox.dataset_file import load_dataset
     from dashkb.tbox.evaluation import evaluate_model
     from dashkb.tbox.models import load_trained
 

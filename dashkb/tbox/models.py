@@ -85,7 +85,6 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import hashlib
 import json
 import logging
@@ -99,6 +98,8 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, WorldNotFoundError
+from dashkb.tbox.model_entries import (CACHE_FORMAT, CACHE_VERSION, ClassKeyModel, copy_model, entry_paths,
+                                       load_entry, load_trained, save_entry)
 from dashkb.tbox.novelty import novelty_threshold_from_training
 
 __all__ = [
@@ -145,9 +146,6 @@ NOVELTY_QUANTILE: float = 0.05
 #: Version of the place recipe (lattice, polar grids, visibility, labels). Bump it when the
 #: code that makes training places changes its output: cache keys change with it.
 RECIPE_VERSION: int = 1
-#: Name and version of the cache entries' info files.
-CACHE_FORMAT: str = "dashkb.default_model"
-CACHE_VERSION: int = 2
 
 _TRAININGS = ("auto", "cold", "generated")
 _SHIPPED_KINDS = ("generated", "cold")
@@ -389,7 +387,8 @@ def model_key(spec: TrainingSpec, hyper: dict | None = None, *, novelty_quantile
 # -- training data and training ---------------------------------------------------------------------
 
 def _cold_dataset(spec: TrainingSpec, cache_dir: Path | None, progress: bool):
-    from dashkb.tbox.dataset import build_cold_place_dataset, load_dataset, save_dataset
+    from dashkb.tbox.dataset import build_cold_place_dataset
+    from dashkb.tbox.dataset_file import load_dataset, save_dataset
 
     t = spec.trained_on
     path = None
@@ -495,77 +494,6 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     return model, info
 
 
-# -- cache entries ------------------------------------------------------------------------------------
-
-def _entry_paths(folder: Path, key: str) -> tuple[Path, Path]:
-    return folder / f"dgsm-{key}.dgsm", folder / f"dgsm-{key}.json"
-
-
-@contextlib.contextmanager
-def _without_safetensors():
-    """Hide the safetensors package, so that :meth:`DGSM.save` writes the ``torch.save`` format,
-    which every dashkb installation reads (safetensors is optional)."""
-    saved = {k: sys.modules.get(k) for k in ("safetensors", "safetensors.torch")}
-    try:
-        for k in saved:
-            sys.modules[k] = None  # an import of a None entry raises ImportError
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                sys.modules.pop(k, None)
-            else:
-                sys.modules[k] = v
-
-
-def save_entry(model, info: dict, model_path, *, portable: bool = False) -> Path:
-    """Write a model (:meth:`DGSM.save`, atomic) and then its info (with the model file's
-    SHA-256, atomic) beside it as ``<model_path minus suffix>.json``. With ``portable`` the
-    model is written in the ``torch.save`` format even when safetensors is installed."""
-    from dashkb.perception.io import atomic_write_text
-
-    model_path = Path(model_path)
-    model_path.parent.mkdir(parents=True, exist_ok=True)
-    with _without_safetensors() if portable else contextlib.nullcontext():
-        model.save(model_path)
-    info = dict(info)
-    info["model_sha256"] = hashlib.sha256(model_path.read_bytes()).hexdigest()
-    atomic_write_text(model_path.with_suffix(".json"), json.dumps(info, indent=2, sort_keys=True) + "\n")
-    return model_path
-
-
-def load_entry(model_path, key: str | None = None):
-    """Read a model written by :func:`save_entry`: ``(model, info)``.
-
-    Raises:
-        FileFormatError: the info file is missing or not JSON, its key is not ``key`` (when
-            given), the model file's SHA-256 differs from the recorded one, or the model does
-            not load.
-    """
-    from dashkb.tbox.dgsm import DGSM
-
-    model_path = Path(model_path)
-    info_path = model_path.with_suffix(".json")
-    try:
-        info = json.loads(info_path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise FileFormatError(f"unreadable model info: {exc}", path=str(info_path)) from None
-    if not isinstance(info, dict) or info.get("format") != CACHE_FORMAT or info.get("version") != CACHE_VERSION:
-        raise FileFormatError(f"not a {CACHE_FORMAT} v{CACHE_VERSION} info file", path=str(info_path))
-    if key is not None and info.get("key") != key:
-        raise FileFormatError(f"info key {info.get('key')!r} is not {key!r}", path=str(info_path))
-    try:
-        raw = model_path.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(f"cannot read the model: {exc}", path=str(model_path)) from None
-    digest = hashlib.sha256(raw).hexdigest()
-    if digest != info.get("model_sha256"):
-        raise FileFormatError(f"model file SHA-256 {digest[:12]} differs from the recorded "
-                              f"{str(info.get('model_sha256'))[:12]} (corrupt or replaced)", path=str(model_path))
-    model = DGSM.load(model_path)
-    return model, info
-
-
 def shipped_model_path(kind: str = "generated") -> Path:
     """A model file the repository ships: ``dashkb/tbox/data/dgsm-generated.dgsm`` (``kind``
     ``"generated"``) or ``dashkb/tbox/data/dgsm-cold-stockholm.dgsm`` (``"cold"``)."""
@@ -640,7 +568,7 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
         return finish(model, info, "shipped", shipped)
     key = model_key(spec, hyper, novelty_quantile=novelty_quantile)
     folder = (Path(cache_dir) if cache_dir is not None else default_cache_dir())
-    model_path, _ = _entry_paths(folder / "models", key)
+    model_path, _ = entry_paths(folder / "models", key)
 
     if model_path.exists() or model_path.with_suffix(".json").exists():
         try:
@@ -675,61 +603,6 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
     return finish(model, info, "trained", model_path)
 
 
-# -- the model adapter with class keys ----------------------------------------------------------------
-
-class ClassKeyModel:
-    """A fitted DGSM whose ``classes_`` are class keys (``corridor``, ...) instead of indices.
-
-    The semantic layer (:class:`~dashkb.abox.semantic.SemanticLayer`) matches a model's columns
-    to its classes by key; a default model is fitted on indices into ``class_names``. This
-    wrapper maps them and delegates everything else (``predict_proba``, ``score_samples``,
-    ``complete``, ``descriptors``, ...) to the model.
-
-    Args:
-        model: a fitted DGSM with integer ``classes_``.
-        class_names: the key of each index (``info["class_names"]``).
-
-    Examples:
-        >>> import numpy as np
-        >>> from dashkb.tbox.dgsm import DGSM
-        >>> g = np.random.default_rng(0).integers(0, 3, size=(4, 56, 21))
-        >>> m = DGSM(n_view_components=1, view_mixtures=1, place_decomps=1, place_mixtures=1,
-        ...          max_epochs=1, random_state=0).fit(g, [0, 0, 2, 2])
-        >>> ClassKeyModel(m, ("corridor", "doorway", "small_office", "large_office")).classes_.tolist()
-        ['corridor', 'small_office']
-    """
-
-    def __init__(self, model, class_names):
-        labels = np.asarray(model.classes_)
-        names = tuple(str(c) for c in class_names)
-        if labels.dtype.kind not in "iu" or labels.min() < 0 or labels.max() >= len(names):
-            raise InvalidInputError(f"the model's classes {labels.tolist()} are not indices into {names}")
-        self.model = model
-        self.class_names = names
-        self.classes_ = np.array([names[int(c)] for c in labels])
-
-    def __getattr__(self, name):
-        if name == "model":
-            raise AttributeError(name)
-        return getattr(self.model, name)
-
-    def predict(self, grids, mask=None) -> np.ndarray:
-        """(N,) the key of the most probable class of each grid."""
-        labels = np.asarray(self.model.predict(grids, mask))
-        return np.array([self.class_names[int(c)] for c in labels])
-
-    def generate(self, category) -> np.ndarray:
-        """The prototypical grid of a class given by its key (or its index)."""
-        if isinstance(category, str):
-            if category not in self.classes_.tolist():
-                raise InvalidInputError(f"category {category!r} is not one of {self.classes_.tolist()}")
-            category = self.class_names.index(category)
-        return self.model.generate(category)
-
-    def __repr__(self) -> str:
-        return f"ClassKeyModel({self.model!r}, {self.class_names!r})"
-
-
 # -- the shipped model and the command line ------------------------------------------------------------
 
 def train_shipped(kind: str = "generated", out=None, *, data_dir=None, progress: bool = True) -> dict:
@@ -757,59 +630,6 @@ def train_shipped(kind: str = "generated", out=None, *, data_dir=None, progress:
 
 
 # -- trained model files and adaptation ---------------------------------------------------------------
-
-def load_trained(path):
-    """A trained model file and its info: ``(model, info)``.
-
-    The info is the one beside the model: ``MODEL.meta.json`` (``dashkb train``) or
-    ``MODEL minus suffix .json`` (a default-model entry or a shipped model, checked by
-    :func:`load_entry`); without either, ``{}`` plus the path. ``info["class_names"]`` defaults to
-    the ontology's known classes; ``name`` to the file's stem.
-
-    Raises:
-        DataNotFoundError: no model file; FileFormatError: the model or its info is malformed.
-    """
-    from dashkb.tbox.dgsm import DGSM
-    from dashkb.tbox.ontology import known_classes
-
-    path = Path(path)
-    if not path.is_file():
-        raise DataNotFoundError(f"no model file {path}")
-    meta = Path(str(path) + ".meta.json")
-    entry = path.with_suffix(".json")
-    if meta.is_file():
-        model = DGSM.load(path)
-        try:
-            info = json.loads(meta.read_text())
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"not JSON: {exc.msg}", path=str(meta), line=exc.lineno) from None
-        if not isinstance(info, dict):
-            raise FileFormatError("expected a JSON object", path=str(meta))
-    elif entry.is_file():
-        model, info = load_entry(path)
-    else:
-        model, info = DGSM.load(path), {}
-    info = dict(info)
-    info.setdefault("class_names", list(known_classes()))
-    info.setdefault("name", path.stem)
-    info.setdefault("source", "file")
-    info["path"] = str(path)
-    return model, info
-
-
-def copy_model(model):
-    """An independent copy of a fitted DGSM (through its file format: a compiled network is not
-    deep-copyable)."""
-    import tempfile
-
-    from dashkb.tbox.dgsm import DGSM
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "model.dgsm"
-        with _without_safetensors():
-            model.save(path)
-        return DGSM.load(path)
-
 
 def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, epochs: int | None = None,
                 learning_rate: float | None = None, prior_strength: float | None = None):
