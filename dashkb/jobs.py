@@ -61,7 +61,7 @@ def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, mapp
     out.mkdir(parents=True, exist_ok=True)
     loop, robot, person = simulated_loop(
         world, goal, model, start=start, config=config, mapping=mapping, rng=seed,
-        novelty_threshold=novelty_threshold, temperature=float(info.get("temperature", 1.0)),
+        novelty_threshold=novelty_threshold, temperature=float(getattr(model, "temperature_", 1.0)),
         kb_id=kb_id_from_name(f"{world.name}-explore"), pddl_dir=out / "pddl", log_path=out / "plans.jsonl",
         progress=progress, figure_dir=out / "questions" if ask == "terminal" else None, observers=observers)
     res = loop.run(robot, TerminalPerson() if ask == "terminal" else person)

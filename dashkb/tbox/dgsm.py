@@ -160,8 +160,10 @@ class DGSM(DGSMExplanations, DGSMFile, ClassifierMixin, BaseEstimator):
     Learned attributes: ``classes_`` (sorted labels), ``class_prior_``, ``structure_seeds_``,
     ``spns_`` (one :class:`~dashkb.tbox.engine.CompiledSPN` per class), ``n_weights_``
     (weights per class), ``fit_results_``, ``finetune_results_`` (None without a second
-    stage), ``fit_seconds_``, ``n_features_in_``. Inference runs on :meth:`joint_spn`, the
-    whole model compiled as one network (built on first use and kept).
+    stage), ``fit_seconds_``, ``n_features_in_``, ``temperature_`` (the temperature that
+    calibrates the class posterior: 1 after :meth:`fit`, fitted on labelled grids by
+    :meth:`calibrate`; saved with the model). Inference runs on :meth:`joint_spn`, the whole
+    model compiled as one network (built on first use and kept).
     """
 
     #: The authors' learning recipe (NOTES.md), for ``DGSM(**DGSM.PAPER_RECIPE)``.
@@ -422,6 +424,7 @@ class DGSM(DGSMExplanations, DGSMFile, ClassifierMixin, BaseEstimator):
                     self.finetune_results_.append(r)
         self.fit_results_ = results
         self.fit_seconds_ = time.perf_counter() - t0
+        self.temperature_ = 1.0  # the model's own posterior until calibrate()
         return self
 
     def _fit_gd_cll(self, x, m, y, gen: np.random.Generator, epochs: int | None = None,
@@ -632,8 +635,9 @@ class DGSM(DGSMExplanations, DGSMFile, ClassifierMixin, BaseEstimator):
         """(N, n_classes) ``log p(c | x)`` (columns in the order of ``classes_``).
 
         ``temperature`` T > 0 divides the joint log-probabilities before normalising
-        (``p(c | x) ~ (p(x | c) p(c))^(1/T)``, temperature scaling; T from
-        :func:`fit_temperature`); 1 is the model's own posterior.
+        (``p(c | x) ~ (p(x | c) p(c))^(1/T)``, temperature scaling); 1 (the default) is the
+        model's own posterior, ``temperature=model.temperature_`` the calibrated one
+        (:meth:`calibrate`).
         """
         if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature > 0):
             raise InvalidInputError(f"temperature must be a finite number > 0, got {temperature!r}")
@@ -644,6 +648,26 @@ class DGSM(DGSMExplanations, DGSMFile, ClassifierMixin, BaseEstimator):
         """(N, n_classes) ``p(c | x)``, missing cells (``mask``) marginalised (``temperature``:
         see :meth:`predict_log_proba`)."""
         return np.exp(self.predict_log_proba(grids, mask, temperature=temperature))
+
+    def calibrate(self, grids, labels, mask=None) -> DGSM:
+        """Fit :attr:`temperature_`, the temperature that calibrates the class posterior, on
+        labelled grids: the T minimising the mean negative log-likelihood of the labels under
+        ``p(c | x) ~ (p(x | c) p(c))^(1/T)`` (:func:`~dashkb.tbox.calibration.fit_temperature`).
+        The weights do not change. Returns the model.
+
+        Raises:
+            InvalidInputError: a label is not one of ``classes_``, or the grids and labels differ
+                in number.
+        """
+        self._check_fitted()
+        y = np.asarray(labels).reshape(-1)
+        unknown = sorted(set(y.tolist()) - set(self.classes_.tolist()))
+        if unknown:
+            raise InvalidInputError(f"calibrate: labels {unknown[:5]} are not among the classes "
+                                    f"{self.classes_.tolist()}")
+        idx = np.searchsorted(self.classes_, y)
+        self.temperature_ = fit_temperature(self._joint(grids, mask), idx)
+        return self
 
     def predict(self, grids, mask=None) -> np.ndarray:
         """(N,) the most probable class of each grid (a value of ``classes_``)."""

@@ -90,7 +90,7 @@ def load_entry(model_path, key: str | None = None):
     if digest != info.get("model_sha256"):
         raise FileFormatError(f"model file SHA-256 {digest[:12]} differs from the recorded "
                               f"{str(info.get('model_sha256'))[:12]} (corrupt or replaced)", path=str(model_path))
-    model = DGSM.load(model_path)
+    model = DGSM.load(model_path, temperature=info.get("temperature"))  # older files: the info's
     return model, info
 
 
@@ -114,13 +114,13 @@ def load_trained(path):
     meta = Path(str(path) + ".meta.json")
     entry = path.with_suffix(".json")
     if meta.is_file():
-        model = DGSM.load(path)
         try:
             info = json.loads(meta.read_text())
         except json.JSONDecodeError as exc:
             raise FileFormatError(f"not JSON: {exc.msg}", path=str(meta), line=exc.lineno) from None
         if not isinstance(info, dict):
             raise FileFormatError("expected a JSON object", path=str(meta))
+        model = DGSM.load(path, temperature=info.get("temperature"))  # older files: the info's
     elif entry.is_file():
         model, info = load_entry(path)
     else:

@@ -10,6 +10,8 @@ and the field, never a ``KeyError`` here or a NaN score later:
 * the tensors are exactly ``classes`` (int64, the config's classes), ``class_prior`` (float64,
   positive, summing to 1) and ``log_weights.K`` (floating, one per sum-node edge of class K's
   structure, no NaN, no value above 0, and each sum node's weights summing to 1);
+* ``temperature``, the calibrated temperature of the class posterior (``DGSM.temperature_``),
+  is a finite number > 0; a file without one (written before it was saved) loads with 1;
 * ``weights_sha256`` (written by every :meth:`~dashkb.tbox.dgsm.DGSM.save` since it exists)
   is the SHA-256 of the tensors and the rest of the config, checked first: a flipped byte in
   the weights or an edited config value is caught before anything is built. Files saved
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -30,8 +33,8 @@ from dashkb.errors import FileFormatError
 if TYPE_CHECKING:
     from dashkb.tbox.dgsm import DGSM
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "DGSMFile", "weights_digest", "check_digest", "check_config", "check_tensors", "check_structure_size",
-           "check_log_weights", "torch_load_message"]
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "DGSMFile", "weights_digest", "check_digest", "check_config",
+           "check_tensors", "check_structure_size", "check_log_weights", "check_temperature", "torch_load_message"]
 
 #: The ``format`` and ``version`` of a DGSM model file's config.
 FORMAT_NAME = "dashkb-dgsm"
@@ -83,6 +86,15 @@ def check_digest(tensors, config: dict, path) -> None:
 
 def _fail(message: str, path) -> FileFormatError:
     return FileFormatError(message, path=str(path))
+
+
+def check_temperature(config: dict, path) -> float:
+    """The config's ``temperature`` (the model's calibrated temperature, a finite number > 0);
+    1.0 for a file written before the model file held it."""
+    t = config.get("temperature", 1.0)
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not (math.isfinite(t) and t > 0):
+        raise _fail(f"the DGSM config's temperature must be a finite number > 0, got {t!r:.60}", path)
+    return float(t)
 
 
 def check_config(config, path, param_names: set[str]) -> dict:
@@ -238,6 +250,7 @@ class DGSMFile:
             "training": [{"epochs": int(r.n_epochs), "converged": bool(r.converged),
                           "objective": [float(v) for v in r.objective]} for r in self.fit_results_],
             "fit_seconds": float(getattr(self, "fit_seconds_", 0.0)),
+            "temperature": float(self.temperature_),
         }
 
     def save(self, path) -> None:
@@ -276,11 +289,13 @@ class DGSMFile:
         atomic_write(path, lambda f: f.write(data))
 
     @classmethod
-    def load(cls, path) -> DGSM:
+    def load(cls, path, *, temperature: float | None = None) -> DGSM:
         """Read a model written by :meth:`save` (never unpickles objects).
 
         Every field and tensor is checked first (see :mod:`dashkb.tbox.model_file`): a
         damaged or edited file is a FileFormatError naming the file and the field.
+        ``temperature`` is ``temperature_`` for a file that holds none (written before the
+        model file held it; e.g. the temperature its info recorded); default 1.
         """
         p = Path(path)
         try:
@@ -292,6 +307,8 @@ class DGSMFile:
             raise FileFormatError(f"the DGSM config must be a JSON object, got {type(config).__name__}", path=str(p))
         check_digest(tensors, config, p)
         params = check_config(config, p, set(cls().get_params()))
+        fitted_temperature = check_temperature(
+            config if "temperature" in config or temperature is None else {**config, "temperature": temperature}, p)
         if config.get("format") != FORMAT_NAME or config.get("version") != FORMAT_VERSION:
             raise FileFormatError(
                 f"not a {FORMAT_NAME} v{FORMAT_VERSION} model (format {config.get('format')!r}, "
@@ -334,6 +351,7 @@ class DGSMFile:
         except (TypeError, ValueError, KeyError) as e:
             raise FileFormatError(f"the DGSM config's training record is malformed: {type(e).__name__}: {e}",
                                   path=str(p)) from None
+        model.temperature_ = fitted_temperature
         return model
 
     @staticmethod

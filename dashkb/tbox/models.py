@@ -445,7 +445,7 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     Raises:
         InvalidInputError: a row is not a known-class place, or fewer than 2 classes.
     """
-    from dashkb.tbox.dgsm import DGSM, fit_temperature
+    from dashkb.tbox.dgsm import DGSM
 
     rows = np.asarray(rows, dtype=np.int64)
     labels = dataset.labels[rows]
@@ -469,8 +469,8 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
     pred = model.classes_[np.argmax(joint, axis=1)]
     threshold = novelty_threshold_from_training(loglik, quantile=novelty_quantile)
     # temperature scaling of the class posterior on the training places (for the planner's
-    # expected categories at placeholders, whose costs are -log P)
-    temperature = fit_temperature(joint, np.searchsorted(model.classes_, labels))
+    # expected categories at placeholders, whose costs are -log P): the model's temperature_
+    model.calibrate(dataset.cells[rows], labels)
     names = list(dataset.class_names)
     info = {
         "class_names": names,
@@ -482,9 +482,9 @@ def train_model(dataset, rows, hyper: dict | None = None, *, novelty_quantile: f
         "train_accuracy": float((pred == labels).mean()),
         "novelty_threshold": float(threshold),
         "novelty_quantile": float(novelty_quantile),
-        "temperature": float(temperature),
+        "temperature": float(model.temperature_),
         "temperature_rule": ("temperature scaling of p(c | x) fitted on the training places "
-                             "(dashkb.tbox.dgsm.fit_temperature)"),
+                             "(DGSM.calibrate, saved with the model as temperature_)"),
         "novelty_rule": (f"the {novelty_quantile:g} quantile of the log-likelihoods of the training places "
                          "(dashkb.tbox.novelty.novelty_threshold_from_training)"),
         "train_loglik_median": float(np.median(loglik)),

@@ -333,6 +333,31 @@ def test_temperature_scaling_softens_the_posterior_and_is_fitted_by_likelihood(m
     assert nll(t) <= min(nll(1.0), nll(1e4), nll(t * 2), nll(t / 2)) + 1e-9
 
 
+def test_the_temperature_is_a_fitted_attribute_set_by_calibrate_and_saved(model, data, tmp_path):
+    from sklearn.base import clone
+
+    from dashkb.tbox.calibration import fit_temperature
+    from dashkb.tbox.models import copy_model
+
+    (xtr, ytr), (xte, yte) = data
+    assert model.temperature_ == 1.0                       # fit: the model's own posterior
+    assert "temperature" not in model.get_params()          # not a hyper-parameter
+    m = copy_model(model)
+    assert m.calibrate(xte, yte) is m
+    joint = model.class_log_likelihood(xte) + np.log(model.class_prior_)
+    assert m.temperature_ == fit_temperature(joint, np.searchsorted(model.classes_, yte))  # the same rule, exactly
+    assert m.temperature_ != 1.0
+    np.testing.assert_array_equal(m.predict_proba(xte), model.predict_proba(xte))         # weights unchanged
+    m.save(tmp_path / "m.dgsm")
+    back = DGSM.load(tmp_path / "m.dgsm")
+    assert back.temperature_ == m.temperature_
+    np.testing.assert_array_equal(back.predict_proba(xte, temperature=back.temperature_),
+                                  m.predict_proba(xte, temperature=m.temperature_))
+    assert not hasattr(clone(m), "temperature_")           # clone copies hyper-parameters only
+    with pytest.raises(InvalidInputError, match=r"labels \[7\] are not among the classes"):
+        m.calibrate(xte[:2], [7, 7])
+
+
 def test_adapt_fine_tunes_from_the_trained_weights(model):
     """A building whose small rooms are larger (4-5 m instead of 2.4-3.4 m): a few labelled grids
     of it move the model towards it; a prior worth very many samples leaves it as it was."""

@@ -187,3 +187,18 @@ def test_invalid_params_are_named(shipped, tmp_path):
     config["params"] = {**config["params"], "view_subsets": 1}
     assert _message(_write(tmp_path / "m.dgsm", tensors, config, digest=False)) == \
         "the DGSM config's params are invalid: view_subsets must be >= 2, got 1"
+
+
+def test_the_temperature_is_saved_with_the_model_and_checked(shipped, tmp_path):
+    _, tensors, config = shipped
+    info = json.loads(shipped_model_path().with_suffix(".json").read_text())
+    assert config["temperature"] == info["temperature"] > 1     # the shipped model is calibrated
+    bad = {**config, "temperature": -2}
+    assert _message(_write(tmp_path / "bad.dgsm", tensors, bad)) == \
+        "the DGSM config's temperature must be a finite number > 0, got -2"
+    assert _message(_write(tmp_path / "nan.dgsm", tensors, {**config, "temperature": "hot"})) == \
+        "the DGSM config's temperature must be a finite number > 0, got 'hot'"
+    # a file written before the model file held its temperature: 1, or the default given (its info's)
+    old = _write(tmp_path / "old.dgsm", tensors, {k: v for k, v in config.items() if k != "temperature"})
+    assert DGSM.load(old, temperature=info["temperature"]).temperature_ == info["temperature"]
+

@@ -214,6 +214,8 @@ def test_first_call_trains_and_describes(trained, world_ds):
     path = cache / "models" / f"dgsm-{info['key']}.dgsm"
     assert info["path"] == str(path) and path.is_file() and path.with_suffix(".json").is_file()
     assert not list((cache / "models").glob(".*tmp"))  # nothing half-written left behind
+    # calibrated on the training places: the fitted temperature_, saved with the model
+    assert model.temperature_ == info["temperature"] and model.temperature_ != 1.0
     json.dumps(info)
 
 
@@ -230,6 +232,7 @@ def test_second_call_loads_bit_identical(trained, world_ds, monkeypatch):
     g = world_ds.cells[:40]
     np.testing.assert_array_equal(again.predict_proba(g), model.predict_proba(g))
     np.testing.assert_array_equal(again.score_samples(g), model.score_samples(g))
+    assert again.temperature_ == model.temperature_     # the fitted temperature comes with the file
 
 
 def _damaged_copy(src_cache, dst_cache, key, damage):
