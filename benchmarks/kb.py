@@ -271,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         KnowledgeBase.load(tmp / "kb", verify_rdf=True)
         load_verify_s = time.perf_counter() - t0
         if args.remote:
-            from dashkb.abox.store import OxigraphServer, RemoteStore
+            from dashkb.abox.oxigraph_server import OxigraphServer
+            from dashkb.abox.store import RemoteStore
 
             with OxigraphServer(tmp / "server") as server:
                 t0 = time.perf_counter()

@@ -31,6 +31,9 @@ def test_info_reports_a_broken_line_with_its_number(carmen_dir, tmp_path, capsys
     assert main(["info", str(log), "--json", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["scans"] == 439
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("info", d)
     broken = [p for p in d["problems"] if p["line"] == first_scan + 1]
     assert len(broken) == 1 and "abc" in broken[0]["message"]
     assert f"line {first_scan + 1}:" in capsys.readouterr().out
@@ -75,6 +78,9 @@ def test_plan_takes_a_persons_answer_as_a_fact(tmp_path):
     assert main(["plan", str(tmp_path / "named"), "--goal", "find-place:server_room", "--json", str(js)]) == 0
     p = json.loads(js.read_text())
     assert p["status"] == "solved" and p["actions"] == [f"(move n{a} n{c})", f"(recognise-place n{c} server_room)"]
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("plan", p)
 
 
 @pytest.mark.parametrize("method", ["flat", "hierarchical"])
@@ -89,6 +95,9 @@ def test_plan_explore_and_ask_leave_the_unreachable_targets_out(tmp_path, capsys
     assert main(["plan", str(tmp_path / "kb"), "--goal", "ask", "--method", method, "--json", str(js)]) == 0
     p = json.loads(js.read_text())
     assert p["status"] == "solved" and p["left_out"] == [far]
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("plan", p)
     assert [q[0] for q in p["asked"]] == [c] and p["places"][-1] == c
     # from the other part, the other way round
     assert main(["plan", str(tmp_path / "kb"), "--goal", "explore", "--robot", str(far), "--method", method,

@@ -14,9 +14,9 @@ the same few methods (:class:`EmbeddedStore`, :class:`RemoteStore`):
 The embedded store is pyoxigraph's ``Store`` (in memory, or on disk in a folder). The remote
 store speaks the SPARQL 1.1 protocol over HTTP (queries to ``{url}/query``, updates to
 ``{url}/update``, the paths of ``oxigraph serve``; any SPARQL 1.1 endpoint pair works) with
-the standard library's urllib. :class:`OxigraphServer` starts and stops an ``oxigraph serve``
-process (PyPI package ``oxigraph``) on a free loopback port, for tests and for a fleet sharing
-one knowledge base.
+the standard library's urllib. :class:`~dashkb.abox.oxigraph_server.OxigraphServer` starts
+and stops an ``oxigraph serve`` process (PyPI package ``oxigraph``) on a free loopback port, for
+tests and for a fleet sharing one knowledge base.
 
 Errors: a query that does not parse raises :class:`~dashkb.errors.InvalidInputError` (or
 :class:`~dashkb.errors.FileFormatError` naming the file and line, for a query read from a file)
@@ -28,11 +28,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
-import socket
-import subprocess
-import sys
-import time
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -49,9 +44,6 @@ __all__ = [
     "check_query",
     "EmbeddedStore",
     "RemoteStore",
-    "OxigraphServer",
-    "oxigraph_binary",
-    "free_loopback_port",
 ]
 
 _INT_TYPES = {XSD + t for t in ("integer", "int", "long", "short", "byte", "nonNegativeInteger",
@@ -544,6 +536,10 @@ class RemoteStore:
             return ox.parse(body, format=ox.RdfFormat.N_TRIPLES)
         raise StoreError(f"SPARQL server {self.query_url} answered with unexpected content type {ctype!r}")
 
+    def ping(self) -> None:
+        """Ask the server an empty question; StoreError when it does not answer."""
+        self._query_raw("ASK { }", ())
+
     def graph_lines(self, graph: str) -> set[str]:
         triples = self._query_raw(f"CONSTRUCT {{ ?s ?p ?o }} WHERE {{ GRAPH <{graph}> {{ ?s ?p ?o }} }}", ())
         return {f"{t} ." for t in triples}
@@ -600,104 +596,3 @@ class RemoteStore:
 
     def close(self) -> None:
         pass
-
-
-# ---------------------------------------------------------------------------------------------
-# the Oxigraph server
-# ---------------------------------------------------------------------------------------------
-
-def oxigraph_binary() -> str | None:
-    """The ``oxigraph`` server command: beside this Python (a venv's ``bin``), else on PATH, else None."""
-    here = Path(sys.executable).parent / ("oxigraph.exe" if os.name == "nt" else "oxigraph")
-    if here.is_file() and os.access(here, os.X_OK):
-        return str(here)
-    return shutil.which("oxigraph")
-
-
-def free_loopback_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class OxigraphServer:
-    """An ``oxigraph serve`` process on a loopback port, as a context manager.
-
-    Args:
-        location: folder for the server's data (None: in memory).
-        host: the address to bind; loopback by default.
-        port: the port (None: a free one).
-        binary: the ``oxigraph`` command (default :func:`oxigraph_binary`).
-        startup_timeout: [s] to wait for the server to answer.
-
-    Usage::
-
-        with OxigraphServer(tmp_dir) as server:
-            kb = KnowledgeBase("robot-1", store=RemoteStore(server.url))
-    """
-
-    def __init__(self, location: str | os.PathLike | None = None, *, host: str = "127.0.0.1",
-                 port: int | None = None, binary: str | None = None, startup_timeout: float = 30.0):
-        self.binary = binary or oxigraph_binary()
-        if self.binary is None:
-            raise StoreError("the `oxigraph` command is not installed (pip install oxigraph)")
-        self.location = None if location is None else Path(location)
-        self.host = host
-        self.port = int(port) if port is not None else free_loopback_port()
-        self.startup_timeout = float(startup_timeout)
-        self.process: subprocess.Popen | None = None
-        self._log = None
-
-    @property
-    def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
-
-    def start(self) -> OxigraphServer:
-        import tempfile
-
-        cmd = [self.binary, "serve", "--bind", f"{self.host}:{self.port}"]
-        if self.location is not None:
-            self.location.mkdir(parents=True, exist_ok=True)
-            cmd[2:2] = ["--location", str(self.location)]
-        self._log = tempfile.TemporaryFile()
-        self.process = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + self.startup_timeout
-        probe = RemoteStore(self.url, timeout=2.0)
-        while True:
-            if self.process.poll() is not None:
-                raise StoreError(f"oxigraph serve exited with code {self.process.returncode}: {self._read_log()}")
-            try:
-                probe._query_raw("ASK { }", ())
-                return self
-            except StoreError:
-                if time.monotonic() > deadline:
-                    self.stop()
-                    raise StoreError(f"oxigraph serve did not answer on {self.url} within "
-                                     f"{self.startup_timeout:.0f} s: {self._read_log()}") from None
-                time.sleep(0.05)
-
-    def _read_log(self) -> str:
-        if self._log is None:
-            return ""
-        self._log.seek(0)
-        return self._log.read().decode("utf-8", "replace").strip()[-2000:]
-
-    def stop(self) -> None:
-        p, self.process = self.process, None
-        if p is not None and p.poll() is None:
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=10)
-        if self._log is not None:
-            self._log.close()
-            self._log = None
-
-    def __enter__(self) -> OxigraphServer:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()

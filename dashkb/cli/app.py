@@ -15,7 +15,8 @@ from dashkb import __version__
 from dashkb.cli import explore, figures, knowledge, learning, logs
 from dashkb.errors import DashkbError
 
-__all__ = ["EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_OS", "build_parser", "main"]
+__all__ = ["EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_OS", "add_common_options", "build_parser",
+           "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,7 +54,7 @@ EXIT_INTERRUPTED = 130
 _INPUT_ARGS = ("path", "world", "log", "kb", "dataset", "model", "sparql", "out")
 
 
-def _add_common(parser: argparse.ArgumentParser, *, top: bool = False) -> None:
+def add_common_options(parser: argparse.ArgumentParser, *, top: bool = False) -> None:
     """``--debug`` and ``--quiet`` on the top parser and on every subcommand (either place works)."""
     default = {} if top else {"default": argparse.SUPPRESS}
     parser.add_argument("--debug", action="store_true", help="on an error, show the full Python traceback",
@@ -63,7 +64,7 @@ def _add_common(parser: argparse.ArgumentParser, *, top: bool = False) -> None:
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for sub in set(action.choices.values()):
-                _add_common(sub)
+                add_common_options(sub)
 
 
 def _inputs(args: argparse.Namespace) -> str:
@@ -92,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     (one line, and ``--debug`` shows the traceback); 130 interrupted.
     """
     parser = build_parser()
-    _add_common(parser, top=True)
+    add_common_options(parser, top=True)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -94,14 +94,14 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import FileFormatError, InvalidInputError, MalformedLineError
-from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, SensorStream, beam_angles_carmen
+from dashkb.perception.carmen_lines import (CARMEN_RANGE_MIN, BadLine, OdomLine, Pose, ScanLine, param_value,
+                                            parse_flaser, parse_odom, parse_robotlaser, same_pose,
+                                            scan_pose_best_effort)
+from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, SensorStream
 
 __all__ = ["read_carmen", "CARMEN_RANGE_MIN"]
 
 _LOG = logging.getLogger(__name__)
-
-#: Smallest range [m] a CARMEN reading counts as a distance; below it (a 0) is "no return".
-CARMEN_RANGE_MIN = 0.001
 
 _SCAN_MESSAGES = ("FLASER", "ROBOTLASER1")
 _IGNORED = ("NEFF", "SYNC", "TRUEPOS")
@@ -112,41 +112,7 @@ _OTHER_CARMEN = (
     "BUMPER", "SCANMARK", "POSITIONLASER", "IMU", "VECTORMOVE", "ROBOTVELOCITY",
     "FOLLOWTRAJECTORY", "BASEVELOCITY", "ARM", "PANTILT", "LOCALIZEPOS", "SIMPOS",
 )
-_FLASER_TAIL = ("x", "y", "theta", "odom_x", "odom_y", "odom_theta", "timestamp", "hostname",
-                "logger_timestamp")
-_ODOM_FIELDS = ("x", "y", "theta", "tv", "rv", "accel", "timestamp", "hostname", "logger_timestamp")
-_RL_HEAD = ("laser_type", "start_angle", "field_of_view", "angular_resolution", "maximum_range",
-            "accuracy", "remission_mode")
-_RL_TAIL = ("laser_pose_x", "laser_pose_y", "laser_pose_theta", "robot_pose_x", "robot_pose_y",
-            "robot_pose_theta", "laser_tv", "laser_rv", "forward_safety_dist", "side_safety_dist",
-            "turn_axis", "timestamp", "hostname", "logger_timestamp")
 _CLOCK_FIELDS = ("timestamp", "logger_timestamp")
-_Pose = tuple  # (x [m], y [m], theta [rad]) as plain floats inside the reader
-_POSE_MATCH_TOL = 1e-9  # [m], [rad]: an anchor line repeats the scan pose digit for digit
-
-
-class _Bad(Exception):
-    """A malformed line: the message names the field."""
-
-
-@dataclass
-class _Scan:
-    line: int
-    message: str  # "FLASER" or "ROBOTLASER1"
-    readings: np.ndarray  # raw readings [m]
-    angles: np.ndarray  # [rad]
-    pose: _Pose  # robot pose at the scan (the reference pose)
-    times: tuple[float, float]  # (timestamp, logger_timestamp) [s]
-    range_max: float | None = None  # ROBOTLASER1's own maximum_range [m]
-    sensor_offset: Pose2D | None = None
-    odom_pose_differs: bool = False
-
-
-@dataclass
-class _Odom:
-    line: int
-    pose: _Pose  # raw pose
-    times: tuple[float, float]
 
 
 @dataclass
@@ -154,22 +120,22 @@ class _Candidate:
     """An ODOM line directly after a scan line: an anchor or plain odometry, decided later."""
 
     line: int
-    odom: _Odom | None  # None: the ODOM line was malformed
-    scan_pose: _Pose | None  # None: the scan line's pose was unreadable
+    odom: OdomLine | None  # None: the ODOM line was malformed
+    scan_pose: Pose | None  # None: the scan line's pose was unreadable
 
     @property
     def confirmed(self) -> bool:
         return (
             self.odom is not None
             and self.scan_pose is not None
-            and _same_pose(self.odom.pose, self.scan_pose)
+            and same_pose(self.odom.pose, self.scan_pose)
         )
 
 
 @dataclass
 class _Anchor:
     line: int
-    pose: _Pose | None  # C_k; None: unknown, join at the next reading
+    pose: Pose | None  # C_k; None: unknown, join at the next reading
 
 
 @dataclass
@@ -178,159 +144,16 @@ class _State:
     skipped: list[dict] = field(default_factory=list)
 
 
-def _same_pose(a: _Pose, b: _Pose) -> bool:
-    return (
-        abs(a[0] - b[0]) <= _POSE_MATCH_TOL
-        and abs(a[1] - b[1]) <= _POSE_MATCH_TOL
-        and abs(math.remainder(a[2] - b[2], 2 * math.pi)) <= _POSE_MATCH_TOL
-    )
-
-
-def _compose(a: _Pose, b: _Pose) -> _Pose:
+def _compose(a: Pose, b: Pose) -> Pose:
     """``a (+) b`` on plain tuples (Pose2D's rule, without its per-object checks: this runs
     once per ODOM line)."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
 
 
-def _inverse(a: _Pose) -> _Pose:
+def _inverse(a: Pose) -> Pose:
     c, s = math.cos(a[2]), math.sin(a[2])
     return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
-
-
-def _number(token: str, name: str, message: str) -> float:
-    try:
-        value = float(token)
-    except ValueError:
-        raise _Bad(f"{message}: field {name} is not a number: {token!r}") from None
-    if math.isnan(value):
-        raise _Bad(f"{message}: field {name} is NaN")
-    if math.isinf(value):
-        raise _Bad(f"{message}: field {name} is not finite: {token!r}")
-    return value
-
-
-def _integer(token: str, name: str, message: str) -> int:
-    try:
-        return int(token)
-    except ValueError:
-        raise _Bad(f"{message}: field {name} is not an integer: {token!r}") from None
-
-
-def _numbers(tokens: list[str], names: tuple[str, ...], message: str) -> dict:
-    """Parse the named fields (all numeric but ``hostname``) into a dict."""
-    return {n: _number(t, n, message) for t, n in zip(tokens, names) if n != "hostname"}
-
-
-def _ranges(tokens: list[str], message: str, label: str = "range") -> np.ndarray:
-    """Parse range readings [m]; the first bad one (in field order) raises ``_Bad``."""
-    try:
-        r = np.array(tokens, dtype=np.float64)
-    except ValueError:
-        r = None
-    if r is not None:
-        bad = ~np.isfinite(r) | (r < 0)
-        if not bad.any():
-            return r
-        first = int(np.argmax(bad))
-    else:
-        first = 0
-    for i in range(first, len(tokens)):
-        v = _number(tokens[i], f"{label}[{i}]", message)
-        if v < 0:
-            raise _Bad(f"{message}: field {label}[{i}] is negative: {tokens[i]}")
-    raise _Bad(f"{message}: a {label} field is malformed")  # pragma: no cover - not reached
-
-
-def _count_error(message: str, what: str, needed: int, got: int) -> _Bad:
-    return _Bad(f"{message}: {what} needs {needed} fields, the line has {got}")
-
-
-def _parse_flaser(tok: list[str], line: int, angle_cache: dict) -> _Scan:
-    m = "FLASER"
-    if len(tok) < 2:
-        raise _Bad(f"{m}: field n is missing")
-    n = _integer(tok[1], "n", m)
-    if n < 2:
-        raise _Bad(f"{m}: field n={n} is too small (a scan needs at least 2 ranges)")
-    if len(tok) != n + 11:
-        raise _count_error(m, f"n={n}", n + 11, len(tok))
-    readings = _ranges(tok[2 : 2 + n], m)
-    v = _numbers(tok[2 + n :], _FLASER_TAIL, m)
-    if n not in angle_cache:
-        angle_cache[n] = beam_angles_carmen(n)
-    pose = (v["x"], v["y"], v["theta"])
-    odom = (v["odom_x"], v["odom_y"], v["odom_theta"])
-    return _Scan(
-        line, m, readings, angle_cache[n], pose, (v["timestamp"], v["logger_timestamp"]),
-        odom_pose_differs=not _same_pose(pose, odom),
-    )
-
-
-def _parse_robotlaser(tok: list[str], line: int) -> _Scan:
-    m = "ROBOTLASER1"
-    if len(tok) < 9:
-        raise _count_error(m, "the header", 9, len(tok))
-    head = {name: _number(t, name, m) for t, name in zip(tok[1:8], _RL_HEAD)}
-    n = _integer(tok[8], "num_readings", m)
-    if n < 2:
-        raise _Bad(f"{m}: field num_readings={n} is too small (a scan needs at least 2 ranges)")
-    if len(tok) < 10 + n:
-        raise _count_error(m, f"num_readings={n}", n + 24, len(tok))
-    k = _integer(tok[9 + n], "num_remissions", m)
-    if k < 0:
-        raise _Bad(f"{m}: field num_remissions={k} is negative")
-    if len(tok) != n + k + 24:
-        raise _count_error(m, f"num_readings={n} and num_remissions={k}", n + k + 24, len(tok))
-    readings = _ranges(tok[9 : 9 + n], m)
-    if k:
-        _ranges(tok[10 + n : 10 + n + k], m, label="remission")
-    v = _numbers(tok[10 + n + k :], _RL_TAIL, m)
-    if head["angular_resolution"] <= 0:
-        raise _Bad(f"{m}: field angular_resolution must be > 0, got {tok[4]}")
-    if head["maximum_range"] <= CARMEN_RANGE_MIN:
-        raise _Bad(f"{m}: field maximum_range must be > {CARMEN_RANGE_MIN} m, got {tok[5]}")
-    angles = head["start_angle"] + head["angular_resolution"] * np.arange(n)
-    laser = Pose2D(v["laser_pose_x"], v["laser_pose_y"], v["laser_pose_theta"])
-    robot = Pose2D(v["robot_pose_x"], v["robot_pose_y"], v["robot_pose_theta"])
-    return _Scan(
-        line, m, readings, angles, (robot.x, robot.y, robot.theta),
-        (v["timestamp"], v["logger_timestamp"]),
-        range_max=head["maximum_range"], sensor_offset=laser.relative_to(robot),
-    )
-
-
-def _parse_odom(tok: list[str], line: int) -> _Odom:
-    m = "ODOM"
-    if len(tok) != 10:
-        raise _Bad(
-            f"{m}: needs 10 fields (ODOM x y theta tv rv accel timestamp hostname "
-            f"logger_timestamp), the line has {len(tok)}"
-        )
-    v = _numbers(tok[1:], _ODOM_FIELDS, m)
-    return _Odom(line, (v["x"], v["y"], v["theta"]), (v["timestamp"], v["logger_timestamp"]))
-
-
-def _scan_pose_best_effort(tok: list[str]) -> _Pose | None:
-    """The robot pose of a (possibly malformed) scan line, read from the line's end."""
-    if len(tok) < 12:
-        return None
-    sl = slice(-9, -6) if tok[0] == "FLASER" else slice(-11, -8)
-    try:
-        pose = tuple(float(t) for t in tok[sl])
-    except ValueError:
-        return None
-    return pose if all(math.isfinite(v) for v in pose) else None
-
-
-def _param_value(token: str):
-    """A PARAM value: int or float when it reads as one, else the text (``on``, ``/dev/ttyS0``)."""
-    for conv in (int, float):
-        try:
-            return conv(token)
-        except ValueError:
-            pass
-    return token
 
 
 def _read_text(path: Path) -> tuple[str, bool]:
@@ -424,7 +247,7 @@ def _check_clock(
 
 @dataclass
 class _Parsed:
-    items: list = field(default_factory=list)  # _Scan, _Odom, _Candidate, in file order
+    items: list = field(default_factory=list)  # ScanLine, OdomLine, _Candidate, in file order
     lines: dict = field(default_factory=dict)  # count per message name ("#": comments)
     unknown: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
@@ -439,7 +262,7 @@ def _parse_lines(text: str, state: _State) -> _Parsed:
     lines, items = out.lines, out.items
     angle_cache: dict[int, np.ndarray] = {}
     # (pose or None,) while the previous message line was a scan line, else None
-    prev_scan: tuple[_Pose | None] | None = None
+    prev_scan: tuple[Pose | None] | None = None
     for lineno, raw in enumerate(text.splitlines(), start=1):
         out.n_lines = lineno
         tok = raw.split()
@@ -457,18 +280,18 @@ def _parse_lines(text: str, state: _State) -> _Parsed:
             if head in _SCAN_MESSAGES:
                 try:
                     if head == "FLASER":
-                        scan = _parse_flaser(tok, lineno, angle_cache)
+                        scan = parse_flaser(tok, lineno, angle_cache)
                     else:
-                        scan = _parse_robotlaser(tok, lineno)
-                except _Bad:
-                    prev_scan = (_scan_pose_best_effort(tok),)
+                        scan = parse_robotlaser(tok, lineno)
+                except BadLine:
+                    prev_scan = (scan_pose_best_effort(tok),)
                     raise
                 prev_scan = (scan.pose,)
                 items.append(scan)
             elif head == "ODOM":
                 try:
-                    odom = _parse_odom(tok, lineno)
-                except _Bad:
+                    odom = parse_odom(tok, lineno)
+                except BadLine:
                     if after_scan is not None:
                         items.append(_Candidate(lineno, None, after_scan[0]))
                     raise
@@ -479,8 +302,8 @@ def _parse_lines(text: str, state: _State) -> _Parsed:
             elif head == "PARAM":
                 if len(tok) < 3:
                     missing = "param_value" if len(tok) == 2 else "param_name"
-                    raise _Bad(f"PARAM: field {missing} is missing")
-                out.params[tok[1]] = _param_value(tok[2])
+                    raise BadLine(f"PARAM: field {missing} is missing")
+                out.params[tok[1]] = param_value(tok[2])
             elif head == "RLASER":
                 try:
                     nb = int(tok[1])
@@ -492,14 +315,14 @@ def _parse_lines(text: str, state: _State) -> _Parsed:
                 if head in _OTHER_CARMEN:
                     out.carmen_lines += 1
                 else:
-                    raise _Bad(f"not a CARMEN message: the line starts with {head[:24]!r}")
-        except _Bad as bad:
+                    raise BadLine(f"not a CARMEN message: the line starts with {head[:24]!r}")
+        except BadLine as bad:
             state.skipped.append({"line": lineno, "message": str(bad)})
     return out
 
 
 def _resolve_anchors(items: list, scan_lines: int) -> tuple[list, bool, int, int]:
-    """Turn each ``_Candidate`` into an ``_Anchor`` (anchored log) or plain ``_Odom``.
+    """Turn each ``_Candidate`` into an ``_Anchor`` (anchored log) or plain ``OdomLine``.
 
     Returns the items, whether the log is anchored, the number of anchors with a timestamp
     other than 0, and the number whose pose differs from their scan's.
@@ -626,8 +449,8 @@ def read_carmen(
 
     # --- clocks and steps back in time ---------------------------------------------------
     kinds = {
-        "scan": [it for it in items if isinstance(it, _Scan) and it.message == laser_message],
-        "odom": [it for it in items if isinstance(it, _Odom)],
+        "scan": [it for it in items if isinstance(it, ScanLine) and it.message == laser_message],
+        "odom": [it for it in items if isinstance(it, OdomLine)],
     }
     kind_names = {"scan": laser_message or "FLASER", "odom": "ODOM"}
     clock_field: dict[str, int | None] = {}
@@ -669,11 +492,11 @@ def read_carmen(
         log_max_range = max((s.range_max for s in kinds["scan"]), default=None)
 
     # --- the messages (in file order), then their timestamps --------------------------------
-    specs: list[tuple] = []  # ("scan", _Scan, range_max) or ("odom", pose); raw time per spec
+    specs: list[tuple] = []  # ("scan", ScanLine, range_max) or ("odom", pose); raw time per spec
     raw_times: list[float | None] = []
-    last_emitted: _Pose | None = None
-    o_k: _Pose | None = None  # O_k: the odometry pose at the last anchor
-    c_k: _Pose | None = None  # C_k: the corrected pose of the last anchor
+    last_emitted: Pose | None = None
+    o_k: Pose | None = None  # O_k: the odometry pose at the last anchor
+    c_k: Pose | None = None  # C_k: the corrected pose of the last anchor
     in_segment = join_pending = False
     joined = 0
     for it in items:
@@ -685,13 +508,13 @@ def read_carmen(
             continue
         if it.line in skip_lines:
             continue
-        if isinstance(it, _Scan):
+        if isinstance(it, ScanLine):
             if it.message != laser_message:
                 continue
             rmax = it.range_max if it.range_max is not None else flaser_range_max
             specs.append(("scan", it, rmax))
             fi = clock_field["scan"]
-        elif isinstance(it, _Odom):
+        elif isinstance(it, OdomLine):
             if in_segment:
                 if join_pending:  # C_k unknown: join the segment at its first reading
                     c_k, join_pending = it.pose, False

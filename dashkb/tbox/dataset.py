@@ -62,6 +62,7 @@ __all__ = [
     "example_indices",
     "with_classes",
     "PLACE_FIELDS",
+    "sequence_places",
     "dataset_from_rows",
     "labeller",
     "floor_key",
@@ -240,6 +241,23 @@ def cold_floor_dirs(cold_root: Path, building: str) -> tuple[Path, dict[str, Pat
     return bdir, floors
 
 
+def sequence_places(seq_dirs: dict[str, Path], floors: dict[str, Path],
+                    max_places_per_sequence: int | None = None) -> list[tuple]:
+    """The places of each COLD sequence, from its topological map: ``(sequence, floor, topomap,
+    rows)`` in the order of ``seq_dirs`` (rows: the map's places, not its placeholders, at most
+    ``max_places_per_sequence`` of them; floor: :func:`floor_of_sequence`)."""
+    from dashkb.perception.cold import load_topomap
+
+    plan = []
+    for seq, folder in seq_dirs.items():
+        topo = load_topomap(folder)
+        rows = np.flatnonzero(~topo.placeholder)
+        if max_places_per_sequence is not None:
+            rows = rows[: int(max_places_per_sequence)]
+        plan.append((seq, floor_of_sequence(seq, topo.floor, floors), topo, rows))
+    return plan
+
+
 def floor_of_sequence(seq: str, topo_floor: str | None, floors: dict[str, Path]) -> str:
     """Which floor folder a sequence belongs to: the floor in its name (``floor6_base_x`` ->
     ``6``) if that folder exists, else the longest folder name the sequence name starts with
@@ -337,7 +355,7 @@ def build_cold_place_dataset(
     import logging
     import warnings
 
-    from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
+    from dashkb.perception.cold import cold_floor_world, list_topomaps
 
     root = Path(cold_root)
     if not isinstance(building, str) or not building:
@@ -361,13 +379,7 @@ def build_cold_place_dataset(
         seq_dirs = {s: seq_dirs[s] for s in sorted(set(wanted))}
 
     # read every topological map first: the work per floor, the rows of each sequence
-    plan = []  # (sequence, floor, topomap, rows), by sequence name
-    for seq, folder in seq_dirs.items():
-        topo = load_topomap(folder)
-        rows = np.flatnonzero(~topo.placeholder)
-        if max_places_per_sequence is not None:
-            rows = rows[: int(max_places_per_sequence)]
-        plan.append((seq, floor_of_sequence(seq, topo.floor, floors), topo, rows))
+    plan = sequence_places(seq_dirs, floors, max_places_per_sequence)
     starts = np.cumsum([0] + [len(rows) for *_, rows in plan])
     total = int(starts[-1])
 

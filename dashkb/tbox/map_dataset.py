@@ -524,9 +524,9 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
 
     from dashkb.perception.io import progress_bar
 
-    from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
+    from dashkb.perception.cold import cold_floor_world, list_topomaps
     from dashkb.perception.simulator import path_grid_from_map
-    from dashkb.tbox.dataset import cold_floor_dirs, floor_key, floor_of_sequence
+    from dashkb.tbox.dataset import cold_floor_dirs, floor_key, sequence_places
 
     root = Path(cold_root)
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
@@ -538,13 +538,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
         if missing:
             raise InvalidInputError(f"COLD building {bdir.name}: no sequence {', '.join(map(repr, missing))}")
         seq_dirs = {q: seq_dirs[q] for q in wanted}
-    plan = []
-    for seq, folder in seq_dirs.items():
-        topo = load_topomap(folder)
-        rows = np.flatnonzero(~topo.placeholder)
-        if max_places_per_sequence is not None:
-            rows = rows[: int(max_places_per_sequence)]
-        plan.append((seq, floor_of_sequence(seq, topo.floor, floors), topo, rows))
+    plan = sequence_places(seq_dirs, floors, max_places_per_sequence)
     import dataclasses
     import hashlib
 

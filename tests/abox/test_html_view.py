@@ -47,6 +47,9 @@ def test_the_page_holds_its_data_and_script_and_nothing_from_the_network(saved_r
     res, out = saved_run
     page = tmp_path / "kb.html"
     assert main(["show", "kb", str(out / "kb"), "--html", str(page), "--json", str(tmp_path / "s.json")]) == 0
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("show kb", json.loads((tmp_path / "s.json").read_text()))
     text = page.read_text()
     assert "http://" not in text and "https://" not in text.replace("https://dashkb.org", "")
     assert "<script src" not in text and "<link" not in text

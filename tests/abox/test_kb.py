@@ -15,7 +15,8 @@ import pytest
 
 from dashkb.abox import kb as kb_module
 from dashkb.abox.kb import FORMAT_VERSION, KnowledgeBase
-from dashkb.abox.store import EmbeddedStore, OxigraphServer, RemoteStore, oxigraph_binary
+from dashkb.abox.oxigraph_server import OxigraphServer, oxigraph_binary
+from dashkb.abox.store import EmbeddedStore, RemoteStore
 from dashkb.cli import main
 from dashkb.errors import DataNotFoundError, FileFormatError, InvalidInputError, RefusedError, StoreError
 from dashkb.perception import io as file_io
@@ -448,7 +449,7 @@ def test_an_on_disk_embedded_store_keeps_the_view(tmp_path):
 
 
 def test_a_server_that_is_gone_is_a_clear_error():
-    from dashkb.abox.store import free_loopback_port
+    from dashkb.abox.oxigraph_server import free_loopback_port
 
     with pytest.raises(StoreError, match="cannot reach"):
         KnowledgeBase(_kb_id(), store=RemoteStore(f"http://127.0.0.1:{free_loopback_port()}", timeout=2))
@@ -465,6 +466,9 @@ def test_cli_query_prints_a_table_and_writes_json(tmp_path, capsys):
     out = capsys.readouterr().out
     assert out.splitlines()[0].split() == ["place", "probability", "x", "y"] and "(1 row)" in out
     data = json.loads((tmp_path / "out.json").read_text())
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("query", data)
     assert data["columns"] == ["place", "probability", "x", "y"] and data["rows"] == [[0, 0.8, 0.0, 0.0]]
     assert main(["query", str(target), "placeholders_reachable", "0", "2"]) == 0
     assert "(2 rows)" in capsys.readouterr().out

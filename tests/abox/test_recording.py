@@ -164,6 +164,9 @@ def test_export_writes_a_saved_knowledge_base_with_the_files_beside_it(recorded,
     (run / "plans.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
     js = tmp_path / "export.json"
     assert main(["export", str(run / "kb"), "--mcap", str(tmp_path / "kb.mcap"), "--json", str(js)]) == 0
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("export", json.loads(js.read_text()))
     bag = read_recording(tmp_path / "kb.mcap")
     assert set(bag) == set(TOPICS) - {"/dashkb/trajectory"}  # no trajectory.csv beside this one
     assert [json.loads(m.data)["event"] for _, m in bag["/dashkb/decisions"]] == ["start", "end"]
@@ -211,6 +214,9 @@ def test_cli_build_records_and_its_folder_exports_with_map_and_trajectory(tmp_pa
                  "--particles", "5", "--record", str(rec), "--json", str(js)]) == 0
     d = json.loads(js.read_text())
     bag = read_recording(rec)
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("build", d)
     assert d["recording"]["topics"] == {t: len(m) for t, m in bag.items()}
     assert {"/map", "/dashkb/places", "/dashkb/trajectory", "/tf"} <= set(bag)
     assert (out / "map.yaml").is_file() and (out / "trajectory.csv").is_file()

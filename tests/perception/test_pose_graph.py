@@ -150,6 +150,9 @@ def test_cli_map_graph_is_the_default(tmp_path, capsys):
     assert main(["map", str(log), "--out", str(tmp_path / "out"), "--max-scans", "40", "--json", str(js)]) == 0
     data = json.loads(js.read_text())
     assert data["method"] == "graph" and data["particles"] is None
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("map", data)
     assert data["scans"] == 40 and 30 <= data["processed"] <= 40
     assert data["slam"]["trans_err_m"]["mean"] < 0.5 * data["odometry"]["trans_err_m"]["mean"]
     assert isinstance(data["warnings"], list) and set(data["stats"]) >= {"loop_closures", "loops_rejected"}

@@ -412,6 +412,9 @@ def test_cli_explore_and_plan_write_their_files_and_keys(tmp_path, monkeypatch, 
                  "1.0", "--out", str(out), "--json", str(js), "--max-steps", "2", "--particles", "5",
                  "--compare"]) == 0
     d = json.loads(js.read_text())
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("explore", d)
     for key in ("status", "distance_m", "replans", "planning_s", "places", "novel_places", "ask_affordances",
                 "steps", "wall_s", "kb", "figures", "pddl", "plans_log", "compare"):
         assert key in d, key

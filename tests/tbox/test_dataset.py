@@ -226,6 +226,9 @@ def test_cli_dataset_cold_and_show_place(tmp_path, capsys):
     assert "3 places" in text and "small_office" in text
     payload = json.loads(js.read_text())
     assert payload["places"] == 3
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("dataset cold", payload)
     assert payload["by_floor"] == {"1": {"1PO": 1, "MR": 1, "UN": 1}}
     assert payload["by_category"] == {"1PO": 1, "MR": 1, "UN": 1}
     assert len(load_dataset(out)) == 3

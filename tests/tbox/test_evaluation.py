@@ -241,6 +241,9 @@ def test_cli_evaluate_cold(synthetic, tmp_path, monkeypatch, capsys):
     r = json.loads(out.read_text())
     for key in ("dgsm", "svm", "ocsvm", "confusion", "paper", "wall_s", "splits"):
         assert key in r
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("evaluate cold", r)
     assert 0 <= r["dgsm"]["novelty_auc"] <= 1 and 0 <= r["ocsvm"]["novelty_auc"] <= 1
     assert r["protocol"]["svm_grid"] == {"C": [1.0], "gamma_times_n_features": [0.5]}
     assert [s["test_floor"] for s in r["splits"]] == ["1", "2"]
@@ -260,6 +263,9 @@ def test_cli_train_and_test_with_a_small_dgsm(synthetic, tmp_path, capsys):
     assert "novelty AUC" in capsys.readouterr().out
     r = json.loads(out.read_text())
     assert 0 <= r["accuracy"] <= 1 and 0 <= r["novelty_auc"] <= 1
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("test", r)
     assert r["confusion"]["classes"] == list(ds.class_names) and len(r["confusion"]["matrix"]) == 4
     on3 = ds.floors == "3"
     assert r["counts"]["known"] == int((on3 & ds.is_known).sum())

@@ -79,6 +79,9 @@ def test_cold_floor_as_a_plain_map_plus_labels(cold_root, tmp_path, capsys):
     assert code == 0
     ds = load_dataset(out)
     counts = json.loads((tmp_path / "c.json").read_text())
+    from tests.cli_docs import assert_json_documented
+
+    assert_json_documented("dataset map", counts)
     assert counts["places"] == len(ds) > 30 and ds.building == "stockholm-7"
     for i in range(len(ds)):
         assert ds.codes[i] == _brute_code(world, ds.poses[i])
