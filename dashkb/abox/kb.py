@@ -94,6 +94,17 @@ def _check_grid(place: int, grid) -> tuple[np.ndarray, float]:
     return out, heading
 
 
+def _check_xy(xy, where: str = "") -> tuple[float, float]:
+    """A position (x [m], y [m]) as finite floats; ``where`` begins the error message."""
+    try:
+        x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{where}xy must be (x [m], y [m]), got {xy!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InvalidInputError(f"{where}xy must be finite, got {(x, y)}")
+    return x, y
+
+
 def _as_pose(pose) -> Pose2D | None:
     if pose is None or isinstance(pose, Pose2D):
         return pose
@@ -238,12 +249,7 @@ class KnowledgeBase(RdfSync, Persistence):
 
     # -- topological mutations -----------------------------------------------------------------
     def _add_node(self, kind: str, xy, lattice) -> int:
-        try:
-            x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))
-        except (TypeError, ValueError):
-            raise InvalidInputError(f"xy must be (x [m], y [m]), got {xy!r}") from None
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise InvalidInputError(f"xy must be finite, got {(x, y)}")
+        x, y = _check_xy(xy)
         if lattice is None:
             ij = tuple(int(v) for v in self.topology.lattice.index_of([[x, y]])[0])
         else:
@@ -371,13 +377,7 @@ class KnowledgeBase(RdfSync, Persistence):
         moves = {}
         for n, xy in positions.items():
             n = self._require_node(n)
-            try:
-                x, y = (float(v) for v in np.asarray(xy, dtype=float).reshape(2))
-            except (TypeError, ValueError):
-                raise InvalidInputError(f"node {n}: xy must be (x [m], y [m]), got {xy!r}") from None
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise InvalidInputError(f"node {n}: xy must be finite, got {(x, y)}")
-            moves[n] = (x, y)
+            moves[n] = _check_xy(xy, f"node {n}: ")
         keys = {("node", n) for n in moves}
         for n in moves:
             keys.update(self._incident(n))
