@@ -53,3 +53,28 @@ def test_the_json_bullets_are_read_per_command():
     s = json_sections(text)
     assert sorted(s) == ["evaluate cold", "export", "info", "show kb", "test", "train"]
     assert "`dgsm.accuracy.{mean,std}`" in s["evaluate cold"] and "`x`" not in s["test"]
+
+
+def test_the_json_of_train_and_simulate_is_documented(tmp_path):
+    """The two commands no other test runs with --json, on a tiny world and a tiny DGSM."""
+    import json
+
+    from dashkb.cli import main
+    from dashkb.perception.tiny_worlds import tiny_world
+    from dashkb.tbox.dataset_file import save_dataset
+    from dashkb.tbox.map_dataset import build_world_place_dataset
+    from tests.cli_docs import assert_json_documented
+
+    save_dataset(build_world_place_dataset([tiny_world("office_corridor")], spacing=0.8), tmp_path / "ds.npz")
+    small = [a for kv in ("n_view_components=2", "view_mixtures=1", "place_decomps=1", "place_mixtures=1",
+                          "max_epochs=1") for a in ("--hyper", kv)]
+    assert main(["train", "--dataset", str(tmp_path / "ds.npz"), "--out", str(tmp_path / "m.dgsm"), *small,
+                 "--json", str(tmp_path / "t.json"), "--quiet"]) == 0
+    trained = json.loads((tmp_path / "t.json").read_text())
+    assert trained["temperature"] > 0 and trained["n_train"] > 0
+    assert_json_documented("train", trained)
+    assert main(["simulate", "tiny:empty_room", "--out", str(tmp_path / "sim"), "--max-scans", "5",
+                 "--json", str(tmp_path / "s.json"), "--quiet"]) == 0
+    simulated = json.loads((tmp_path / "s.json").read_text())
+    assert simulated["scans"] == 5
+    assert_json_documented("simulate", simulated)
