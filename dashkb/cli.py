@@ -564,16 +564,26 @@ def _cmd_build(args: argparse.Namespace) -> int:
                         data_dir=args.data, seed=args.seed, route_seed=args.route_seed, max_scans=args.max_scans,
                         particles=args.particles, scan_topic=args.scan_topic, odom_topic=args.odom_topic,
                         novelty_threshold=args.novelty_threshold, poses=args.poses, pose_topic=args.pose_topic,
-                        record=args.record)
+                        record=args.record, slam=args.slam)
     if "poses" in summary:
         _print_poses(summary["poses"])
-    print(f"{summary['source']}: {summary['scans']} scans ({summary['processed']} processed), "
+    print(f"{summary['source']}: {summary['method']} SLAM, {summary['scans']} scans ({summary['processed']} processed), "
           f"{summary['places']} places in {summary['components']} connected piece(s), "
           f"{summary['placeholders']} placeholders, "
           f"{summary['update_ms']:.0f} ms per update, {summary['wall_s']:.1f} s")
     for key in ("mean_spacing_m", "coverage", "semantic_accuracy"):
         if summary.get(key) is not None:
             print(f"  {key}: {summary[key]:.3f}")
+    if summary["method"] == "graph":
+        print(f"  loop closures: {summary['loop_closures']}; places moved with the corrections: "
+              f"{summary['moved_nodes']}")
+    warns = summary["warnings"]
+    if warns:
+        print(f"  warnings: {len(warns)}")
+        for w in warns[:10]:
+            print(f"    scan {w['scan']}: {w['message']}")
+        if len(warns) > 10:
+            print(f"    ... and {len(warns) - 10} more (all are in --json)")
     if "novelty" in summary:
         nv = summary["novelty"]
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
@@ -943,7 +953,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seed of the route's start (default: --seed; give the same one to compare noise seeds "
                         "on one route)")
     p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
-    p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
+    p.add_argument("--slam", choices=("graph", "rbpf"), default="graph",
+                   help="the SLAM of the mapping loop: graph (default, GTSAM pose graph with loop closure) or rbpf")
+    p.add_argument("--particles", type=int, default=None, help="particles of the RBPF (--slam rbpf; default 30)")
     p.add_argument("--novelty-threshold", type=float, default=None,
                    help="log-likelihood below which a place is novel (default: the model's, chosen on its training data)")
     p.add_argument("--scan-topic", default=None, help="bag topic of the laser scans")
@@ -983,7 +995,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder: knowledge.png, kb/, pddl/, plans.jsonl")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter (default 0)")
     p.add_argument("--max-steps", type=int, default=None, help="fail after this many actions (default 2000)")
-    p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
+    p.add_argument("--slam", choices=("graph", "rbpf"), default="graph",
+                   help="the SLAM of the mapping loop: graph (default, GTSAM pose graph with loop closure) or rbpf")
+    p.add_argument("--particles", type=int, default=None, help="particles of the RBPF (--slam rbpf; default 30)")
     p.add_argument("--novelty-threshold", type=float, default=None,
                    help="log-likelihood below which a place is novel (default: the model's)")
     p.add_argument("--ask", choices=("simulated", "terminal", "none"), default="simulated",

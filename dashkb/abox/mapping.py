@@ -2,10 +2,13 @@
 
 One step per processed scan (section 4 of the paper):
 
-1. the scan and the odometry since the last one go into the RBPF
-   (:class:`~dashkb.perception.slam.RbpfSlam`), or, with the user's own poses, the scan is
+1. the scan and the odometry since the last one go into the SLAM of ``MappingConfig.slam``:
+   the graph SLAM (:class:`~dashkb.perception.pose_graph.GraphSlam`, what ``dashkb build``
+   runs by default, :func:`mapping_config`) or the RBPF
+   (:class:`~dashkb.perception.slam.RbpfSlam`); with the user's own poses, the scan is
    integrated at its interpolated pose (:class:`~dashkb.perception.poses.KnownPoseMapper`);
-2. the perceptual layer is the best particle's grid in a 10 x 10 m window around the robot
+2. the perceptual layer is the SLAM's map (the best particle's grid, the graph's map of the
+   corrected poses) in a 10 x 10 m window around the robot
    (:func:`~dashkb.abox.perceptual.perceptual_layer_from_slam`);
 3. the topological layer is updated from the window (placeholders by MPE of P(E | G), paths by
    navigability, placeholders reached become places) through the knowledge base, so the RDF
@@ -45,10 +48,12 @@ from dashkb.abox.semantic import UNKNOWN_READINGS
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import FREE, OccupancyMap
 from dashkb.perception.sensors import LaserScan, Pose2D, SensorStream
-from dashkb.perception.slam import RbpfSlam, SlamConfig
+from dashkb.perception.pose_graph import GraphSlamConfig
+from dashkb.perception.slam import SlamConfig, make_slam
 
 __all__ = [
     "MappingConfig",
+    "mapping_config",
     "Mapper",
     "TIMING_PARTS",
     "MappingResult",
@@ -64,15 +69,23 @@ def _mapping_slam_config() -> SlamConfig:
     return SlamConfig(linear_update=0.25, angular_update=0.25)
 
 
+#: The SLAMs the mapping loop runs (``dashkb build --slam``); the first is the default.
+SLAM_METHODS = ("graph", "rbpf")
+
+
 @dataclass(frozen=True)
 class MappingConfig:
     """Parameters of the mapping loop.
 
     Attributes:
-        slam: the RBPF's parameters. GMapping's defaults except the update thresholds: a scan
-            is processed after 0.25 m of travel or 0.25 rad of turning (GMapping: 1 m, 0.5 rad),
-            so that the topological layer, whose lattice is 0.8 m, sees the robot reach each
-            placeholder it passes.
+        slam: the SLAM's parameters: a :class:`~dashkb.perception.slam.SlamConfig` runs the
+            RBPF, a :class:`~dashkb.perception.pose_graph.GraphSlamConfig` the graph SLAM
+            (:func:`~dashkb.perception.slam.make_slam`; :func:`mapping_config` picks one by
+            name). The default is the RBPF with GMapping's defaults except the update
+            thresholds: a scan is processed after 0.25 m of travel or 0.25 rad of turning
+            (GMapping: 1 m, 0.5 rad), so that the topological layer, whose lattice is 0.8 m,
+            sees the robot reach each placeholder it passes (the graph SLAM's own node
+            thresholds, 0.25 m / 0.2 rad, do the same).
         topology: the topological layer's parameters (potentials, lattice, reach distance).
         window_size: side of the perceptual window [m] (the paper's 10 m).
         flush_every: send the RDF view's changes to the store every this many updates (and at
@@ -88,7 +101,7 @@ class MappingConfig:
             or space not yet seen), ``"value"`` or ``"marginalise"``.
     """
 
-    slam: SlamConfig = field(default_factory=_mapping_slam_config)
+    slam: SlamConfig | GraphSlamConfig = field(default_factory=_mapping_slam_config)
     topology: TopologyParams = TopologyParams()
     window_size: float = 10.0
     flush_every: int = 20
@@ -96,6 +109,9 @@ class MappingConfig:
     follow_corrections: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.slam, (SlamConfig, GraphSlamConfig)):
+            raise InvalidInputError(f"MappingConfig.slam must be a SlamConfig or a GraphSlamConfig, got "
+                                    f"{type(self.slam).__name__}")
         if not (math.isfinite(self.window_size) and self.window_size > 2 * self.topology.lattice_spacing):
             raise InvalidInputError(f"MappingConfig.window_size must exceed two lattice spacings, got {self.window_size!r}")
         if self.flush_every < 1:
@@ -105,13 +121,37 @@ class MappingConfig:
                                     f"{self.semantic_unknown!r}")
 
 
+def mapping_config(slam: str = "graph", *, particles: int | None = None, **fields) -> MappingConfig:
+    """The mapping loop's configuration with the SLAM named ``slam`` (what ``dashkb build
+    --slam`` runs): ``"graph"`` (the default, as for ``dashkb map``) the
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig` defaults, ``"rbpf"`` the
+    :class:`MappingConfig` default RBPF; ``particles`` (RBPF only) and the other ``fields`` of
+    :class:`MappingConfig` as given.
+
+    Raises:
+        InvalidInputError: an unknown SLAM, or ``particles`` with the graph SLAM.
+    """
+    if slam not in SLAM_METHODS:
+        raise InvalidInputError(f"slam must be one of {SLAM_METHODS}, got {slam!r}")
+    if slam == "graph":
+        if particles is not None:
+            raise InvalidInputError("particles apply to the RBPF only (slam='rbpf'); the graph SLAM has none")
+        return MappingConfig(slam=GraphSlamConfig(), **fields)
+    base = _mapping_slam_config()
+    if particles is not None:
+        base = replace(base, particles=int(particles))
+    return MappingConfig(slam=base, **fields)
+
+
 @dataclass
 class MappingResult:
     """The outcome of a mapping run.
 
     Attributes:
         kb: the knowledge base (all four layers and the RDF view).
-        trajectory: the SLAM poses (K, 3) [m, m, rad] of the processed scans.
+        trajectory: the SLAM poses (K, 3) [m, m, rad] of the processed scans, as the SLAM
+            has them at the end (with every correction: the RBPF's best particle's ancestry,
+            the graph's optimised nodes), the trajectory the global map is made from.
         reference: the reference poses (K, 3) of those scans (None where the source has none).
         scans: scans read; processed: scans the filter processed (= topological updates).
         wall_s: wall time of the run [s]; update_ms: mean time per processed scan [ms]
@@ -121,6 +161,8 @@ class MappingResult:
         skipped: with external poses, the scans outside the poses' time span (left out):
             ``{"scan": index, "time": t [s], "message": str}``; empty otherwise.
         moved: node moves made to follow SLAM corrections (one per node and correction).
+        loop_closures: closures the graph SLAM accepted (0 for the RBPF and known poses).
+        warnings: the SLAM's self-check, ``{"scan": int, "message": str}`` where it seemed lost.
     """
 
     kb: KnowledgeBase
@@ -135,6 +177,8 @@ class MappingResult:
     global_map: OccupancyMap
     skipped: list = field(default_factory=list)
     moved: int = 0
+    loop_closures: int = 0
+    warnings: list = field(default_factory=list)
 
 
 #: The parts of a processed scan that ``Mapper(timings=...)`` times [ms]: ``slam`` the filter
@@ -182,7 +226,7 @@ class Mapper:
         config: loop parameters.
         kb_id: the knowledge base's id (names its IRIs); any name is made into a valid id
             (:func:`~dashkb.abox.rdf.kb_id_from_name`), so a world's path will do.
-        rng: randomness of the particle filter.
+        rng: randomness of the particle filter (the graph SLAM is deterministic).
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
         poses: the user's own poses (:class:`~dashkb.perception.poses.PoseTrack`): the scans
@@ -221,7 +265,7 @@ class Mapper:
 
             self.slam = KnownPoseMapper(poses, config.slam)
         else:
-            self.slam = RbpfSlam(config.slam, rng)
+            self.slam = make_slam(config.slam, rng)
         self.kb: KnowledgeBase | None = None
         self.layer = None
         self.updates = 0
@@ -236,6 +280,7 @@ class Mapper:
                 timings.setdefault(part, [])
         self.anchors: dict[int, tuple[int, float, float]] = {}
         self.moved = 0
+        self._checked = np.zeros((0, 3))  # the trajectory the nodes were last checked against
         self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
         self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
         self.observers: list = []
@@ -303,6 +348,8 @@ class Mapper:
                 self.kb.set_novelty_threshold(float(self.novelty_threshold))
         kb = self.kb
         rep = kb.update_topology(window, (pose.x, pose.y))
+        for n in rep.removed_placeholders:
+            self.anchors.pop(int(n), None)
         self._anchor(rep.new_places + rep.new_placeholders, len(trajectory) - 1, pose)
         if rep.new_places:
             self.anchor_places(rep.new_places, clock if timed else None)
@@ -332,7 +379,16 @@ class Mapper:
             self.anchors[int(n)] = (int(k), c * dx + s * dy, -s * dx + c * dy)
 
     def _follow_corrections(self, trajectory: np.ndarray) -> None:
-        """Move the nodes whose anchor pose the SLAM has corrected by more than one map cell."""
+        """Move the nodes whose anchor pose the SLAM has corrected by more than one map cell.
+
+        Only when the SLAM changed a pose since the last check (a loop closure, a particle
+        switch) are the nodes looked at, all at once (one array operation, one
+        :meth:`~dashkb.abox.kb.KnowledgeBase.move_nodes`)."""
+        prev = self._checked
+        self._checked = trajectory.copy()
+        k = len(prev)
+        if k and k <= len(trajectory) and np.array_equal(trajectory[:k], prev):
+            return  # nothing corrected: the poses the nodes are anchored to are as they were
         g = self.kb.topology.graph
         for n in [n for n in self.anchors if n not in g]:
             del self.anchors[n]
@@ -427,7 +483,7 @@ def build_knowledge_base(
     slam = mapper.slam
     return MappingResult(
         kb=kb,
-        trajectory=np.array(mapper.trajectory).reshape(-1, 3),
+        trajectory=slam.best_trajectory().reshape(-1, 3),
         reference=np.array(mapper.reference).reshape(-1, 3) if mapper.any_reference else None,
         scans=slam.scans,
         processed=slam.processed,
@@ -438,6 +494,8 @@ def build_knowledge_base(
         global_map=mapper.global_map(),
         skipped=list(getattr(slam, "skipped", [])),
         moved=mapper.moved,
+        loop_closures=int(getattr(slam, "loop_closures", 0)),
+        warnings=[dict(w) for w in getattr(slam, "warnings", [])],
     )
 
 
@@ -744,7 +802,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
               particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
               odom_topic: str | None = None, novelty_threshold: float | None = None,
               poses: str | None = None, pose_topic: str | None = None,
-              record: str | os.PathLike | None = None) -> dict:
+              record: str | os.PathLike | None = None, slam: str = "graph") -> dict:
     """Build a knowledge base from a world (the simulator drives a route through every room) or
     a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
     prints and writes with ``--json`` (see the README for the keys).
@@ -754,11 +812,14 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     ``poses`` (a TUM or CSV pose file, :func:`~dashkb.perception.poses.read_pose_file`) or
     ``pose_topic`` (a topic of the bag ``log``, :func:`~dashkb.perception.rosbag.read_pose_topic`)
     replace the filter by the user's own poses (with ``log`` only).
-    ``record``: also write the run as an MCAP ROS 2 bag there (:mod:`dashkb.abox.recording`)."""
+    ``record``: also write the run as an MCAP ROS 2 bag there (:mod:`dashkb.abox.recording`).
+    ``slam``: the SLAM of the loop (:func:`mapping_config`): ``"graph"`` (default, as ``dashkb
+    map``) or ``"rbpf"``; ``particles`` apply to the RBPF only."""
     from dashkb.perception.sources import open_source
 
     if (world is None) == (log is None):
         raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
+    config = mapping_config(slam, particles=particles)
     from dashkb.perception.poses import pose_summary
     from dashkb.perception.sources import external_poses
 
@@ -791,9 +852,6 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     threshold = novelty_threshold if novelty_threshold is not None else model_info.get("novelty_threshold")
     if threshold is None:
         threshold = getattr(model, "novelty_threshold_", None)
-    config = MappingConfig()
-    if particles is not None:
-        config = replace(config, slam=replace(config.slam, particles=int(particles)))
     name = (world or Path(log).name).replace(":", "-").replace("/", "-")
     recorder = None
     observers = []
@@ -826,12 +884,15 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         figures.append(str(draw_perceptual_window(kb, res.perceptual, out / "perceptual-window.png")))
     summary: dict = {
         "source": world or str(log),
+        "method": "poses" if track is not None else slam,
         "scans": res.scans,
         "processed": res.processed,
         "places": len(kb.topology.places()),
         "placeholders": len(kb.topology.placeholders()),
         "components": len(kb.topology.components()),
         "moved_nodes": res.moved,
+        "loop_closures": res.loop_closures,
+        "warnings": [dict(w) for w in res.warnings],
         "update_ms": res.update_ms,
         "slam_ms": res.slam_ms,
         "wall_s": time.perf_counter() - t0,

@@ -18,7 +18,7 @@ of ROS 2 Humble, built by :mod:`dashkb.abox.ros_messages`), on fixed topics
   name;
 * ``/dashkb/plan`` (MarkerArray): the current plan, a line from the robot's node through the
   nodes its moves and explorations go to;
-* ``/dashkb/trajectory`` (nav_msgs/msg/Path): the SLAM trajectory;
+* ``/dashkb/trajectory`` (nav_msgs/msg/Path): the SLAM trajectory, with its corrections so far;
 * ``/dashkb/robot_pose`` (geometry_msgs/msg/PoseStamped): the robot's SLAM pose;
 * ``/tf`` (tf2_msgs/msg/TFMessage): ``map -> odom -> base_link``;
 * ``/dashkb/plans``, ``/dashkb/decisions``, ``/dashkb/questions`` (std_msgs/msg/String): each
@@ -361,7 +361,7 @@ class MappingTap:
         t0 = time.perf_counter()
         stamp = self.stamp
         self._last_full = stamp
-        traj = np.array(mapper.trajectory, dtype=float).reshape(-1, 3)
+        traj = np.asarray(mapper.slam.best_trajectory(), dtype=float).reshape(-1, 3)  # with the corrections so far
         stamps = self.stamps if len(self.stamps) == len(traj) else None
         window = mapper.layer.window if mapper.layer is not None else None
         msgs = snapshot_messages(mapper.kb, stamp, global_map=mapper.global_map(), window=window, trajectory=traj,

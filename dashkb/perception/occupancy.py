@@ -53,6 +53,7 @@ from dashkb.perception.sensors import LaserScan, Pose2D
 
 __all__ = [
     "InverseSensorModel",
+    "GridMapConfig",
     "LogOddsGrid",
     "crop_cell_range",
     "LikelihoodField",
@@ -140,6 +141,55 @@ class InverseSensorModel:
             raise InvalidInputError(f"max_usable_range must be > 0 or None, got {self.max_usable_range}")
         if not self.no_return_free_range >= 0:
             raise InvalidInputError(f"no_return_free_range must be >= 0, got {self.no_return_free_range}")
+
+
+@dataclass(frozen=True)
+class GridMapConfig:
+    """What every mapper of a scan stream shares (the RBPF's
+    :class:`~dashkb.perception.slam.SlamConfig`, the graph SLAM's
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig`): the grid's cell size, when a scan
+    is processed, and the inverse sensor model's log-odds. Lengths [m], angles [rad].
+
+    Attributes:
+        resolution: grid cell size [m/cell] (0.05).
+        linear_update: process a scan after this much travel since the last processed one.
+        angular_update: ... or this much turning.
+        log_odds_hit, log_odds_miss, log_odds_min, log_odds_max, no_return_free_range: the
+            inverse sensor model (:class:`InverseSensorModel`); its range cut is the
+            subclass's :meth:`usable_range`.
+    """
+
+    resolution: float = 0.05
+    linear_update: float = 0.0
+    angular_update: float = 0.0
+    log_odds_hit: float = 0.85
+    log_odds_miss: float = -0.4
+    log_odds_min: float = -2.0
+    log_odds_max: float = 3.5
+    no_return_free_range: float = 5.0
+
+    def _need(self, cond: bool, what: str) -> None:
+        if not cond:
+            raise InvalidInputError(f"{type(self).__name__}: {what}")
+
+    def __post_init__(self) -> None:
+        self._need(isinstance(self.resolution, (int, float)) and math.isfinite(self.resolution)
+                   and self.resolution > 0, f"resolution must be > 0 [m/cell], got {self.resolution}")
+        for name in ("linear_update", "angular_update"):
+            self._need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        try:
+            self.sensor_model()
+        except InvalidInputError as err:
+            raise InvalidInputError(f"{type(self).__name__}: {err}") from None
+
+    def usable_range(self) -> float | None:
+        """Beams are cut at this range [m] (None: every return)."""
+        return None
+
+    def sensor_model(self) -> InverseSensorModel:
+        """The inverse sensor model these parameters describe."""
+        return InverseSensorModel(self.log_odds_hit, self.log_odds_miss, self.log_odds_min,
+                                  self.log_odds_max, self.usable_range(), self.no_return_free_range)
 
 
 @dataclass(frozen=True, eq=False)

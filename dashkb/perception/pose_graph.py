@@ -53,7 +53,7 @@ import numpy as np
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception.diagnosis import OdometryMonitor
-from dashkb.perception.occupancy import InverseSensorModel, LogOddsGrid, crop_log_odds_grid, empty_log_odds_grid, integrate_scan
+from dashkb.perception.occupancy import GridMapConfig, LogOddsGrid, crop_log_odds_grid, empty_log_odds_grid, integrate_scan
 from dashkb.perception.scan_matching import (
     KARTO_PENALTY,
     correlative_match,
@@ -67,8 +67,9 @@ __all__ = ["GraphSlamConfig", "GraphSlam"]
 
 
 @dataclass(frozen=True)
-class GraphSlamConfig:
-    """Parameters of the graph SLAM (module docstring). Lengths [m], angles [rad].
+class GraphSlamConfig(GridMapConfig):
+    """Parameters of the graph SLAM (module docstring). Lengths [m], angles [rad]. The grid's
+    cell size, node thresholds and log-odds are :class:`~dashkb.perception.occupancy.GridMapConfig`'s.
 
     Attributes:
         resolution: map cell and matcher cell [m/cell] (0.05).
@@ -94,10 +95,9 @@ class GraphSlamConfig:
         loop_sigma: sigmas of a closure edge (0.1 m, 0.1 m, 2 deg), under a Cauchy kernel.
         loop_reject: whitened residual above which a closure counts as rejected (3).
         log_odds_hit, log_odds_miss, log_odds_min, log_odds_max, no_return_free_range: the
-            inverse sensor model of the rebuilt map (as the RBPF's).
+            inverse sensor model of the rebuilt map (as the RBPF's, :class:`GridMapConfig`).
     """
 
-    resolution: float = 0.05
     match_sigma: float | None = None
     max_range: float = 30.0
     point_spacing: float | None = None
@@ -122,33 +122,24 @@ class GraphSlamConfig:
     loop_score: float = 0.7
     loop_sigma: tuple[float, float, float] = (0.1, 0.1, math.radians(2.0))
     loop_reject: float = 3.0
-    log_odds_hit: float = 0.85
-    log_odds_miss: float = -0.4
-    log_odds_min: float = -2.0
-    log_odds_max: float = 3.5
-    no_return_free_range: float = 5.0
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise InvalidInputError(f"GraphSlamConfig: {what}")
-
-        need(self.resolution > 0, f"resolution must be > 0 [m/cell], got {self.resolution}")
+        need = self._need
         for name in ("max_range", "search_linear", "search_angular", "wide_linear", "wide_angular",
                      "loop_linear", "loop_angular", "local_distance", "loop_radius", "loop_map_radius",
                      "loop_every", "loop_reject"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("linear_update", "angular_update", "loop_min_chain", "retry_score", "poor_score", "loop_score"):
+        for name in ("loop_min_chain", "retry_score", "poor_score", "loop_score"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         need(int(self.local_nodes) >= 1, f"local_nodes must be >= 1, got {self.local_nodes}")
         for name in ("edge_sigma", "weak_sigma", "loop_sigma"):
             v = getattr(self, name)
             need(len(v) == 3 and all(s > 0 for s in v), f"{name} must be three sigmas > 0, got {v}")
+        super().__post_init__()  # the grid's fields and the sensor model
 
-    def sensor_model(self) -> InverseSensorModel:
-        """The inverse sensor model of the rebuilt map."""
-        return InverseSensorModel(self.log_odds_hit, self.log_odds_miss, self.log_odds_min,
-                                  self.log_odds_max, self.max_range, self.no_return_free_range)
+    def usable_range(self) -> float | None:
+        """The rebuilt map's beams are cut at ``max_range``."""
+        return self.max_range
 
 
 def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -204,6 +195,10 @@ class GraphSlam:
         self._odom: Pose2D | None = None
         self._grid: LogOddsGrid | None = None
         self._grid_nodes = 0                      # nodes integrated into _grid
+        self._grid_at: list[np.ndarray] = []      # the pose each of them was integrated at
+        self._reach: list[float] = []             # a node's far range: 90th percentile of its end points' [m]
+        self._corrected = False                   # a closure moved the poses since the grid was checked
+        self.map_rebuilds = 0
         self._last_loop_path = -math.inf
         self._loops: list[tuple[int, int, object]] = []  # (from, to, factor)
         self.scans = 0
@@ -332,6 +327,7 @@ class GraphSlam:
             self._path.append(0.0)
         self._poses.append(np.asarray(pose, float).copy())
         self._points.append(pts)
+        self._reach.append(float(np.percentile(np.hypot(pts[:, 0], pts[:, 1]), 90)) if len(pts) else 0.0)
         self._scans.append(scan)
         self._node_odom.append(None if odom is None else np.asarray(odom, float).copy())
         self.processed += 1
@@ -408,7 +404,7 @@ class GraphSlam:
             self.loops_rejected += 1
             self._warn(f"loop closure to scan node {j} rejected by the robust kernel "
                        f"(match score {m.score:.2f}, whitened residual {r:.1f} > {c.loop_reject:g})")
-        self._grid = None
+        self._corrected = True
 
     # -- estimates -----------------------------------------------------------------------------
     def trajectory(self) -> np.ndarray:
@@ -424,15 +420,40 @@ class GraphSlam:
         return Pose2D(*self._poses[-1])
 
     def best_grid(self) -> LogOddsGrid:
-        """The map rebuilt from the corrected poses (incrementally while no closure moved them)."""
+        """The map of the corrected poses. It grows by the new nodes' scans; after a loop
+        closure it is rebuilt from all the nodes when the closure moved a node's scan by more
+        than one cell from where it was integrated (the translation plus the heading change
+        times the node's far range, the 90th percentile of its end points'), so every scan
+        of the map lies within a cell of its corrected pose at any time, and the mapping loop,
+        which asks for the map at every node, does not rebuild it for the many closures that
+        only adjust the poses."""
+        if self._grid is not None and self._corrected and self._grid_nodes:
+            if float(self.map_deviation().max()) > self.config.resolution:
+                self._grid = None
+        self._corrected = False
         if self._grid is None:
             self._grid = empty_log_odds_grid(self.config.resolution)
             self._grid_nodes = 0
+            self._grid_at = []
+            self.map_rebuilds += 1
         for i in range(self._grid_nodes, len(self._poses)):
             self._grid = integrate_scan(self._grid, Pose2D(*self._poses[i]), self._scans[i],
                                         model=self.model, copy=False)
+            self._grid_at.append(self._poses[i].copy())
         self._grid_nodes = len(self._poses)
         return self._grid
+
+    def map_deviation(self) -> np.ndarray:
+        """(k,) [m] how far the corrections since the map's last rebuild moved each of the k
+        nodes integrated into it: the translation plus the heading change times the node's
+        far range (:meth:`best_grid`). Empty before the map is first asked for."""
+        k = self._grid_nodes if self._grid is not None else 0
+        if k == 0:
+            return np.zeros(0)
+        now = np.asarray(self._poses[:k], float)
+        then = np.asarray(self._grid_at[:k], float)
+        return np.hypot(now[:, 0] - then[:, 0], now[:, 1] - then[:, 1]) \
+            + np.abs(wrap_angle(now[:, 2] - then[:, 2])) * np.asarray(self._reach[:k], float)
 
     def best_crop(self, x_min: float, y_min: float, x_max: float, y_max: float) -> LogOddsGrid:
         """The map inside a world rectangle [m] (cell-aligned)."""
@@ -447,5 +468,6 @@ class GraphSlam:
             "loop_attempts": int(self.loop_attempts),
             "loop_closures": int(self.loop_closures),
             "loops_rejected": int(self.loops_rejected),
+            "map_rebuilds": int(self.map_rebuilds),
             "median_match_score": float(np.median(self.scores)) if self.scores else float("nan"),
         }

@@ -345,23 +345,27 @@ class KnownPoseMapper:
 
     Args:
         track: the poses.
-        config: a :class:`~dashkb.perception.slam.SlamConfig` (only ``resolution``, ``tile``,
-            the sensor model and the update thresholds are read; default ``SlamConfig()``).
+        config: a :class:`~dashkb.perception.occupancy.GridMapConfig` (a
+            :class:`~dashkb.perception.slam.SlamConfig` or a
+            :class:`~dashkb.perception.pose_graph.GraphSlamConfig`: only ``resolution``, the
+            sensor model, the update thresholds and a SlamConfig's ``tile`` are read; default
+            ``SlamConfig()``).
     """
 
     def __init__(self, track: PoseTrack, config=None) -> None:
-        from dashkb.perception.occupancy import log_odds_from_probability
+        from dashkb.perception.occupancy import GridMapConfig
         from dashkb.perception.particle_maps import ParticleMaps
         from dashkb.perception.slam import SlamConfig
 
         if not isinstance(track, PoseTrack):
             raise InvalidInputError(f"track must be a PoseTrack, got {type(track).__name__}")
+        if config is not None and not isinstance(config, GridMapConfig):
+            raise InvalidInputError(f"config must be a SlamConfig or a GraphSlamConfig, got {type(config).__name__}")
         self.track = track
         self.config = config if config is not None else SlamConfig()
         c = self.config
         self.model = c.sensor_model()
-        self.maps = ParticleMaps(1, c.resolution, tile=c.tile, model=self.model,
-                                 occupied_log_odds=log_odds_from_probability(c.match_occupied_probability))
+        self.maps = ParticleMaps(1, c.resolution, tile=c.tile if isinstance(c, SlamConfig) else 16, model=self.model)
         self.scans = 0
         self.processed = 0
         self.integrated = 0

@@ -92,6 +92,7 @@ import numpy as np
 from dashkb.errors import FileFormatError, InvalidInputError
 from dashkb.perception.diagnosis import OdometryMonitor
 from dashkb.perception.occupancy import (
+    GridMapConfig,
     InverseSensorModel,
     LogOddsGrid,
     log_odds_from_probability,
@@ -120,8 +121,9 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class SlamConfig:
-    """Parameters of the RBPF (GMapping's defaults where GMapping has the parameter).
+class SlamConfig(GridMapConfig):
+    """Parameters of the RBPF (GMapping's defaults where GMapping has the parameter). The grid's
+    cell size, update thresholds and log-odds are :class:`~dashkb.perception.occupancy.GridMapConfig`'s.
 
     Attributes:
         particles: number of particles (30).
@@ -172,7 +174,6 @@ class SlamConfig:
     """
 
     particles: int = 30
-    resolution: float = 0.05
     srr: float = 0.1
     srt: float = 0.2
     str: float = 0.1
@@ -196,22 +197,13 @@ class SlamConfig:
     beam_skip: int = 0
     max_match_beams: int | None = None
     max_usable_range: float | None = 30.0
-    no_return_free_range: float = 5.0
     match_occupied_probability: float = 0.5
-    log_odds_hit: float = 0.85
-    log_odds_miss: float = -0.4
-    log_odds_min: float = -2.0
-    log_odds_max: float = 3.5
     tile: int = 16
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise InvalidInputError(f"SlamConfig: {what}")
-
+        need = self._need
         need(int(self.particles) >= 1, f"particles must be >= 1, got {self.particles}")
-        need(self.resolution > 0, f"resolution must be > 0 [m/cell], got {self.resolution}")
-        for name in ("srr", "srt", "str", "stt", "linear_update", "angular_update", "min_score",
+        for name in ("srr", "srt", "str", "stt", "min_score",
                      "linear_odometry_reliability", "angular_odometry_reliability"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("match_linear_step", "match_angular_step", "match_sigma", "likelihood_sigma",
@@ -228,12 +220,11 @@ class SlamConfig:
              f"match_occupied_probability must lie in (0, 1), got {self.match_occupied_probability}")
         need(2 <= self.tile <= 32 and not (self.tile & (self.tile - 1)),
              f"tile must be a power of two in [2, 32], got {self.tile}")
-        self.sensor_model()  # validates the inverse sensor model
+        super().__post_init__()  # the grid's fields and the sensor model
 
-    def sensor_model(self) -> InverseSensorModel:
-        """The inverse sensor model these parameters describe."""
-        return InverseSensorModel(self.log_odds_hit, self.log_odds_miss, self.log_odds_min,
-                                  self.log_odds_max, self.max_usable_range, self.no_return_free_range)
+    def usable_range(self) -> float | None:
+        """Beams are cut at ``max_usable_range``."""
+        return self.max_usable_range
 
     def null_ll(self) -> float:
         """The log-likelihood given to a beam with no occupied cell in reach."""

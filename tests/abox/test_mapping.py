@@ -85,6 +85,22 @@ def test_two_runs_give_matching_places(runs):
     assert place_match_rate(xa, xb) >= 0.8
 
 
+def test_mapping_config_names_the_slam():
+    from dashkb.abox.mapping import mapping_config
+    from dashkb.errors import InvalidInputError
+    from dashkb.perception.pose_graph import GraphSlamConfig
+
+    assert isinstance(mapping_config().slam, GraphSlamConfig)  # the default, as `dashkb map`
+    assert mapping_config("rbpf").slam == MappingConfig().slam
+    assert mapping_config("rbpf", particles=4).slam.particles == 4
+    with pytest.raises(InvalidInputError, match="particles apply to the RBPF only"):
+        mapping_config("graph", particles=4)
+    with pytest.raises(InvalidInputError, match="slam must be one of"):
+        mapping_config("ekf")
+    with pytest.raises(InvalidInputError, match="MappingConfig.slam must be a SlamConfig or a GraphSlamConfig"):
+        MappingConfig(slam="graph")
+
+
 def test_place_match_rate_is_one_to_one():
     a = np.array([[0.0, 0.0], [0.1, 0.0]])
     b = np.array([[0.0, 0.0]])
@@ -156,6 +172,42 @@ def test_intel_log_gives_one_connected_piece_whose_nodes_follow_the_filter(small
         want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
         assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= cfg.slam.resolution + 1e-9
     assert kb.in_step()
+
+
+@pytest.mark.skipif(not INTEL.is_file(), reason=f"the Intel log is not at {INTEL}")
+def test_intel_log_through_the_graph_slam_moves_places_with_the_loop_closures(small_model):
+    """The first 120 Intel scans through the graph SLAM (the default of ``build``): loops close,
+    each closure moves many trajectory poses at once, and every node follows its anchor pose
+    (within a map cell) while the places stay one connected piece; the map is not rebuilt for
+    every closure, yet every node's scan lies within a cell of its corrected pose."""
+    from dashkb.abox.mapping import Mapper, mapping_config
+    from dashkb.perception.carmen import read_carmen
+    from dashkb.perception.pose_graph import GraphSlam
+    from dashkb.perception.sensors import LaserScan
+
+    cfg = mapping_config("graph")
+    mapper = Mapper(small_model, config=cfg)
+    assert isinstance(mapper.slam, GraphSlam)
+    scans = 0
+    for msg in read_carmen(INTEL):
+        mapper.feed(msg)
+        scans += isinstance(msg, LaserScan)
+        if scans == 120:
+            break
+    slam = mapper.slam
+    topo = mapper.kb.topology
+    assert slam.loop_closures > 5 and mapper.moved > 10
+    assert len(topo.components()) == 1
+    traj = slam.best_trajectory()
+    g = topo.graph
+    assert set(mapper.anchors) == set(g.nodes)
+    for n, (k, dx, dy) in mapper.anchors.items():
+        want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
+        assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= cfg.slam.resolution + 1e-9
+    assert 1 <= slam.map_rebuilds < slam.loop_closures
+    slam.best_grid()  # the closures since the last rebuild moved no scan of the map by more than a cell
+    assert len(slam.map_deviation()) == len(traj) and slam.map_deviation().max() <= cfg.slam.resolution
+    assert mapper.kb.in_step()
 
 
 @pytest.mark.skipif(not INTEL.is_file(), reason=f"the Intel log is not at {INTEL}")

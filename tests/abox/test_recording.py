@@ -208,7 +208,7 @@ def test_cli_build_records_and_its_folder_exports_with_map_and_trajectory(tmp_pa
     monkeypatch.setattr(models, "default_model", lambda *a, **k: (ReachModel(), {"source": "test stand-in"}))
     out, js, rec = tmp_path / "build", tmp_path / "build.json", tmp_path / "build.mcap"
     assert main(["build", "--world", "tiny:office_corridor", "--out", str(out), "--max-scans", "60",
-                 "--particles", "5", "--record", str(rec), "--json", str(js)]) == 0
+                 "--record", str(rec), "--json", str(js)]) == 0
     d = json.loads(js.read_text())
     bag = read_recording(rec)
     assert d["recording"]["topics"] == {t: len(m) for t, m in bag.items()}

@@ -422,7 +422,7 @@ def test_build_log_and_a_map_world_use_the_shipped_cold_model_without_the_data(t
     from dashkb.cli import main
 
     js = tmp_path / "b.json"
-    assert main(["build", "--log", str(log), "--max-scans", "15", "--particles", "3", "--out", str(tmp_path / "b"),
+    assert main(["build", "--log", str(log), "--max-scans", "15", "--out", str(tmp_path / "b"),
                  "--json", str(js)]) == 0
     m = json.loads(js.read_text())["model"]
     assert m["name"] == "dgsm-cold-stockholm" and m["source"] == "shipped"
