@@ -37,6 +37,7 @@ TITLES = {
     "planning": "Planning (`benchmarks/planning.py --json`)",
     "polar": "Polar grids (`benchmarks/polar.py --json`)",
     "sim": "The simulator (`benchmarks/sim.py --json`)",
+    "topology_logs": "The topological layer of `dashkb build --log` on the real logs (`benchmarks/topology_logs.py --json`)",
 }
 
 #: A list of more scalars than this is left out of a cell (it is a curve, not a figure).

@@ -38,9 +38,11 @@ from dashkb.abox.potentials import phi_suitability
 from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import OccupancyMap
 
-__all__ = ["TopologyParams", "UpdateReport", "TopologicalLayer"]
+__all__ = ["TopologyParams", "UpdateReport", "TopologicalLayer", "DRIVE_LINKS"]
 
 _NEIGHBOURS = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
+#: The ways a drive across lattice cells is linked (``TopologyParams.drive_links``).
+DRIVE_LINKS = ("cells", "path")
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,11 @@ class TopologyParams:
             unreachable, dropped and made again as the robot moves; an explore-everything
             goal then never runs out of placeholders. The counts are kept in
             ``graph.graph["dropped_cells"]`` (``"i,j"`` -> count) and saved with the graph.
+        drive_links: how the place the robot left is joined to the one it reached when they
+            are not lattice neighbours (:meth:`TopologicalLayer._link_drive`): ``"cells"``, a
+            place in every lattice cell the straight segment crosses, joined by travelled
+            paths between neighbours; ``"path"``, one travelled path between the two places,
+            tied to the view nearest its direction at each end.
     """
 
     placement: PlacementParams = PlacementParams()
@@ -73,8 +80,11 @@ class TopologyParams:
     window_margin: float = 0.3
     remove_after: int = 2
     max_drops: int | None = None
+    drive_links: str = "cells"
 
     def __post_init__(self) -> None:
+        if self.drive_links not in DRIVE_LINKS:
+            raise InvalidInputError(f"TopologyParams.drive_links must be one of {DRIVE_LINKS}, got {self.drive_links!r}")
         if not self.reach_distance > 0:
             raise InvalidInputError(f"TopologyParams.reach_distance must be > 0, got {self.reach_distance!r}")
         if not (isinstance(self.remove_after, int) and self.remove_after >= 1):
@@ -181,10 +191,17 @@ class TopologicalLayer:
         return nid
 
     def add_path(self, a: int, b: int, probability: float, length_m: float) -> None:
-        """Add the path a-b (neighbouring lattice cells) with its navigability probability and
-        length [m], tied to the view of each end that points at the other, not travelled."""
+        """Add the path a-b (neighbouring lattice cells; a travelled drive link may join
+        farther ones) with its navigability probability and length [m], tied to the view of
+        each end that points at the other (farther cells: the view nearest the direction), not
+        travelled."""
         ia, ib = self.graph.nodes[a]["lattice"], self.graph.nodes[b]["lattice"]
-        views = {a: self.lattice.view_index(ia, ib), b: self.lattice.view_index(ib, ia)}
+        if self._neighbours_ij(ia, ib):
+            views = {a: self.lattice.view_index(ia, ib), b: self.lattice.view_index(ib, ia)}
+        else:
+            d = np.subtract(ib, ia)
+            k = int(round(np.degrees(np.arctan2(d[1], d[0])) / 45.0)) % 8
+            views = {a: k, b: (k + 4) % 8}
         self.graph.add_edge(a, b, probability=float(probability), travelled=False,
                             length_m=float(length_m), views=views)
 
@@ -350,11 +367,12 @@ class TopologicalLayer:
         thinned log, a fast robot, a corrected pose): the straight segment from ``prev`` to the
         robot is walked through the lattice, each crossed cell's node is used (a placeholder
         there is promoted: the robot drove through its cell) or a place is made at the point of
-        the segment nearest the cell's lattice point, and consecutive nodes are joined.
-        Travelled paths are never removed by re-evaluation, so what the robot drove stays one
-        connected piece whatever the potentials say."""
+        the segment nearest the cell's lattice point, and consecutive nodes are joined
+        (``drive_links="cells"``); with ``drive_links="path"`` the two places are joined by
+        one travelled path instead. Travelled paths are never removed by re-evaluation, so
+        what the robot drove stays one connected piece whatever the potentials say."""
         chain = [prev]
-        if not self._neighbours(prev, here):
+        if not self._neighbours(prev, here) and self.params.drive_links == "cells":
             prev_ij = tuple(self.graph.nodes[prev]["lattice"])
             a = self.xy(prev)
             if tuple(int(v) for v in self.lattice.index_of(a[None])[0]) != prev_ij:  # a moved place
@@ -392,8 +410,6 @@ class TopologicalLayer:
             if self.graph.has_edge(u, v):
                 self.graph.edges[u, v]["travelled"] = True
                 continue
-            if not self._neighbours(u, v):  # pragma: no cover - drive_cells steps to neighbours
-                raise InvalidInputError(f"internal: cells of nodes {u} and {v} on the driven segment are not neighbours")
             self.add_path(u, v, 1.0, float(np.linalg.norm(self.xy(u) - self.xy(v))))
             self.graph.edges[u, v]["travelled"] = True
             rep.new_paths.append((u, v))

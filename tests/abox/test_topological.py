@@ -225,6 +225,37 @@ def test_what_the_robot_drove_stays_connected_where_the_potentials_link_nothing(
     assert layer.current_place == layer.node_at_lattice((0, 0))
 
 
+def test_drive_links_path_joins_consecutive_places_by_one_travelled_path():
+    """``drive_links="path"``: the same jumps make places only where the robot was at an
+    update, each joined to the one before by one travelled path (views nearest its direction),
+    and the places still form one piece; the RDF view follows."""
+    from dashkb.abox.kb import KnowledgeBase
+    from dashkb.abox.topological import TopologyParams
+
+    layer = TopologicalLayer(origin=(0.0, 0.0), params=TopologyParams(drive_links="path"))
+    kb = KnowledgeBase("drive", topology=layer)
+    route = [(0.0, 0.0), (2.05, 0.1), (2.1, 2.5), (0.3, 0.2), (0.35, 0.25)]
+    visited = []
+    for xy in route:
+        rep = kb.update_topology(_unknown_window(xy), xy)
+        assert len(rep.new_places) <= 1
+        visited.append(layer.current_place)
+    g = layer.graph
+    assert len(layer.places()) == 3 and len(layer.components()) == 1  # cells (0, 0), (3, 0), (3, 3)
+    assert visited[0] == visited[3] == visited[4] == layer.node_at_lattice((0, 0))
+    for u, v in zip(visited[:3], visited[1:4]):
+        d = g.edges[u, v]
+        assert d["travelled"] and d["probability"] == 1.0
+        assert d["length_m"] == pytest.approx(np.hypot(*(layer.xy(u) - layer.xy(v))))
+        (iu, ju), (iv, jv) = g.nodes[u]["lattice"], g.nodes[v]["lattice"]
+        assert d["views"][u] == round(np.degrees(np.arctan2(jv - ju, iv - iu)) / 45.0) % 8
+        assert (d["views"][u] + 4) % 8 == d["views"][v]
+    assert g.number_of_edges() == 3
+    assert kb.in_step()
+    with pytest.raises(InvalidInputError, match="drive_links must be one of"):
+        TopologyParams(drive_links="chain")
+
+
 def test_a_placeholder_in_a_crossed_cell_is_promoted_and_the_rdf_view_follows():
     from dashkb.abox.kb import KnowledgeBase
 
