@@ -329,7 +329,8 @@ def pose_summary(track: PoseTrack, skipped: list[dict]) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 class KnownPoseMapper:
-    """Occupancy mapping at known poses, fed one message at a time like the SLAM filters.
+    """Occupancy mapping at known poses, fed one message at a time like the SLAM filters (a
+    map source :func:`~dashkb.perception.slam.run_slam` runs as it runs a SLAM).
 
     Every scan within the track's time span is integrated into one occupancy grid at the pose
     interpolated to its time (the inverse sensor model, resolution and tiles of ``config``);
@@ -352,6 +353,8 @@ class KnownPoseMapper:
             ``SlamConfig()``).
     """
 
+    method = "poses"
+
     def __init__(self, track: PoseTrack, config=None) -> None:
         from dashkb.perception.occupancy import GridMapConfig
         from dashkb.perception.particle_maps import ParticleMaps
@@ -371,6 +374,9 @@ class KnownPoseMapper:
         self.integrated = 0
         self.slam_s = 0.0
         self.skipped: list[dict] = []
+        self.neff = 1.0          # one trajectory, as a filter of one particle
+        self.resamples = 0
+        self.warnings: list[dict] = []
         self.timestamps: list[float] = []
         self.scan_indices: list[int] = []
         self._trajectory: list[np.ndarray] = []
@@ -438,6 +444,17 @@ class KnownPoseMapper:
         """(K, 3) the poses of the processed scans."""
         return np.array(self._trajectory, dtype=np.float64).reshape(-1, 3)
 
+    def stats(self) -> dict:
+        """Counts of the run: scans integrated, scans skipped, tiles of the grid."""
+        return {"integrated": self.integrated, "skipped": len(self.skipped), "tiles_in_use": self.maps.tiles_in_use()}
+
+    def nothing_mapped(self, stream) -> InvalidInputError:
+        """The error of a run in which no scan was processed (all outside the poses' span)."""
+        a, b = self.track.span
+        return InvalidInputError(f"{getattr(stream, 'source', None) or 'the stream'}: none of its {self.scans} scans "
+                                 f"lies within the poses' time span [{a:.6f}, {b:.6f}] s ({self.track.source}); "
+                                 "nothing to map")
+
 
 def map_with_poses(stream: SensorStream, track: PoseTrack, config=None, *, progress: bool = True,
                    max_scans: int | None = None):
@@ -456,67 +473,10 @@ def map_with_poses(stream: SensorStream, track: PoseTrack, config=None, *, progr
         are the track's at the processed scans (``particles`` 1, no resampling), and the list
         of skipped scans ``{"scan", "time", "message"}``.
     """
-    from dashkb.perception.io import progress_bar
-    from dashkb.perception.slam import SlamConfig, SlamResult
+    from dashkb.perception.slam import SlamConfig, run_slam
 
-    if max_scans is not None and int(max_scans) < 1:
-        raise InvalidInputError(f"max_scans must be >= 1, got {max_scans}")
     if config is None:
         config = SlamConfig(particles=1, linear_update=0.0, angular_update=0.0)
     mapper = KnownPoseMapper(track, config)
-    total = stream.meta.get("scans") if isinstance(getattr(stream, "meta", None), dict) else None
-    bar = progress_bar(total, unit="scan", desc="mapping", enabled=progress)
-    t0 = time.perf_counter()
-    odo, ref, path_at = [], [], []
-    path, prev_ref, any_ref = 0.0, None, False
-    last_odom: Pose2D | None = None
-    try:
-        for msg in stream:
-            if isinstance(msg, Odometry):
-                last_odom = msg.pose
-                continue
-            if not isinstance(msg, LaserScan):
-                continue
-            if msg.reference_pose is not None:
-                if prev_ref is not None:
-                    path += math.hypot(msg.reference_pose.x - prev_ref.x, msg.reference_pose.y - prev_ref.y)
-                prev_ref = msg.reference_pose
-            if mapper.add_scan(msg):
-                odo.append((last_odom or Pose2D(0.0, 0.0, 0.0)).as_array())
-                if msg.reference_pose is not None:
-                    any_ref = True
-                    ref.append(msg.reference_pose.as_array())
-                else:
-                    ref.append(np.full(3, np.nan))
-                path_at.append(path)
-            bar.update(1)
-            if max_scans is not None and mapper.scans >= int(max_scans):
-                break
-    finally:
-        bar.close()
-    if mapper.processed == 0:
-        a, b = track.span
-        raise InvalidInputError(f"{stream.source or 'the stream'}: none of its {mapper.scans} scans lies within the "
-                                f"poses' time span [{a:.6f}, {b:.6f}] s ({track.source}); nothing to map")
-    k = mapper.processed
-    result = SlamResult(
-        timestamps=np.array(mapper.timestamps, float),
-        poses=mapper.best_trajectory(),
-        odometry=np.array(odo, float).reshape(k, 3),
-        reference=np.array(ref, float).reshape(k, 3) if any_ref else None,
-        reference_path=np.array(path_at, float) if any_ref else None,
-        scan_indices=np.array(mapper.scan_indices, np.int64),
-        grid=mapper.best_grid(),
-        scans=mapper.scans,
-        processed=k,
-        wall_s=time.perf_counter() - t0,
-        slam_s=mapper.slam_s,
-        ms_per_scan=1000.0 * mapper.slam_s / k,
-        resamples=0,
-        neff=np.ones(k),
-        config=mapper.config,
-        stats={"integrated": mapper.integrated, "skipped": len(mapper.skipped),
-               "tiles_in_use": mapper.maps.tiles_in_use()},
-        method="poses",
-    )
+    result = run_slam(stream, mapper, progress=progress, max_scans=max_scans)
     return result, mapper.skipped

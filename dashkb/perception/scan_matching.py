@@ -56,6 +56,7 @@ __all__ = [
     "match_score",
     "default_angular_step",
     "scan_points",
+    "climb_move",
     "KARTO_PENALTY",
 ]
 
@@ -441,6 +442,25 @@ def _interp_score(values, ox, oy, res, px, py, x, y, th):
     return s
 
 
+@njit(cache=True, nogil=True, inline="always")
+def climb_move(x, y, th, lstep, astep, m):
+    """The pose one of the six moves of a hill climber leads to from (x, y, th): move ``m``
+    0/1 is +-``lstep`` in x, 2/3 +-``lstep`` in y, 4/5 +-``astep`` in heading (``m ^ 1`` undoes
+    move ``m``). The climbers of :func:`refine_match` and of the RBPF's matcher
+    (:func:`~dashkb.perception.rbpf_kernels.optimize`) step with it."""
+    if m == 0:
+        return x + lstep, y, th
+    if m == 1:
+        return x - lstep, y, th
+    if m == 2:
+        return x, y + lstep, th
+    if m == 3:
+        return x, y - lstep, th
+    if m == 4:
+        return x, y, th + astep
+    return x, y, th - astep
+
+
 @njit(cache=True, nogil=True)
 def _climb(values, ox, oy, res, px, py, x, y, th, lstep, astep, refinements):
     cur = _interp_score(values, ox, oy, res, px, py, x, y, th)
@@ -450,19 +470,7 @@ def _climb(values, ox, oy, res, px, py, x, y, th, lstep, astep, refinements):
             best = cur
             bx, by, bt = x, y, th
             for m in range(6):
-                cx, cy, ct = x, y, th
-                if m == 0:
-                    cx += lstep
-                elif m == 1:
-                    cx -= lstep
-                elif m == 2:
-                    cy += lstep
-                elif m == 3:
-                    cy -= lstep
-                elif m == 4:
-                    ct += astep
-                else:
-                    ct -= astep
+                cx, cy, ct = climb_move(x, y, th, lstep, astep, m)
                 s = _interp_score(values, ox, oy, res, px, py, cx, cy, ct)
                 evals += 1
                 if s > best:

@@ -142,6 +142,31 @@ def test_timings_split_every_processed_scan_and_change_nothing(small_model, runs
 INTEL = Path(__file__).resolve().parents[3] / "shared" / "data" / "carmen-radish-corrected" / "intel-corrected.log.gz"
 
 
+def _map_intel(mapper, scans: int):
+    """Feed the first ``scans`` scans of the Intel log (and the odometry among them)."""
+    from dashkb.perception.carmen import read_carmen
+    from dashkb.perception.sensors import LaserScan
+
+    n = 0
+    for msg in read_carmen(INTEL):
+        mapper.feed(msg)
+        n += isinstance(msg, LaserScan)
+        if n == scans:
+            break
+    return mapper
+
+
+def _assert_nodes_at_their_anchors(mapper, resolution: float) -> None:
+    """Every node is anchored and sits (within a map cell) at its offset from the SLAM's final
+    estimate of its anchor pose."""
+    traj = mapper.slam.best_trajectory()
+    g = mapper.kb.topology.graph
+    assert set(mapper.anchors) == set(g.nodes)
+    for n, (k, dx, dy) in mapper.anchors.items():
+        want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
+        assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= resolution + 1e-9
+
+
 @pytest.mark.skipif(not INTEL.is_file(), reason=f"the Intel log is not at {INTEL}")
 def test_intel_log_gives_one_connected_piece_whose_nodes_follow_the_filter(small_model):
     """The first 80 scans of the Intel log (a thinned log: about 1 m between scans, so the
@@ -149,29 +174,15 @@ def test_intel_log_gives_one_connected_piece_whose_nodes_follow_the_filter(small
     connected piece, and every node sits at the final estimate of the trajectory pose it is
     anchored to (the best particle switched histories on the way, so nodes were moved)."""
     from dashkb.abox.mapping import Mapper
-    from dashkb.perception.carmen import read_carmen
-    from dashkb.perception.sensors import LaserScan
 
     cfg = MappingConfig(slam=SlamConfig(particles=10, linear_update=0.25, angular_update=0.25))
-    mapper = Mapper(small_model, config=cfg, rng=0)
-    scans = 0
-    for msg in read_carmen(INTEL):
-        mapper.feed(msg)
-        scans += isinstance(msg, LaserScan)
-        if scans == 80:
-            break
-    kb = mapper.kb
-    topo = kb.topology
+    mapper = _map_intel(Mapper(small_model, config=cfg, rng=0), 80)
+    topo = mapper.kb.topology
     assert len(topo.places()) > 40
     assert len(topo.components()) == 1
     assert mapper.moved > 0
-    traj = mapper.slam.best_trajectory()
-    g = topo.graph
-    assert set(mapper.anchors) == set(g.nodes)
-    for n, (k, dx, dy) in mapper.anchors.items():
-        want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
-        assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= cfg.slam.resolution + 1e-9
-    assert kb.in_step()
+    _assert_nodes_at_their_anchors(mapper, cfg.slam.resolution)
+    assert mapper.kb.in_step()
 
 
 @pytest.mark.skipif(not INTEL.is_file(), reason=f"the Intel log is not at {INTEL}")
@@ -181,32 +192,18 @@ def test_intel_log_through_the_graph_slam_moves_places_with_the_loop_closures(sm
     (within a map cell) while the places stay one connected piece; the map is not rebuilt for
     every closure, yet every node's scan lies within a cell of its corrected pose."""
     from dashkb.abox.mapping import Mapper, mapping_config
-    from dashkb.perception.carmen import read_carmen
     from dashkb.perception.pose_graph import GraphSlam
-    from dashkb.perception.sensors import LaserScan
 
     cfg = mapping_config("graph")
-    mapper = Mapper(small_model, config=cfg)
-    assert isinstance(mapper.slam, GraphSlam)
-    scans = 0
-    for msg in read_carmen(INTEL):
-        mapper.feed(msg)
-        scans += isinstance(msg, LaserScan)
-        if scans == 120:
-            break
+    mapper = _map_intel(Mapper(small_model, config=cfg), 120)
     slam = mapper.slam
-    topo = mapper.kb.topology
+    assert isinstance(slam, GraphSlam)
     assert slam.loop_closures > 5 and mapper.moved > 10
-    assert len(topo.components()) == 1
-    traj = slam.best_trajectory()
-    g = topo.graph
-    assert set(mapper.anchors) == set(g.nodes)
-    for n, (k, dx, dy) in mapper.anchors.items():
-        want = Pose2D(*traj[k]).transform_points(np.array([[dx, dy]]))[0]
-        assert np.hypot(*(np.asarray(g.nodes[n]["xy"]) - want)) <= cfg.slam.resolution + 1e-9
+    assert len(mapper.kb.topology.components()) == 1
+    _assert_nodes_at_their_anchors(mapper, cfg.slam.resolution)
     assert 1 <= slam.map_rebuilds < slam.loop_closures
     slam.best_grid()  # the closures since the last rebuild moved no scan of the map by more than a cell
-    assert len(slam.map_deviation()) == len(traj) and slam.map_deviation().max() <= cfg.slam.resolution
+    assert len(slam.map_deviation()) == slam.processed and slam.map_deviation().max() <= cfg.slam.resolution
     assert mapper.kb.in_step()
 
 
