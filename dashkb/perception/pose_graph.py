@@ -61,7 +61,7 @@ from dashkb.perception.scan_matching import (
     default_angular_step,
     scan_points,
 )
-from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, wrap_angle
+from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, feed_message, wrap_angle
 
 __all__ = ["GraphSlamConfig", "GraphSlam"]
 
@@ -218,12 +218,7 @@ class GraphSlam:
     # -- messages ------------------------------------------------------------------------------
     def add(self, msg: LaserScan | Odometry) -> bool:
         """Feed one message; returns True when it was a scan that became a node."""
-        if isinstance(msg, Odometry):
-            self.add_odometry(msg)
-            return False
-        if isinstance(msg, LaserScan):
-            return self.add_scan(msg)
-        raise InvalidInputError(f"a message must be a LaserScan or an Odometry, got {type(msg).__name__}")
+        return feed_message(self, msg)
 
     def add_odometry(self, odom: Odometry) -> None:
         """Record an odometry reading."""

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import FileFormatError, InvalidInputError, MalformedLineError
-from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, SensorStream, wrap_angle
+from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, SensorStream, feed_message, wrap_angle
 
 __all__ = [
     "PoseTrack",
@@ -387,11 +387,10 @@ class KnownPoseMapper:
 
     def add(self, msg) -> bool:
         """Feed one message; True when it was a scan that was processed."""
-        if isinstance(msg, Odometry):
-            return False
-        if isinstance(msg, LaserScan):
-            return self.add_scan(msg)
-        raise InvalidInputError(f"a message must be a LaserScan or an Odometry, got {type(msg).__name__}")
+        return feed_message(self, msg)
+
+    def add_odometry(self, odom: Odometry) -> None:
+        """Odometry is not used: the poses are known."""
 
     def add_scan(self, scan: LaserScan) -> bool:
         """Integrate one scan at its interpolated pose; returns whether it was processed."""

@@ -94,7 +94,7 @@ from dashkb.perception.diagnosis import OdometryMonitor
 from dashkb.perception.occupancy import GridMapConfig, LogOddsGrid, log_odds_from_probability
 from dashkb.perception.particle_maps import ParticleMaps
 from dashkb.perception.rbpf_kernels import ScanBeams, beams_score, climb_beams
-from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, wrap_angle
+from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, feed_message, wrap_angle
 
 __all__ = [
     "SlamConfig",
@@ -395,12 +395,7 @@ class RbpfSlam:
     # -- messages ------------------------------------------------------------------------------
     def add(self, msg: LaserScan | Odometry) -> bool:
         """Feed one message; returns True when it was a scan that was processed."""
-        if isinstance(msg, Odometry):
-            self.add_odometry(msg)
-            return False
-        if isinstance(msg, LaserScan):
-            return self.add_scan(msg)
-        raise InvalidInputError(f"a message must be a LaserScan or an Odometry, got {type(msg).__name__}")
+        return feed_message(self, msg)
 
     def add_odometry(self, odom: Odometry) -> None:
         """Record an odometry reading (the pose used for the next scan); with

@@ -32,6 +32,7 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 
 __all__ = [
+    "feed_message",
     "Pose2D",
     "wrap_angle",
     "LaserScan",
@@ -277,6 +278,22 @@ def beam_angles_carmen(n: int, fov: float = math.pi) -> np.ndarray:
         raise InvalidInputError(f"a laser needs at least 2 beams, got {n}")
     step = fov / (n - 1) if n % 2 == 1 else fov / n
     return -fov / 2 + step * np.arange(n)
+
+
+def feed_message(sink, msg) -> bool:
+    """Feed one message to a map source (a SLAM, a known-pose mapper): an :class:`Odometry` to
+    ``sink.add_odometry`` (returns False), a :class:`LaserScan` to ``sink.add_scan`` (returns
+    its answer: whether the scan was processed).
+
+    Raises:
+        InvalidInputError: any other message.
+    """
+    if isinstance(msg, Odometry):
+        sink.add_odometry(msg)
+        return False
+    if isinstance(msg, LaserScan):
+        return bool(sink.add_scan(msg))
+    raise InvalidInputError(f"a message must be a LaserScan or an Odometry, got {type(msg).__name__}")
 
 
 class SensorStream(Iterator[Message]):
