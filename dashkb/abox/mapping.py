@@ -2,10 +2,13 @@
 
 One step per processed scan (section 4 of the paper):
 
-1. the scan and the odometry since the last one go into the RBPF
-   (:class:`~dashkb.perception.slam.RbpfSlam`), or, with the user's own poses, the scan is
+1. the scan and the odometry since the last one go into the SLAM of ``MappingConfig.slam``:
+   the graph SLAM (:class:`~dashkb.perception.pose_graph.GraphSlam`, what ``dashkb build``
+   runs by default, :func:`mapping_config`) or the RBPF
+   (:class:`~dashkb.perception.slam.RbpfSlam`); with the user's own poses, the scan is
    integrated at its interpolated pose (:class:`~dashkb.perception.poses.KnownPoseMapper`);
-2. the perceptual layer is the best particle's grid in a 10 x 10 m window around the robot
+2. the perceptual layer is the SLAM's map (the best particle's grid, the graph's map of the
+   corrected poses) in a 10 x 10 m window around the robot
    (:func:`~dashkb.abox.perceptual.perceptual_layer_from_slam`);
 3. the topological layer is updated from the window (placeholders by MPE of P(E | G), paths by
    navigability, placeholders reached become places) through the knowledge base, so the RDF
@@ -21,11 +24,10 @@ One step per processed scan (section 4 of the paper):
 5. the DGSM gives each new place its category distribution and log-likelihood; the novelty
    flag follows from the model's threshold (:meth:`~dashkb.abox.kb.KnowledgeBase.update_semantics`).
 
-:func:`build_knowledge_base` runs the loop over a stream; :func:`evaluate_against_world` scores
-the result against a world's room polygons (the figures ``dashkb build --json`` reports);
-:func:`draw_knowledge` draws places coloured by category, novel places blank, placeholders
-grey and paths on the map (the paper's Fig. 9/10); :func:`draw_perceptual_window` draws the
-window with the potential phi_I, the lattice points and the places (the paper's Fig. 3).
+:func:`build_knowledge_base` runs the loop over a stream and :func:`run_build` is the ``dashkb
+build`` job. The scoring against a world's rooms and the figures are in
+:mod:`~dashkb.abox.mapping_outputs` (re-exported here: :func:`evaluate_against_world`,
+:func:`place_match_rate`, :func:`draw_knowledge`, :func:`draw_perceptual_window`).
 """
 
 from __future__ import annotations
@@ -39,16 +41,25 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.abox.kb import KnowledgeBase
+from dashkb.abox.mapping_outputs import (
+    CLASS_COLOURS,
+    draw_knowledge,
+    draw_perceptual_window,
+    evaluate_against_world,
+    place_match_rate,
+)
 from dashkb.abox.rdf import kb_id_from_name
 from dashkb.abox.topological import TopologicalLayer, TopologyParams
 from dashkb.abox.semantic import UNKNOWN_READINGS
 from dashkb.errors import InvalidInputError
-from dashkb.perception.maps import FREE, OccupancyMap
+from dashkb.perception.maps import OccupancyMap
 from dashkb.perception.sensors import LaserScan, Pose2D, SensorStream
-from dashkb.perception.slam import RbpfSlam, SlamConfig
+from dashkb.perception.pose_graph import GraphSlamConfig
+from dashkb.perception.slam import SlamConfig, make_slam
 
 __all__ = [
     "MappingConfig",
+    "mapping_config",
     "Mapper",
     "TIMING_PARTS",
     "MappingResult",
@@ -57,6 +68,8 @@ __all__ = [
     "draw_knowledge",
     "draw_perceptual_window",
     "place_match_rate",
+    "CLASS_COLOURS",
+    "run_build",
 ]
 
 
@@ -64,15 +77,23 @@ def _mapping_slam_config() -> SlamConfig:
     return SlamConfig(linear_update=0.25, angular_update=0.25)
 
 
+#: The SLAMs the mapping loop runs (``dashkb build --slam``); the first is the default.
+SLAM_METHODS = ("graph", "rbpf")
+
+
 @dataclass(frozen=True)
 class MappingConfig:
     """Parameters of the mapping loop.
 
     Attributes:
-        slam: the RBPF's parameters. GMapping's defaults except the update thresholds: a scan
-            is processed after 0.25 m of travel or 0.25 rad of turning (GMapping: 1 m, 0.5 rad),
-            so that the topological layer, whose lattice is 0.8 m, sees the robot reach each
-            placeholder it passes.
+        slam: the SLAM's parameters: a :class:`~dashkb.perception.slam.SlamConfig` runs the
+            RBPF, a :class:`~dashkb.perception.pose_graph.GraphSlamConfig` the graph SLAM
+            (:func:`~dashkb.perception.slam.make_slam`; :func:`mapping_config` picks one by
+            name). The default is the RBPF with GMapping's defaults except the update
+            thresholds: a scan is processed after 0.25 m of travel or 0.25 rad of turning
+            (GMapping: 1 m, 0.5 rad), so that the topological layer, whose lattice is 0.8 m,
+            sees the robot reach each placeholder it passes (the graph SLAM's own node
+            thresholds, 0.25 m / 0.2 rad, do the same).
         topology: the topological layer's parameters (potentials, lattice, reach distance).
         window_size: side of the perceptual window [m] (the paper's 10 m).
         flush_every: send the RDF view's changes to the store every this many updates (and at
@@ -88,7 +109,7 @@ class MappingConfig:
             or space not yet seen), ``"value"`` or ``"marginalise"``.
     """
 
-    slam: SlamConfig = field(default_factory=_mapping_slam_config)
+    slam: SlamConfig | GraphSlamConfig = field(default_factory=_mapping_slam_config)
     topology: TopologyParams = TopologyParams()
     window_size: float = 10.0
     flush_every: int = 20
@@ -96,6 +117,9 @@ class MappingConfig:
     follow_corrections: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.slam, (SlamConfig, GraphSlamConfig)):
+            raise InvalidInputError(f"MappingConfig.slam must be a SlamConfig or a GraphSlamConfig, got "
+                                    f"{type(self.slam).__name__}")
         if not (math.isfinite(self.window_size) and self.window_size > 2 * self.topology.lattice_spacing):
             raise InvalidInputError(f"MappingConfig.window_size must exceed two lattice spacings, got {self.window_size!r}")
         if self.flush_every < 1:
@@ -105,13 +129,37 @@ class MappingConfig:
                                     f"{self.semantic_unknown!r}")
 
 
+def mapping_config(slam: str = "graph", *, particles: int | None = None, **fields) -> MappingConfig:
+    """The mapping loop's configuration with the SLAM named ``slam`` (what ``dashkb build
+    --slam`` runs): ``"graph"`` (the default, as for ``dashkb map``) the
+    :class:`~dashkb.perception.pose_graph.GraphSlamConfig` defaults, ``"rbpf"`` the
+    :class:`MappingConfig` default RBPF; ``particles`` (RBPF only) and the other ``fields`` of
+    :class:`MappingConfig` as given.
+
+    Raises:
+        InvalidInputError: an unknown SLAM, or ``particles`` with the graph SLAM.
+    """
+    if slam not in SLAM_METHODS:
+        raise InvalidInputError(f"slam must be one of {SLAM_METHODS}, got {slam!r}")
+    if slam == "graph":
+        if particles is not None:
+            raise InvalidInputError("particles apply to the RBPF only (slam='rbpf'); the graph SLAM has none")
+        return MappingConfig(slam=GraphSlamConfig(), **fields)
+    base = _mapping_slam_config()
+    if particles is not None:
+        base = replace(base, particles=int(particles))
+    return MappingConfig(slam=base, **fields)
+
+
 @dataclass
 class MappingResult:
     """The outcome of a mapping run.
 
     Attributes:
         kb: the knowledge base (all four layers and the RDF view).
-        trajectory: the SLAM poses (K, 3) [m, m, rad] of the processed scans.
+        trajectory: the SLAM poses (K, 3) [m, m, rad] of the processed scans, as the SLAM
+            has them at the end (with every correction: the RBPF's best particle's ancestry,
+            the graph's optimised nodes), the trajectory the global map is made from.
         reference: the reference poses (K, 3) of those scans (None where the source has none).
         scans: scans read; processed: scans the filter processed (= topological updates).
         wall_s: wall time of the run [s]; update_ms: mean time per processed scan [ms]
@@ -121,6 +169,8 @@ class MappingResult:
         skipped: with external poses, the scans outside the poses' time span (left out):
             ``{"scan": index, "time": t [s], "message": str}``; empty otherwise.
         moved: node moves made to follow SLAM corrections (one per node and correction).
+        loop_closures: closures the graph SLAM accepted (0 for the RBPF and known poses).
+        warnings: the SLAM's self-check, ``{"scan": int, "message": str}`` where it seemed lost.
     """
 
     kb: KnowledgeBase
@@ -135,6 +185,8 @@ class MappingResult:
     global_map: OccupancyMap
     skipped: list = field(default_factory=list)
     moved: int = 0
+    loop_closures: int = 0
+    warnings: list = field(default_factory=list)
 
 
 #: The parts of a processed scan that ``Mapper(timings=...)`` times [ms]: ``slam`` the filter
@@ -182,7 +234,7 @@ class Mapper:
         config: loop parameters.
         kb_id: the knowledge base's id (names its IRIs); any name is made into a valid id
             (:func:`~dashkb.abox.rdf.kb_id_from_name`), so a world's path will do.
-        rng: randomness of the particle filter.
+        rng: randomness of the particle filter (the graph SLAM is deterministic).
         novelty_threshold: the log-likelihood below which a place is novel (chosen on training
             data, see :mod:`dashkb.abox.semantic`); None leaves the semantic layer's default.
         poses: the user's own poses (:class:`~dashkb.perception.poses.PoseTrack`): the scans
@@ -221,7 +273,7 @@ class Mapper:
 
             self.slam = KnownPoseMapper(poses, config.slam)
         else:
-            self.slam = RbpfSlam(config.slam, rng)
+            self.slam = make_slam(config.slam, rng)
         self.kb: KnowledgeBase | None = None
         self.layer = None
         self.updates = 0
@@ -236,6 +288,7 @@ class Mapper:
                 timings.setdefault(part, [])
         self.anchors: dict[int, tuple[int, float, float]] = {}
         self.moved = 0
+        self._checked = np.zeros((0, 3))  # the trajectory the nodes were last checked against
         self._clock: dict[str, float] = {}  # seconds spent in the timed calls of this scan
         self._between = 0.0  # seconds the filter spent on the messages since the last processed scan
         self.observers: list = []
@@ -303,6 +356,8 @@ class Mapper:
                 self.kb.set_novelty_threshold(float(self.novelty_threshold))
         kb = self.kb
         rep = kb.update_topology(window, (pose.x, pose.y))
+        for n in rep.removed_placeholders:
+            self.anchors.pop(int(n), None)
         self._anchor(rep.new_places + rep.new_placeholders, len(trajectory) - 1, pose)
         if rep.new_places:
             self.anchor_places(rep.new_places, clock if timed else None)
@@ -332,7 +387,16 @@ class Mapper:
             self.anchors[int(n)] = (int(k), c * dx + s * dy, -s * dx + c * dy)
 
     def _follow_corrections(self, trajectory: np.ndarray) -> None:
-        """Move the nodes whose anchor pose the SLAM has corrected by more than one map cell."""
+        """Move the nodes whose anchor pose the SLAM has corrected by more than one map cell.
+
+        Only when the SLAM changed a pose since the last check (a loop closure, a particle
+        switch) are the nodes looked at, all at once (one array operation, one
+        :meth:`~dashkb.abox.kb.KnowledgeBase.move_nodes`)."""
+        prev = self._checked
+        self._checked = trajectory.copy()
+        k = len(prev)
+        if k and k <= len(trajectory) and np.array_equal(trajectory[:k], prev):
+            return  # nothing corrected: the poses the nodes are anchored to are as they were
         g = self.kb.topology.graph
         for n in [n for n in self.anchors if n not in g]:
             del self.anchors[n]
@@ -427,7 +491,7 @@ def build_knowledge_base(
     slam = mapper.slam
     return MappingResult(
         kb=kb,
-        trajectory=np.array(mapper.trajectory).reshape(-1, 3),
+        trajectory=slam.best_trajectory().reshape(-1, 3),
         reference=np.array(mapper.reference).reshape(-1, 3) if mapper.any_reference else None,
         scans=slam.scans,
         processed=slam.processed,
@@ -438,277 +502,9 @@ def build_knowledge_base(
         global_map=mapper.global_map(),
         skipped=list(getattr(slam, "skipped", [])),
         moved=mapper.moved,
+        loop_closures=int(getattr(slam, "loop_closures", 0)),
+        warnings=[dict(w) for w in getattr(slam, "warnings", [])],
     )
-
-
-# ---------------------------------------------------------------------------------------------
-# evaluation against a labelled world
-# ---------------------------------------------------------------------------------------------
-
-def evaluate_against_world(kb: KnowledgeBase, world, *, coverage_radius: float = 1.0,
-                           novel_codes: set[str] | None = None) -> dict:
-    """Score a knowledge base against a world's map and room polygons.
-
-    The knowledge base's frame must be the world's (true for the simulator: the filter starts
-    at the true start pose and its drift is what the figures then include).
-
-    Returns a dict with ``places``, ``placeholders``, ``mean_spacing_m`` (mean length of the
-    straight segments between neighbouring places, i.e. places joined by a path),
-    ``coverage`` (share of the world's free cells inside its room polygons that lie within
-    ``coverage_radius`` of a place), ``semantic_accuracy`` (share of places in rooms of a known
-    class whose top category is that class), ``novelty`` (recall and precision of the novelty
-    flag on the places in rooms of a novel category: the codes of ``novel_codes``, default
-    every code the ontology maps to no DGSM class, except ``UN``), and counts behind them.
-    """
-    from scipy import ndimage
-
-    from dashkb.tbox.ontology import dgsm_class_from_code
-
-    g = kb.topology.graph
-    places = kb.topology.places()
-    xy = np.array([g.nodes[p]["xy"] for p in places]).reshape(-1, 2)
-    spacing = [float(np.linalg.norm(np.subtract(g.nodes[a]["xy"], g.nodes[b]["xy"])))
-               for a, b in g.edges() if g.nodes[a]["kind"] == "place" and g.nodes[b]["kind"] == "place"]
-    # coverage: free cells inside the annotated rooms, within coverage_radius of a place
-    m = world.map
-    inside = np.zeros(m.shape, bool)
-    if world.rooms:
-        from matplotlib.path import Path as MplPath
-
-        rr, cc = np.nonzero(m.cells == FREE)
-        centres = m.world_from_cell(rr, cc).reshape(-1, 2)
-        hit = np.zeros(len(rr), bool)
-        for room in world.rooms:
-            x0, y0 = room.polygon.min(axis=0)
-            x1, y1 = room.polygon.max(axis=0)
-            box = (centres[:, 0] >= x0) & (centres[:, 0] <= x1) & (centres[:, 1] >= y0) & (centres[:, 1] <= y1)
-            idx = np.flatnonzero(box & ~hit)
-            if len(idx):
-                hit[idx] = MplPath(room.polygon).contains_points(centres[idx])
-        inside[rr[hit], cc[hit]] = True
-    else:
-        inside = m.cells == FREE
-    covered = 0.0
-    if inside.any() and len(xy):
-        seeds = np.zeros(m.shape, bool)
-        pr, pc = m.cell_from_world(xy)
-        ok = m.contains(pr, pc)
-        seeds[pr[ok], pc[ok]] = True
-        dist = ndimage.distance_transform_edt(~seeds) * m.resolution
-        covered = float((dist[inside] <= coverage_radius).mean())
-    # semantics against the polygons
-    rooms = world.room_at(xy) if len(xy) else []
-    sem = kb.semantics
-    known_total = known_right = 0
-    novel_truth, novel_flag = [], []
-    for p, room in zip(places, rooms):
-        s = sem.get(p)
-        if room is None or s is None:
-            continue
-        cls = dgsm_class_from_code(room.code) if _code_known_to_ontology(room.code) else None
-        is_novel_room = (room.code in novel_codes) if novel_codes is not None else (cls is None and room.code != "UN")
-        if cls is not None:
-            known_total += 1
-            known_right += int(sem.top_class(p) == cls)
-        if cls is not None or is_novel_room:
-            novel_truth.append(is_novel_room)
-            novel_flag.append(bool(s.novel))
-    truth = np.array(novel_truth, bool)
-    flag = np.array(novel_flag, bool)
-    tp = int((truth & flag).sum())
-    recall = tp / int(truth.sum()) if truth.any() else None
-    precision = tp / int(flag.sum()) if flag.any() else None
-    return {
-        "places": len(places),
-        "placeholders": len(kb.topology.placeholders()),
-        "paths": g.number_of_edges(),
-        "mean_spacing_m": float(np.mean(spacing)) if spacing else None,
-        "coverage": covered,
-        "semantic_accuracy": known_right / known_total if known_total else None,
-        "places_in_known_rooms": known_total,
-        "novelty": {"recall": recall, "precision": precision,
-                    "novel_places": int(truth.sum()), "flagged": int(flag.sum())},
-    }
-
-
-def _code_known_to_ontology(code: str) -> bool:
-    from dashkb.tbox.ontology import categories
-
-    return code in categories()
-
-
-def place_match_rate(a_xy: np.ndarray, b_xy: np.ndarray, *, radius: float = 0.8) -> float:
-    """Share of the places of ``a`` that have a place of ``b`` within ``radius`` [m] (one-to-one:
-    a greedy nearest matching, so two places of ``a`` never share one of ``b``)."""
-    a = np.asarray(a_xy, float).reshape(-1, 2)
-    b = np.asarray(b_xy, float).reshape(-1, 2)
-    if len(a) == 0:
-        return 0.0
-    if len(b) == 0:
-        return 0.0
-    d = np.linalg.norm(a[:, None] - b[None], axis=2)
-    pairs = sorted(zip(*np.nonzero(d <= radius)), key=lambda ij: d[ij])
-    used_a, used_b = set(), set()
-    for i, j in pairs:
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-    return len(used_a) / len(a)
-
-
-# ---------------------------------------------------------------------------------------------
-# figures
-# ---------------------------------------------------------------------------------------------
-
-#: The paper's colours (Fig. 9/10): corridor blue, doorway green, small office yellow, large
-#: office magenta; novel places blank (white), placeholders grey.
-CLASS_COLOURS = {"corridor": "#1f5fd6", "doorway": "#2ca02c", "small_office": "#f2c80f",
-                 "large_office": "#d62fd6"}
-
-
-def draw_knowledge(kb: KnowledgeBase, out_path: str | os.PathLike, *, world=None,
-                   background: OccupancyMap | None = None, trajectory: np.ndarray | None = None,
-                   title: str | None = None, dpi: int = 150) -> Path:
-    """Draw the topological and semantic layers on a map (the paper's Fig. 9/10).
-
-    Places are coloured by their top category (blue corridor, green doorway, yellow small
-    office, magenta large office), novel places are blank circles, placeholders grey, paths
-    grey lines (travelled ones darker). The map is the world's if given (with its room
-    outlines), else ``background``.
-    """
-    from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-
-    from dashkb.perception.figures import draw_world
-    from dashkb.perception.io import atomic_write
-
-    g = kb.topology.graph
-    xy_all = np.array([d["xy"] for _, d in g.nodes(data=True)]).reshape(-1, 2)
-    if world is not None and world.rooms:
-        pts = np.concatenate([np.concatenate([r.polygon for r in world.rooms]), xy_all])
-        lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
-        x0, x1, y0, y1 = lo[0], hi[0], lo[1], hi[1]
-    elif world is not None:
-        x0, x1, y0, y1 = _bounds(world.map, xy_all)
-    elif background is not None:
-        x0, x1, y0, y1 = _bounds(background, xy_all)
-    else:
-        lo, hi = xy_all.min(axis=0) - 1, xy_all.max(axis=0) + 1
-        x0, x1, y0, y1 = lo[0], hi[0], lo[1], hi[1]
-    w, h = x1 - x0, y1 - y0
-    scale = 10.0 / max(w, h)
-    fig = Figure(figsize=(max(4.0, w * scale) + 2.5, max(4.0, h * scale)))
-    ax = fig.add_subplot(111)
-    if world is not None:
-        draw_world(world, None, labels=False, ax=ax)
-    elif background is not None:
-        _draw_map(ax, background)
-    for a, b, d in g.edges(data=True):
-        pa, pb = g.nodes[a]["xy"], g.nodes[b]["xy"]
-        ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color="#444444" if d["travelled"] else "#9a9a9a",
-                lw=1.4 if d["travelled"] else 0.8, alpha=0.4 + 0.6 * d["probability"], zorder=3)
-    sem = kb.semantics
-    for n, d in g.nodes(data=True):
-        x, y = d["xy"]
-        if d["kind"] == "placeholder":
-            ax.scatter([x], [y], s=22, c="#9a9a9a", edgecolors="#555555", linewidths=0.5, zorder=4)
-            continue
-        s = sem.get(n)
-        if s is None:
-            ax.scatter([x], [y], s=40, c="black", marker="x", zorder=5)
-        elif s.novel:
-            ax.scatter([x], [y], s=46, c="white", edgecolors="black", linewidths=1.0, zorder=5)
-        else:
-            ax.scatter([x], [y], s=46, c=CLASS_COLOURS.get(sem.top_class(n), "black"),
-                       edgecolors="black", linewidths=0.6, zorder=5)
-    if trajectory is not None and len(trajectory):
-        ax.plot(trajectory[:, 0], trajectory[:, 1], color="#e45756", lw=0.8, alpha=0.6, zorder=2)
-    handles = [Line2D([], [], marker="o", ls="", color=c, markeredgecolor="black", label=k.replace("_", " "))
-               for k, c in CLASS_COLOURS.items()]
-    handles += [Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black", label="novel"),
-                Line2D([], [], marker="o", ls="", color="#9a9a9a", markeredgecolor="#555555", label="placeholder")]
-    if trajectory is not None:
-        handles.append(Line2D([], [], color="#e45756", label="trajectory (SLAM)"))
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title or f"knowledge base {kb.kb_id}: {len(kb.topology.places())} places, "
-                 f"{len(kb.topology.placeholders())} placeholders")
-    fig.tight_layout()
-    out = Path(out_path)
-    atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=dpi))
-    return out
-
-
-def _bounds(m: OccupancyMap, xy: np.ndarray, margin: float = 1.5):
-    known = np.argwhere(m.cells != 2)
-    if len(known):
-        lo = m.world_from_cell(known[:, 0].min(), known[:, 1].min())
-        hi = m.world_from_cell(known[:, 0].max(), known[:, 1].max())
-    else:
-        lo, hi = np.array(m.extent[::2]), np.array(m.extent[1::2])
-    if len(xy):
-        lo = np.minimum(lo, xy.min(axis=0))
-        hi = np.maximum(hi, xy.max(axis=0))
-    # with rooms, the interesting part is where the places are: clip to them plus a margin
-    if len(xy):
-        lo = np.maximum(lo, xy.min(axis=0) - 4 * margin)
-        hi = np.minimum(hi, xy.max(axis=0) + 4 * margin)
-    return lo[0] - margin, hi[0] + margin, lo[1] - margin, hi[1] + margin
-
-
-def _draw_map(ax, m: OccupancyMap) -> None:
-    img = np.full(m.shape + (3,), 0.75)
-    img[m.cells == FREE] = 1.0
-    img[m.cells == 1] = 0.0
-    ax.imshow(img, origin="lower", extent=m.extent, interpolation="nearest", zorder=0)
-
-
-def draw_perceptual_window(kb: KnowledgeBase, layer, out_path: str | os.PathLike, *, dpi: int = 150) -> Path:
-    """The paper's Fig. 3: the perceptual window with the potential phi_I, the lattice points
-    (yellow), the places and placeholders (red) and the paths (green) inside it."""
-    from matplotlib.figure import Figure
-
-    from dashkb.abox.potentials import phi_suitability
-    from dashkb.perception.io import atomic_write
-
-    window = layer.window
-    phi = phi_suitability(window, kb.topology.params.placement.potentials)
-    fig = Figure(figsize=(7.5, 6.5))
-    ax = fig.add_subplot(111)
-    _draw_map(ax, window)
-    shown = np.ma.masked_where(phi <= 0, phi)
-    im = ax.imshow(shown, origin="lower", extent=window.extent, cmap="viridis", alpha=0.75, vmin=0, vmax=1, zorder=1)
-    fig.colorbar(im, ax=ax, label="phi_I")
-    x0, x1, y0, y1 = window.extent
-    lat = kb.topology.lattice
-    ij0 = lat.index_of([[x0, y0]])[0]
-    ij1 = lat.index_of([[x1, y1]])[0]
-    ii, jj = np.meshgrid(np.arange(ij0[0], ij1[0] + 1), np.arange(ij0[1], ij1[1] + 1))
-    pts = lat.point_of(np.stack([ii.ravel(), jj.ravel()], axis=1))
-    ax.scatter(pts[:, 0], pts[:, 1], s=6, c="#ffd700", zorder=2)
-    g = kb.topology.graph
-    for a, b, d in g.edges(data=True):
-        pa, pb = g.nodes[a]["xy"], g.nodes[b]["xy"]
-        ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color="#2ca02c", lw=1.0 + d["probability"], zorder=3)
-    for n, d in g.nodes(data=True):
-        x, y = d["xy"]
-        ax.scatter([x], [y], s=30, c="red" if d["kind"] == "place" else "white", edgecolors="red", zorder=4)
-    rp = layer.robot_pose
-    ax.scatter([rp.x], [rp.y], marker="*", s=120, c="black", zorder=5)
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.set_aspect("equal")
-    ax.set_title("perceptual window: phi_I, lattice (yellow), places (red), placeholders (white)")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    fig.tight_layout()
-    out = Path(out_path)
-    atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=dpi))
-    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -744,7 +540,7 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
               particles: int | None = None, progress: bool = True, scan_topic: str | None = None,
               odom_topic: str | None = None, novelty_threshold: float | None = None,
               poses: str | None = None, pose_topic: str | None = None,
-              record: str | os.PathLike | None = None) -> dict:
+              record: str | os.PathLike | None = None, slam: str = "graph") -> dict:
     """Build a knowledge base from a world (the simulator drives a route through every room) or
     a recorded log / bag, and write it with its figures. Returns the summary ``dashkb build``
     prints and writes with ``--json`` (see the README for the keys).
@@ -754,11 +550,14 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     ``poses`` (a TUM or CSV pose file, :func:`~dashkb.perception.poses.read_pose_file`) or
     ``pose_topic`` (a topic of the bag ``log``, :func:`~dashkb.perception.rosbag.read_pose_topic`)
     replace the filter by the user's own poses (with ``log`` only).
-    ``record``: also write the run as an MCAP ROS 2 bag there (:mod:`dashkb.abox.recording`)."""
+    ``record``: also write the run as an MCAP ROS 2 bag there (:mod:`dashkb.abox.recording`).
+    ``slam``: the SLAM of the loop (:func:`mapping_config`): ``"graph"`` (default, as ``dashkb
+    map``) or ``"rbpf"``; ``particles`` apply to the RBPF only."""
     from dashkb.perception.sources import open_source
 
     if (world is None) == (log is None):
         raise InvalidInputError("give exactly one of a world (--world) and a log or bag (--log)")
+    config = mapping_config(slam, particles=particles)
     from dashkb.perception.poses import pose_summary
     from dashkb.perception.sources import external_poses
 
@@ -791,9 +590,6 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
     threshold = novelty_threshold if novelty_threshold is not None else model_info.get("novelty_threshold")
     if threshold is None:
         threshold = getattr(model, "novelty_threshold_", None)
-    config = MappingConfig()
-    if particles is not None:
-        config = replace(config, slam=replace(config.slam, particles=int(particles)))
     name = (world or Path(log).name).replace(":", "-").replace("/", "-")
     recorder = None
     observers = []
@@ -826,12 +622,15 @@ def run_build(*, world: str | None = None, log: str | None = None, model_path: s
         figures.append(str(draw_perceptual_window(kb, res.perceptual, out / "perceptual-window.png")))
     summary: dict = {
         "source": world or str(log),
+        "method": "poses" if track is not None else slam,
         "scans": res.scans,
         "processed": res.processed,
         "places": len(kb.topology.places()),
         "placeholders": len(kb.topology.placeholders()),
         "components": len(kb.topology.components()),
         "moved_nodes": res.moved,
+        "loop_closures": res.loop_closures,
+        "warnings": [dict(w) for w in res.warnings],
         "update_ms": res.update_ms,
         "slam_ms": res.slam_ms,
         "wall_s": time.perf_counter() - t0,
