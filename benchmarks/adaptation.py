@@ -21,7 +21,8 @@ draws (``--draws``, seeds 0..D-1).
 Usage::
 
     .venv/bin/python benchmarks/adaptation.py --cold-dataset /tmp/cold.npz [--draws 3] \\
-        [--method map_em] [--prior-strength S] [--epochs 10] [--learning-rate 0.002] \\
+        [--method map_em] [--offset-prior-std 2] [--prior-strength S] [--epochs 10] \\
+        [--learning-rate 0.002] \\
         [--experiments cold generated-to-cold cold-to-generated] [--json FILE]
 """
 
@@ -60,7 +61,8 @@ def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
     before = evaluate_model(model, test, model_classes=names, novel_codes=novel_codes)
     t0 = time.perf_counter()
     adapted, meta = adapt_model(model, info, ds, adapt_rows, method=args.method, epochs=args.epochs,
-                                learning_rate=args.learning_rate, prior_strength=args.prior_strength)
+                                learning_rate=args.learning_rate, prior_strength=args.prior_strength,
+                                offset_prior_std=args.offset_prior_std)
     seconds = time.perf_counter() - t0
     after = evaluate_model(adapted, test, model_classes=names, novel_codes=novel_codes)
     keep = ("accuracy", "per_class_recall", "novelty_auc", "counts")
@@ -94,7 +96,10 @@ def main(argv=None) -> int:
     p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"])
     p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
-    p.add_argument("--method", default="map_em")
+    p.add_argument("--method", default="map_em", help="a DGSM.adapt method (map_em, the default, soft_em, "
+                   "gd_cll, gd_ll), class_prior, or one of the first four +class_prior")
+    p.add_argument("--offset-prior-std", type=float, default=None, help="class_prior: the offsets' prior std in "
+                   "temperature units (default dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD)")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--learning-rate", type=float, default=0.002)
     p.add_argument("--prior-strength", type=float, default=None, help="map_em (default: per class, its "
@@ -105,7 +110,8 @@ def main(argv=None) -> int:
     data = Path(args.data) if args.data else default_data_dir()
     t_start = time.perf_counter()
     result: dict = {"method": args.method, "epochs": args.epochs, "learning_rate": args.learning_rate,
-                    "prior_strength": args.prior_strength, "draws": args.draws, "experiments": {}}
+                    "prior_strength": args.prior_strength, "offset_prior_std": args.offset_prior_std,
+                    "draws": args.draws, "experiments": {}}
     ds = None
     if {"cold", "generated-to-cold"} & set(args.experiments):
         path = Path(args.cold_dataset) if args.cold_dataset else None

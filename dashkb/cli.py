@@ -867,9 +867,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ontology", nargs="+", metavar="EXTRA.ttl", help="Turtle files with your own categories")
     p.add_argument("--init", metavar="MODEL", help="fine-tune this trained model (a `dashkb train` model or a "
                    "shipped/cached default model) from its weights instead of training anew")
-    p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em"), default="map_em",
+    p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em", "class_prior", "map_em+class_prior"),
+                   default="map_em",
                    help="with --init: the fine-tuning (default map_em: hard EM with the trained weights as a "
-                        "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood)")
+                        "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood; class_prior: only the "
+                        "class weights, a MAP fit of one log-offset per class)")
     p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10)")
     p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None,

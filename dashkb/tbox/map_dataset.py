@@ -532,6 +532,9 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
     bdir, floors = cold_floor_dirs(root, building)
     seq_dirs = list_topomaps(root, building)
+    # a sequence's drive seed is rng + its index among all the building's sequences, so that a
+    # sequence's grids (and their cache entry) do not depend on which others were asked for
+    index = {seq: i for i, seq in enumerate(seq_dirs)}
     if sequences is not None:
         wanted = sorted(set(sequences))
         missing = [q for q in wanted if q not in seq_dirs]
@@ -559,7 +562,6 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     blocks = {}
     per_seq = {}
     maps_log = logging.getLogger("dashkb.perception.maps")
-    index = {seq: i for i, (seq, *_rest) in enumerate(plan)}
     bar = progress_bar(len(plan), desc=f"drives {bdir.name}", unit="sequence", enabled=progress)
     for floor in sorted({f for _, f, _, _ in plan}, key=floor_key):
         world = pg = None

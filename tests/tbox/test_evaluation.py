@@ -303,5 +303,32 @@ def test_cli_train_more_classes_then_adapt_to_a_few_rooms(synthetic, tmp_path, c
     assert am["novelty_threshold"] == meta["novelty_threshold"]
     g = ds.cells[on3 & (ds.codes == "1PO")]
     assert not np.allclose(DGSM.load(ma).score_samples(g), DGSM.load(m5).score_samples(g))
+    # class_prior: the class sub-SPNs stay, only the class weights move, and they move to the MAP
+    # optimum of fit_class_offsets, which no worse than the trained weights (offsets 0) on the rooms
+    mc = tmp_path / "mc.dgsm"
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--floors", "3", "--rooms", *rooms,
+                 "--adapt", "class_prior", "--out", str(mc)]) == 0
+    cm = json.loads((tmp_path / "mc.dgsm.meta.json").read_text())
+    offsets = cm["adaptation"]["class_offsets"]
+    assert cm["adaptation"]["method"] == "class_prior" and sorted(offsets) == sorted(five)
+    trained, adapted_c = DGSM.load(m5), DGSM.load(mc)
+    for a, b in zip(adapted_c.spns_, trained.spns_):
+        np.testing.assert_array_equal(a.log_weights.detach().numpy(), b.log_weights.detach().numpy())
+    shift = np.log(adapted_c.class_prior_) - np.log(trained.class_prior_)
+    names = [five[int(c)] for c in trained.classes_]
+    np.testing.assert_allclose(shift - shift.mean(), [offsets[n] for n in names] - np.mean(list(offsets.values())),
+                               atol=2e-3)
+    from dashkb.tbox.dataset import with_classes
+
+    d5 = with_classes(ds, five)
+    sel = on3 & np.isin(ds.room_ids, rooms)
+    y = np.searchsorted(trained.classes_, d5.labels[sel])
+    t = meta["temperature"]
+
+    def balanced_cll(m):
+        lp = m.predict_log_proba(ds.cells[sel], temperature=t)[np.arange(y.size), y]
+        return np.mean([lp[y == c].mean() for c in np.unique(y)])
+
+    assert balanced_cll(adapted_c) >= balanced_cll(trained) - 1e-9
     assert main(["train", "--dataset", str(path), "--init", str(m5), "--rooms", "9-XX-1", "--out", str(ma)]) == 2
     assert "9-XX-1" in capsys.readouterr().err
