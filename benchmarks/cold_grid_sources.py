@@ -16,7 +16,7 @@ cached under ``--cache`` so a long build resumes.
 Usage::
 
     .venv/bin/python benchmarks/cold_grid_sources.py --cache /tmp/drive [--particles 10] \\
-        [--linear-update 0.5] [--map-dataset FILE] [--drive-dataset FILE] [--sources map drive] \\
+        [--linear-update 0.5] [--jobs 1] [--map-dataset FILE] [--drive-dataset FILE] [--sources map drive] \\
         [--json FILE]
 """
 
@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     p.add_argument("--linear-update", type=float, default=0.25)
     p.add_argument("--angular-update", type=float, default=0.25)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=1, help="sequences driven at once (processes)")
     p.add_argument("--build-only", action="store_true", help="build the datasets, skip the evaluation")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
@@ -68,7 +69,7 @@ def main(argv=None) -> int:
             slam = SlamConfig(particles=args.particles, linear_update=args.linear_update,
                               angular_update=args.angular_update)
             ds = build_cold_drive_dataset(root, rng=args.seed, cache_dir=args.cache, slam=slam, progress=True,
-                                          sequences=args.sequences)
+                                          sequences=args.sequences, jobs=args.jobs)
         if file is not None and not file.is_file():
             save_dataset(ds, file)
         if args.sequences:

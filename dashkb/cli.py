@@ -202,6 +202,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 # dashkb dataset
 # ---------------------------------------------------------------------------------------------
 
+def _add_drive_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--jobs", type=int, default=1, help="with --grids drive: sequences driven at once (processes)")
+    p.add_argument("--drive-cache", metavar="DIR", help="with --grids drive: keep each sequence's grids here, so "
+                   "that a build resumes")
+
+
 def _cmd_dataset_cold(args: argparse.Namespace) -> int:
     import time
 
@@ -212,7 +218,7 @@ def _cmd_dataset_cold(args: argparse.Namespace) -> int:
     if getattr(args, "grids", "map") == "drive":
         from dashkb.tbox.map_dataset import build_cold_drive_dataset
 
-        ds = build_cold_drive_dataset(root, args.building, progress=True)
+        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
     return _report_dataset(args, ds, time.perf_counter() - t0)
@@ -300,7 +306,7 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
     elif args.grids == "drive":
         from dashkb.tbox.map_dataset import build_cold_drive_dataset
 
-        ds = build_cold_drive_dataset(root, args.building, progress=True)
+        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
     if args.classes:
@@ -803,6 +809,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grids", choices=("map", "drive"), default="map",
                    help="each place's grid from the floor map (default) or from the robot's own map along a "
                         "simulated drive of its sequence")
+    _add_drive_options(p)
     _add_json(p)
     p.set_defaults(func=_cmd_dataset_cold)
     p = dataset_sub.add_parser("map", help="the place dataset of any labelled map (your own building)")
@@ -839,6 +846,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grids", choices=("map", "drive"), default=None,
                    help="when building the dataset: grids from the floor map (default) or from the robot's own "
                         "map along simulated drives (slow: minutes per sequence)")
+    _add_drive_options(p)
     p.add_argument("--classes", nargs="+", metavar="KEY", help="the classes (default the four known ones; "
                    "e.g. add meeting_room)")
     p.add_argument("--figures", metavar="DIR", help="write the figures (confusion, ROC, prototypes, completions) there")

@@ -499,10 +499,43 @@ def build_map_place_dataset(map_yaml: str | os.PathLike, labels: str | os.PathLi
                         building=world.name, params=params, **kw)
 
 
+_DRIVE_WORLDS: dict = {}
+
+
+def _drive_sequence(root: str, building: str, floor_dir: str, pts: np.ndarray, seed: int,
+                    vis: VisibilityParams, edges: np.ndarray, slam) -> tuple[np.ndarray, dict]:
+    """One COLD sequence's drive (:func:`build_cold_drive_dataset`): ``(cells, info)``. The
+    floor's world and path grid are loaded once per process."""
+    import logging
+    import warnings
+
+    from dashkb.perception.cold import cold_floor_world
+    from dashkb.perception.simulator import path_grid_from_map
+
+    key = (root, building, floor_dir)
+    if key not in _DRIVE_WORLDS:
+        maps_log = logging.getLogger("dashkb.perception.maps")
+        level = maps_log.level
+        maps_log.setLevel(logging.ERROR)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                world = cold_floor_world(Path(root), building, floor_dir)
+        finally:
+            maps_log.setLevel(level)
+        _DRIVE_WORLDS.clear()  # one floor at a time: the sequences come sorted by floor
+        _DRIVE_WORLDS[key] = (world, path_grid_from_map(world.map, robot_radius=0.2, resolution=0.1))
+    world, pg = _DRIVE_WORLDS[key]
+    route, skipped = route_along_points(world, pts, path_grid=pg)
+    _, cells, info = drive_place_grids(world, pts, route=route, rng=seed, visibility=vis, edges=edges, slam=slam)
+    info["skipped_points"] = int(skipped)
+    return cells, info
+
+
 def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stockholm", *, sequences=None,
                              max_places_per_sequence: int | None = None, rng: int = 0,
                              visibility: VisibilityParams | None = None, cache_dir: str | os.PathLike | None = None,
-                             slam=None, progress: bool = False) -> PlaceDataset:
+                             slam=None, jobs: int = 1, progress: bool = False) -> PlaceDataset:
     """The COLD place dataset with each place's grid from the robot's own map
     (``dashkb dataset cold --grids drive``), as COLD-PlaceScans made its grids from the robot's
     local maps along its sequences.
@@ -514,18 +547,17 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     places and labels are those of :func:`~dashkb.tbox.dataset.build_cold_place_dataset` (every
     non-placeholder node), so the two datasets differ in their grids only. ``cache_dir`` keeps
     each sequence's grids (``<sequence>-drive-r<rng>-<slam digest>.npz``) so that a long build
-    can resume; ``slam`` is the filter's configuration (default the mapping loop's).
+    can resume; ``slam`` is the filter's configuration (default the mapping loop's). ``jobs`` > 1
+    drives that many sequences at once in worker processes (the same grids: each sequence has
+    its own seed).
 
-    Cost: the simulated drive and the filter take about 105 s of CPU for a sequence of 150 m with
-    the default filter (30 particles, 0.25 m updates), about 20 s with 10 particles and 0.5 m.
+    Cost: about 100 s of CPU for a sequence of 150 m with the default filter (30 particles,
+    0.25 m updates), about 20 s with 10 particles and 0.5 m; 85 % of it is the RBPF's scan
+    matching and map updates (:mod:`dashkb.perception.slam`), the laser simulation and the
+    polar grids a few per cent.
     """
-    import logging
-    import warnings
-
+    from dashkb.perception.cold import list_topomaps, load_topomap
     from dashkb.perception.io import progress_bar
-
-    from dashkb.perception.cold import cold_floor_world, list_topomaps, load_topomap
-    from dashkb.perception.simulator import path_grid_from_map
     from dashkb.tbox.dataset import cold_floor_dirs, floor_key, floor_of_sequence
 
     root = Path(cold_root)
@@ -561,43 +593,40 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     edges = ring_edges()
     blocks = {}
     per_seq = {}
-    maps_log = logging.getLogger("dashkb.perception.maps")
     bar = progress_bar(len(plan), desc=f"drives {bdir.name}", unit="sequence", enabled=progress)
-    for floor in sorted({f for _, f, _, _ in plan}, key=floor_key):
-        world = pg = None
-        for seq, f, topo, rows in plan:
-            if f != floor:
-                continue
-            tag = f"{seq}-drive-r{rng}-{slam_tag}" + ("" if max_places_per_sequence is None
-                                                       else f"-n{max_places_per_sequence}")
-            hit = None if cache is None else cache / f"{tag}.npz"
-            if hit is not None and hit.is_file():
-                with np.load(hit, allow_pickle=False) as z:
-                    blocks[seq] = z["cells"]
-                    per_seq[seq] = json.loads(str(z["info"]))
-                bar.update(1)
-                continue
-            if world is None:
-                level = maps_log.level
-                maps_log.setLevel(logging.ERROR)
-                try:
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore")
-                        world = cold_floor_world(root, bdir.name, floors[floor].name)
-                finally:
-                    maps_log.setLevel(level)
-                pg = path_grid_from_map(world.map, robot_radius=0.2, resolution=0.1)
-            pts = topo.poses[rows]
-            route, skipped = route_along_points(world, pts, path_grid=pg)
-            _, cells, info = drive_place_grids(world, pts, route=route, rng=int(rng) + index[seq], visibility=vis,
-                                               edges=edges, slam=slam, progress=progress)
-            info["skipped_points"] = int(skipped)
-            blocks[seq] = cells
-            per_seq[seq] = info
-            if cache is not None:
-                cache.mkdir(parents=True, exist_ok=True)
-                np.savez_compressed(cache / f"{tag}.npz", cells=cells, info=np.array(json.dumps(info)))
+    todo = []
+    for seq, f, topo, rows in sorted(plan, key=lambda p_: (floor_key(p_[1]), p_[0])):
+        tag = f"{seq}-drive-r{rng}-{slam_tag}" + ("" if max_places_per_sequence is None
+                                                   else f"-n{max_places_per_sequence}")
+        hit = None if cache is None else cache / f"{tag}.npz"
+        if hit is not None and hit.is_file():
+            with np.load(hit, allow_pickle=False) as z:
+                blocks[seq] = z["cells"]
+                per_seq[seq] = json.loads(str(z["info"]))
             bar.update(1)
+        else:
+            todo.append((seq, tag, (str(root), bdir.name, floors[f].name, topo.poses[rows], int(rng) + index[seq],
+                                    vis, edges, slam)))
+
+    def done(seq, tag, cells, info):
+        blocks[seq] = cells
+        per_seq[seq] = info
+        if cache is not None:
+            cache.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(cache / f"{tag}.npz", cells=cells, info=np.array(json.dumps(info)))
+        bar.update(1)
+
+    n_jobs = max(1, min(int(jobs), len(todo)))
+    if n_jobs == 1:
+        for seq, tag, task in todo:
+            done(seq, tag, *_drive_sequence(*task))
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(n_jobs) as pool:
+            futures = [(seq, tag, pool.submit(_drive_sequence, *task)) for seq, tag, task in todo]
+            for seq, tag, fut in futures:
+                done(seq, tag, *fut.result())
     bar.close()
     out = topomap_place_fields(plan, label)
     cells = np.concatenate([blocks[seq] for seq, *_ in plan]) if plan else np.zeros((0, N_ANGLES, N_RINGS), np.uint8)

@@ -183,3 +183,24 @@ def test_cold_drive_dataset_has_the_map_datasets_places(cold_root):
     # nodes are off the route (their grids still come from the robot's map, seen from the corridor)
     assert drive.params["grids"] == "drive" and seq["processed"] > 0 and seq["skipped_points"] == 2
     assert 0.6 < float((drive.cells == ref.cells).mean()) < 1.0
+
+
+def test_cold_drive_dataset_grids_depend_on_the_sequence_only(cold_root, tmp_path):
+    """A sequence's drive is seeded by its place among all the building's sequences: built alone,
+    with another, or in a worker process (``jobs=2``), it gives the same grids, and the cache
+    returns them."""
+    from dashkb.perception.slam import SlamConfig
+    from dashkb.tbox.map_dataset import build_cold_drive_dataset
+
+    kw = dict(max_places_per_sequence=3, slam=SlamConfig(particles=3, linear_update=0.5, angular_update=0.5))
+    pair = ["floor5_cloudy_a1", "floor5_cloudy_b"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        both = build_cold_drive_dataset(cold_root, sequences=pair, jobs=2, cache_dir=tmp_path, **kw)
+        alone = build_cold_drive_dataset(cold_root, sequences=pair[1:], **kw)
+        cached = build_cold_drive_dataset(cold_root, sequences=pair, cache_dir=tmp_path, **kw)
+    second = both.sequences == pair[1]
+    assert second.sum() == len(alone) == 3 and (~second).sum() == 3
+    np.testing.assert_array_equal(both.cells[second], alone.cells)
+    np.testing.assert_array_equal(cached.cells, both.cells)
+    assert len(list(tmp_path.glob("*.npz"))) == 2
