@@ -37,6 +37,9 @@ TITLES = {
     "planning": "Planning (`benchmarks/planning.py --json`)",
     "polar": "Polar grids (`benchmarks/polar.py --json`)",
     "sim": "The simulator (`benchmarks/sim.py --json`)",
+    "adaptation": "Adapting a trained DGSM with one labelled room per class (`benchmarks/adaptation.py --json`)",
+    "cold_grid_sources": "COLD splits on both grid sources, floor map and the robot's own map "
+                         "(`benchmarks/cold_grid_sources.py --json`)",
 }
 
 #: A list of more scalars than this is left out of a cell (it is a curve, not a figure).
