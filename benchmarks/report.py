@@ -38,6 +38,9 @@ TITLES = {
     "polar": "Polar grids (`benchmarks/polar.py --json`)",
     "sim": "The simulator (`benchmarks/sim.py --json`)",
     "topology_logs": "The topological layer of `dashkb build --log` on the real logs (`benchmarks/topology_logs.py --json`)",
+    "adaptation": "Adapting a trained DGSM with one labelled room per class (`benchmarks/adaptation.py --json`)",
+    "cold_grid_sources": "COLD splits on both grid sources, floor map and the robot's own map "
+                         "(`benchmarks/cold_grid_sources.py --json`)",
 }
 
 #: A list of more scalars than this is left out of a cell (it is a curve, not a figure).

@@ -20,7 +20,7 @@ def _cmd_dataset_cold(args: argparse.Namespace) -> int:
     if getattr(args, "grids", "map") == "drive":
         from dashkb.tbox.map_dataset import build_cold_drive_dataset
 
-        ds = build_cold_drive_dataset(root, args.building, progress=True)
+        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
     return _report_dataset(args, ds, time.perf_counter() - t0)
@@ -106,7 +106,7 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
     elif args.grids == "drive":
         from dashkb.tbox.map_dataset import build_cold_drive_dataset
 
-        ds = build_cold_drive_dataset(root, args.building, progress=True)
+        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
     if args.classes:
@@ -240,6 +240,7 @@ def add_dataset(sub) -> None:
     p.add_argument("--grids", choices=("map", "drive"), default="map",
                    help="each place's grid from the floor map (default) or from the robot's own map along a "
                         "simulated drive of its sequence")
+    add_drive_options(p)
     add_json(p)
     p.set_defaults(func=_cmd_dataset_cold)
     p = dataset_sub.add_parser("map", help="the place dataset of any labelled map (your own building)")
@@ -258,6 +259,13 @@ def add_dataset(sub) -> None:
                    help="map: shift the lattice by a random offset; drive: the drive's seed (default 0)")
     add_json(p)
     p.set_defaults(func=_cmd_dataset_map)
+
+
+def add_drive_options(p: argparse.ArgumentParser) -> None:
+    """The drive-dataset options of ``dataset cold`` and ``evaluate cold`` (``--grids drive``)."""
+    p.add_argument("--jobs", type=int, default=1, help="with --grids drive: sequences driven at once (processes)")
+    p.add_argument("--drive-cache", metavar="DIR", help="with --grids drive: keep each sequence's grids here, so "
+                   "that a build resumes")
 
 
 def add_dgsm(p: argparse.ArgumentParser) -> None:
@@ -281,6 +289,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--grids", choices=("map", "drive"), default=None,
                    help="when building the dataset: grids from the floor map (default) or from the robot's own "
                         "map along simulated drives (slow: minutes per sequence)")
+    add_drive_options(p)
     p.add_argument("--classes", nargs="+", metavar="KEY", help="the classes (default the four known ones; "
                    "e.g. add meeting_room)")
     p.add_argument("--figures", metavar="DIR", help="write the figures (confusion, ROC, prototypes, completions) there")
@@ -312,9 +321,11 @@ def add_train(sub) -> None:
     p.add_argument("--ontology", nargs="+", metavar="EXTRA.ttl", help="Turtle files with your own categories")
     p.add_argument("--init", metavar="MODEL", help="fine-tune this trained model (a `dashkb train` model or a "
                    "shipped/cached default model) from its weights instead of training anew")
-    p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em"), default="map_em",
+    p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em", "class_prior", "map_em+class_prior"),
+                   default="map_em",
                    help="with --init: the fine-tuning (default map_em: hard EM with the trained weights as a "
-                        "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood)")
+                        "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood; class_prior: only the "
+                        "class weights, a MAP fit of one log-offset per class)")
     p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10)")
     p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None,
