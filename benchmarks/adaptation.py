@@ -1,7 +1,7 @@
 """Benchmark: adapting a trained DGSM to a new building with one labelled room per class.
 
 Three experiments, each per test floor, before and after adaptation (``dashkb train --init``,
-:func:`dashkb.tbox.models.adapt_model`):
+:func:`dashkb.tbox.adaptation.adapt_model`):
 
 * ``cold``: leave-one-floor-out within COLD-Stockholm: the default model of the other three
   floors (``cold:stockholm-F``'s default model) adapted with one labelled room per known class
@@ -51,7 +51,7 @@ def one_room_per_class(ds, floor_mask, rng) -> list[str]:
 
 def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
     from dashkb.tbox.evaluation import evaluate_model
-    from dashkb.tbox.models import adapt_model
+    from dashkb.tbox.adaptation import adapt_model
 
     rooms = one_room_per_class(ds, floor_mask, rng)
     in_rooms = np.isin(ds.room_ids, rooms)

@@ -154,7 +154,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     from dashkb.errors import InvalidInputError
     from dashkb.perception.io import atomic_write_text
-    from dashkb.tbox.models import adapt_model, load_trained, train_model
+    from dashkb.tbox.adaptation import adapt_model
+    from dashkb.tbox.models import load_trained, train_model
 
     ds = _train_dataset(args)
     floors = [str(f) for f in args.floors] if args.floors else sorted(set(ds.floors.tolist()))

@@ -72,7 +72,7 @@ about 4 and 5 minutes. Loading a cached or shipped model takes seconds (its stru
 regenerated from its seed). Hence the shipped models. The shipped COLD-Stockholm model (2,693
 known places of four floors) took 208 s of wall time to fit on the shared machine.
 
-**Adaptation** (:func:`adapt_model`, ``dashkb train --init MODEL --rooms ...``): a trained
+**Adaptation** (:func:`~dashkb.tbox.adaptation.adapt_model`, ``dashkb train --init MODEL --rooms ...``): a trained
 model fine-tuned on a few labelled rooms of a new building, from its weights
 (:meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`); ``benchmarks/adaptation.py`` measures it.
 
@@ -127,7 +127,6 @@ __all__ = [
     "train_shipped",
     "load_trained",
     "copy_model",
-    "adapt_model",
     "main",
 ]
 
@@ -627,93 +626,6 @@ def train_shipped(kind: str = "generated", out=None, *, data_dir=None, progress:
     path = Path(out) if out is not None else shipped_model_path(kind)
     save_entry(model, info, path, portable=True)
     return json.loads(path.with_suffix(".json").read_text())
-
-
-# -- trained model files and adaptation ---------------------------------------------------------------
-
-def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, epochs: int | None = None,
-                learning_rate: float | None = None, prior_strength: float | None = None,
-                offset_prior_std: float | None = None):
-    """Fine-tune a trained model (from :func:`load_trained`) on a few labelled places of a new
-    building (:meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`), on a copy.
-
-    The places' classes are read against the model's class names (``info["class_names"]``);
-    the novelty threshold and the temperature stay the trained model's (the threshold was
-    chosen on the training places).
-
-    Methods: :meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`'s (the class sub-SPNs' weights;
-    ``map_em`` the default), or ``"class_prior"``: only the root's class weights, each log class
-    prior shifted by the offset :func:`~dashkb.tbox.adaptation.fit_class_offsets` fits on the
-    places (temperature ``info["temperature"]``), or ``"M+class_prior"``: method M, then the
-    offsets on the adapted model. Measured choice: ``docs/decisions/0011-adaptation.md``.
-
-    Args:
-        model, info: the trained model and its info.
-        dataset: a :class:`~dashkb.tbox.dataset.PlaceDataset` (any building).
-        rows: the adaptation places (each of one of the model's classes).
-        method: see above (default ``"map_em"``).
-        epochs, learning_rate, prior_strength: :meth:`DGSM.adapt`'s (defaults 10 epochs,
-            0.002, each class's number of adaptation places).
-        offset_prior_std: ``class_prior``: the offsets' prior standard deviation in
-            temperature units (default :data:`~dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD`).
-
-    Returns:
-        ``(adapted model, info)``: info as the trained model's with ``n_train``, ``per_class``,
-        ``fit_s`` of the adaptation and ``adaptation`` (``init``, ``method``, ``epochs``,
-        ``learning_rate``, ``prior_strength``, ``n_places``, ``rooms``, and for ``class_prior``
-        ``class_offsets``: the fitted offsets in nats, by class name).
-    """
-    from dashkb.tbox.adaptation import CLASS_OFFSET_PRIOR_STD, fit_class_offsets
-    from dashkb.tbox.dataset import with_classes
-
-    names = list(info.get("class_names") or dataset.class_names)
-    if tuple(names) != dataset.class_names:
-        dataset = with_classes(dataset, names, strict=False)
-    rows = np.asarray(rows, dtype=np.int64)
-    labels = dataset.labels[rows]
-    if rows.size == 0 or (labels < 0).any():
-        raise InvalidInputError(f"adaptation needs places of the model's classes {names} "
-                                f"({int((labels < 0).sum())} of {rows.size} are not)")
-    method = method or "map_em"
-    inner = method[: -len("+class_prior")] if method.endswith("+class_prior") else (
-        None if method == "class_prior" else method)
-    if inner is not None and inner not in getattr(model, "ADAPTATIONS", ()):
-        raise InvalidInputError(f"adaptation method must be class_prior, one of {getattr(model, 'ADAPTATIONS', ())} "
-                                f"or one of them +class_prior, got {method!r}")
-    epochs = 10 if epochs is None else int(epochs)
-    lr = 0.002 if learning_rate is None else float(learning_rate)
-    strength = None if prior_strength is None else float(prior_strength)
-    std = CLASS_OFFSET_PRIOR_STD if offset_prior_std is None else float(offset_prior_std)
-    adapted = copy_model(model)
-    t0 = time.perf_counter()
-    if inner is not None:
-        adapted.adapt(dataset.cells[rows], labels, method=inner, epochs=epochs, learning_rate=lr,
-                      prior_strength=strength)
-    offsets = None
-    if inner is None or method.endswith("+class_prior"):
-        prior = np.asarray(adapted.class_prior_, dtype=np.float64)
-        joint = adapted.class_log_likelihood(dataset.cells[rows]) + np.log(prior)
-        b = fit_class_offsets(joint, np.searchsorted(adapted.classes_, labels),
-                              temperature=float(info.get("temperature", 1.0)), prior_std=std)
-        new_prior = prior * np.exp(b - b.max())
-        adapted.class_prior_ = new_prior / new_prior.sum()
-        offsets = {names[int(c)]: round(float(v), 3) for c, v in zip(adapted.classes_, b)}
-    fit_s = time.perf_counter() - t0
-    # what still holds of the trained model: its classes, threshold, temperature, hyper-parameters
-    kept = ("class_names", "novelty_threshold", "novelty_quantile", "novelty_rule", "temperature",
-            "temperature_rule", "hyper_parameters", "versions")
-    out = {k: info[k] for k in kept if k in info}
-    out.update(description=f"{info.get('name', 'a model')} adapted to {rows.size} places of "
-                           f"{len(set(dataset.room_ids[rows].tolist()))} rooms ({method})",
-               n_train=int(rows.size), per_class={names[c]: int((labels == c).sum()) for c in np.unique(labels)},
-               fit_s=round(fit_s, 3), class_names=names,
-               adaptation={"init": info.get("path"), "init_name": info.get("name"),
-                           "init_trained_on": info.get("trained_on"), "method": method,
-                           "epochs": epochs, "learning_rate": lr, "prior_strength": strength,
-                           "n_places": int(rows.size), "rooms": sorted(set(dataset.room_ids[rows].tolist()))})
-    if offsets is not None:
-        out["adaptation"].update(class_offsets=offsets, offset_prior_std=std)
-    return adapted, out
 
 
 def main(argv=None) -> int:

@@ -1,5 +1,5 @@
 """Class-offset adaptation (dashkb.tbox.adaptation): the MAP fit against brute force, and its use
-through models.adapt_model."""
+through adaptation.adapt_model."""
 
 import numpy as np
 import pytest
