@@ -6,7 +6,15 @@ Usage::
     .venv/bin/python benchmarks/slam.py [--data DIR] [--logs intel,fr079,...] [--slams graph,rbpf]
                                         [--conditions odometry,no-odometry,gaps,drift]
                                         [--max-scans N] [--seed 0] [--jobs 1] [--json FILE]
-                                        [--set graph.search_linear=0.5 ...]
+                                        [--cache DIR | --no-cache] [--set graph.search_linear=0.5 ...]
+
+With no options it runs everything the issue asks for in one table: both SLAMs on all nine
+logs, and the degraded suite (``no-odometry``, ``gaps``, ``drift``) on whole logs of
+:data:`TARGET_LOGS`. Each run (log, condition, SLAM) is cached as JSON in ``--cache`` (default
+``~/.cache/dashkb/slam-benchmark``) under a key of its settings and a digest of the code it
+ran (``dashkb/perception`` and this file), so an interrupted benchmark resumes where it
+stopped and a changed code re-runs; ``--jobs N`` runs N at once (each single-threaded, the
+longest first).
 
 Each run is :func:`dashkb.perception.slam.run_slam` with
 :func:`~dashkb.perception.slam.default_slam_config` (what ``dashkb map --slam graph|rbpf``
@@ -34,8 +42,10 @@ worse than the undegraded odometry.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
+import os
 import sys
 import time
 import zlib
@@ -56,6 +66,10 @@ LOGS = {
 }
 TARGET_LOGS = ("intel", "fr079", "aces", "csail")
 CONDITIONS = ("odometry", "no-odometry", "gaps", "drift")
+DEGRADED = ("no-odometry", "gaps", "drift")
+#: laser scans per log (SOURCE.md of the folder): the order of the runs, longest first
+SCANS = {"intel": 910, "fr079": 4791, "aces": 440, "csail": 406, "fr101": 292, "campus": 2008,
+         "fhw": 488, "edmonton": 340, "acapulco": 861}
 GAP_S = 3.0
 GAP_TURN = math.radians(60.0)
 GAPS = 5
@@ -141,6 +155,40 @@ def _run(job: tuple) -> dict:
     return s
 
 
+def _run_indexed(item: tuple) -> tuple[int, dict]:
+    return item[0], _run(item[1])
+
+
+def code_digest() -> str:
+    """SHA-256 over the sources a run depends on: ``dashkb/perception/*.py`` and this file."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted((root / "dashkb" / "perception").glob("*.py")) + [Path(__file__).resolve()]:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _cache_file(folder: Path, job: tuple, digest: str) -> Path:
+    path, name, condition, method, seed, max_scans, overrides = job
+    key = json.dumps([name, condition, method, seed, max_scans, overrides.get(method, {}), digest],
+                     sort_keys=True, default=repr)
+    tag = hashlib.sha256(key.encode()).hexdigest()[:16]
+    return folder / f"{name}-{condition}-{method}-{tag}.json"
+
+
+def _cost(job: tuple) -> float:
+    """A rough relative cost of a run (for starting the longest first)."""
+    _, name, condition, method, _, max_scans, _ = job
+    n = SCANS.get(name, 1000) if max_scans is None else min(SCANS.get(name, 1000), max_scans)
+    return n * (3.0 if method == "rbpf" else 1.0) * (2.0 if condition == "no-odometry" else 1.0)
+
+
+def _line(r: dict) -> str:
+    return (f"  {r['log']:<9} {r['condition']:<12} {r['method']:<6} {r['processed']:>5} processed "
+            f"{r['ms_per_scan']:6.1f} ms  SLAM {_err(r, 'slam'):.3f} m  odometry {_err(r, 'odometry'):.3f} m")
+
+
 def _err(r: dict | None, key: str) -> float:
     if not r or key not in r:
         return float("nan")
@@ -152,7 +200,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=None, help="shared data folder (default: $DASHKB_DATA, else ../shared/data)")
     ap.add_argument("--logs", default=",".join(LOGS), help="comma-separated: " + ", ".join(LOGS))
     ap.add_argument("--slams", default="graph,rbpf", help="comma-separated: graph, rbpf")
-    ap.add_argument("--conditions", default=",".join(CONDITIONS), help="comma-separated: " + ", ".join(CONDITIONS))
+    ap.add_argument("--conditions", default=",".join(CONDITIONS),
+                    help="comma-separated: " + ", ".join(CONDITIONS) + " (the degraded ones on "
+                         + ", ".join(TARGET_LOGS) + " only, unless --degrade-all)")
+    ap.add_argument("--degrade-all", action="store_true", help="the degraded conditions on every log given")
+    ap.add_argument("--cache", default=None, metavar="DIR",
+                    help="one JSON per finished run (default ~/.cache/dashkb/slam-benchmark)")
+    ap.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
     ap.add_argument("--max-scans", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=1, help="runs in parallel (each is single-threaded)")
@@ -185,21 +239,43 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{log} absent; skipped", file=sys.stderr)
             continue
         for cond in conds:
+            if cond in DEGRADED and name not in TARGET_LOGS and not args.degrade_all:
+                continue
             for method in slams:
                 jobs.append((str(log), name, cond, method, args.seed, args.max_scans, overrides))
-    if args.jobs > 1:
+    digest = code_digest()
+    cache = None if args.no_cache else Path(args.cache or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "dashkb", "slam-benchmark"))
+    done: dict[int, dict] = {}
+    todo = []
+    for i, j in enumerate(jobs):
+        f = _cache_file(cache, j, digest) if cache else None
+        if f is not None and f.is_file():
+            done[i] = json.loads(f.read_text())
+            print(_line(done[i]) + "  (cached)", file=sys.stderr, flush=True)
+        else:
+            todo.append(i)
+    todo.sort(key=lambda i: -_cost(jobs[i]))
+    print(f"{len(jobs)} runs, {len(done)} cached, {len(todo)} to run with --jobs {args.jobs}", file=sys.stderr, flush=True)
+
+    def finished(i: int, r: dict) -> None:
+        r["code_digest"] = digest
+        done[i] = r
+        if cache is not None:
+            cache.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(_cache_file(cache, jobs[i], digest), json.dumps(r, default=float) + "\n")
+        print(_line(r), file=sys.stderr, flush=True)
+
+    if args.jobs > 1 and len(todo) > 1:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(args.jobs) as pool:
-            results = pool.map(_run, jobs, chunksize=1)
+        with mp.get_context("spawn").Pool(min(args.jobs, len(todo))) as pool:
+            for i, r in pool.imap_unordered(_run_indexed, [(i, jobs[i]) for i in todo], chunksize=1):
+                finished(i, r)
     else:
-        results = []
-        for j in jobs:
-            results.append(_run(j))
-            r = results[-1]
-            print(f"  {r['log']:<9} {r['condition']:<12} {r['method']:<6} {r['processed']:>5} processed "
-                  f"{r['ms_per_scan']:6.1f} ms  SLAM {_err(r, 'slam'):.3f} m  odometry {_err(r, 'odometry'):.3f} m",
-                  file=sys.stderr, flush=True)
+        for i in todo:
+            finished(i, _run(jobs[i]))
+    results = [done[i] for i in range(len(jobs))]
     table: dict = {}
     for r in results:
         table.setdefault((r["log"], r["condition"]), {})[r["method"]] = r
@@ -254,8 +330,19 @@ def main(argv: list[str] | None = None) -> int:
               f"{sum(1 for v in c.values() if v is True)} targets met, {len(failed)} missed"
               + (": " + "; ".join(failed) if failed else ""))
     if args.json:
+        rows = []
+        for (name, cond), row in table.items():
+            any_r = next(iter(row.values()))
+            d = {"log": name, "condition": cond, "scans": any_r["scans"]}
+            for m in slams:
+                r = row.get(m)
+                if r is not None:
+                    d.update({f"{m}_processed": r["processed"], f"{m}_ms_per_scan": r["ms_per_scan"],
+                              f"{m}_trans_err_m": _err(r, "slam")})
+            d["odometry_trans_err_m"] = _err(any_r, "odometry") if cond != "no-odometry" else None
+            rows.append(d)
         payload = {"seed": args.seed, "max_scans": args.max_scans, "overrides": overrides,
-                   "runs": [r for r in results], "targets": checks}
+                   "code_digest": digest, "table": rows, "targets": checks, "runs": results}
         atomic_write_text(args.json, json.dumps(payload, indent=2, default=float) + "\n")
     return 0
 
