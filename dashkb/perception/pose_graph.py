@@ -59,6 +59,7 @@ from dashkb.perception.scan_matching import (
     correlative_match,
     correlative_table,
     default_angular_step,
+    deviation_penalty,
     scan_points,
 )
 from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, wrap_angle
@@ -290,11 +291,19 @@ class GraphSlam:
             centres.append(last.copy())
         if wide:
             self.wide_searches += 1
+            # with good odometry the retry keeps Karto's deviation penalty around it: a pose
+            # far from the odometry must match clearly better (up to twice) than one near it
+            pen = KARTO_PENALTY if good else None
+
+            def merit(r):
+                return r.score * (deviation_penalty(r, centres[0]) if good else 1.0)
+
             for ctr in centres:
                 # twice the angular step over the wide window; the refinement recovers it
-                w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth)
+                w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth,
+                                      penalty=pen)
                 self.match_evals += w.evaluations
-                if m is None or w.score > m.score:
+                if m is None or merit(w) > merit(m):
                     m = w
         self.scores.append(m.score)
         if m.score < c.poor_score:

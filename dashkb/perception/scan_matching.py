@@ -57,6 +57,7 @@ __all__ = [
     "default_angular_step",
     "scan_points",
     "KARTO_PENALTY",
+    "deviation_penalty",
 ]
 
 
@@ -360,6 +361,17 @@ def _check_points(points) -> np.ndarray:
 #: Karto's deviation penalty (its defaults): a pose ``d`` [m] and ``a`` [rad] from the centre
 #: scores ``max(0.5, 1 - 0.2 d^2 / 0.3) * max(0.9, 1 - 0.2 a^2 / 0.349)`` of its match.
 KARTO_PENALTY = (0.2 / 0.3, 0.2 / 0.349, 0.5, 0.9)
+
+
+def deviation_penalty(pose, centre, penalty: tuple[float, float, float, float] = KARTO_PENALTY) -> float:
+    """The factor ``max(md, 1 - gd d^2) * max(ma, 1 - ga a^2)`` of a pose ``d`` [m] and ``a``
+    [rad] from ``centre`` (both ``(x, y, theta)``): what a penalised search
+    (:func:`correlative_match` with ``penalty``) multiplies the pose's score by."""
+    p = np.asarray(pose.as_array() if hasattr(pose, "as_array") else pose, float)
+    q = np.asarray(centre.as_array() if hasattr(centre, "as_array") else centre, float)
+    gd, ga, md, ma = (float(v) for v in penalty)
+    a = math.remainder(p[2] - q[2], 2 * math.pi)
+    return max(md, 1.0 - gd * float((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2)) * max(ma, 1.0 - ga * a * a)
 
 
 def correlative_match(table: CorrelativeTable, points: np.ndarray, centre, linear_window: float,
