@@ -12,7 +12,7 @@ With no options it runs everything the issue asks for in one table: both SLAMs o
 logs, and the degraded suite (``no-odometry``, ``gaps``, ``drift``) on whole logs of
 :data:`TARGET_LOGS`. Each run (log, condition, SLAM) is cached as JSON in ``--cache`` (default
 ``~/.cache/dashkb/slam-benchmark``) under a key of its settings and a digest of the code it
-ran (``dashkb/perception`` and this file), so an interrupted benchmark resumes where it
+ran (``dashkb/perception`` and the suite's code here, :func:`code_digest`), so an interrupted benchmark resumes where it
 stopped and a changed code re-runs; ``--jobs N`` runs N at once (each single-threaded, the
 longest first).
 
@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -155,17 +156,27 @@ def _run(job: tuple) -> dict:
     return s
 
 
+#: what :func:`code_digest` takes from this file (read once, at import)
+_SUITE_SOURCE = inspect.getsource(degrade) + inspect.getsource(_run) + repr((GAP_S, GAP_TURN, GAPS, SYNTHETIC_RATE))
+
+
 def _run_indexed(item: tuple) -> tuple[int, dict]:
     return item[0], _run(item[1])
 
 
-def code_digest() -> str:
-    """SHA-256 over the sources a run depends on: ``dashkb/perception/*.py`` and this file."""
+def code_digest(method: str = "graph") -> str:
+    """SHA-256 over the code a run of ``method`` depends on: ``dashkb/perception/*.py`` (for
+    the RBPF without ``pose_graph.py``, which it never runs), and this file's :func:`degrade`
+    and :func:`_run` with the suite's constants (so that editing the table's printing re-runs
+    nothing)."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for f in sorted((root / "dashkb" / "perception").glob("*.py")) + [Path(__file__).resolve()]:
+    for f in sorted((root / "dashkb" / "perception").glob("*.py")):
+        if method == "rbpf" and f.name == "pose_graph.py":
+            continue
         h.update(f.name.encode())
         h.update(f.read_bytes())
+    h.update(_SUITE_SOURCE.encode())
     return h.hexdigest()
 
 
@@ -243,13 +254,13 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             for method in slams:
                 jobs.append((str(log), name, cond, method, args.seed, args.max_scans, overrides))
-    digest = code_digest()
+    digests = {m: code_digest(m) for m in slams}
     cache = None if args.no_cache else Path(args.cache or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "dashkb", "slam-benchmark"))
     done: dict[int, dict] = {}
     todo = []
     for i, j in enumerate(jobs):
-        f = _cache_file(cache, j, digest) if cache else None
+        f = _cache_file(cache, j, digests[j[3]]) if cache else None
         if f is not None and f.is_file():
             done[i] = json.loads(f.read_text())
             print(_line(done[i]) + "  (cached)", file=sys.stderr, flush=True)
@@ -259,11 +270,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} runs, {len(done)} cached, {len(todo)} to run with --jobs {args.jobs}", file=sys.stderr, flush=True)
 
     def finished(i: int, r: dict) -> None:
-        r["code_digest"] = digest
+        r["code_digest"] = digests[jobs[i][3]]
         done[i] = r
         if cache is not None:
             cache.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(_cache_file(cache, jobs[i], digest), json.dumps(r, default=float) + "\n")
+            atomic_write_text(_cache_file(cache, jobs[i], r["code_digest"]), json.dumps(r, default=float) + "\n")
         print(_line(r), file=sys.stderr, flush=True)
 
     if args.jobs > 1 and len(todo) > 1:
@@ -342,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
             d["odometry_trans_err_m"] = _err(any_r, "odometry") if cond != "no-odometry" else None
             rows.append(d)
         payload = {"seed": args.seed, "max_scans": args.max_scans, "overrides": overrides,
-                   "code_digest": digest, "table": rows, "targets": checks, "runs": results}
+                   "code_digest": digests, "table": rows, "targets": checks, "runs": results}
         atomic_write_text(args.json, json.dumps(payload, indent=2, default=float) + "\n")
     return 0
 

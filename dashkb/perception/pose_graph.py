@@ -197,6 +197,9 @@ class GraphSlam:
             gtsam.noiseModel.mEstimator.Cauchy.Create(1.0),
             gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.loop_sigma, float)))
         self._loop_gauss = np.asarray(c.loop_sigma, float)
+        gd, ga, md, ma = KARTO_PENALTY
+        self._prior_penalty = (gd * (c.search_linear / c.wide_linear) ** 2,
+                               ga * (c.search_angular / c.wide_angular) ** 2, md, ma)
         self._poses: list[np.ndarray] = []        # corrected pose per node
         self._points: list[np.ndarray] = []       # matched end points per node (robot frame)
         self._scans: list[LaserScan] = []         # the node's scan (for the map)
@@ -276,35 +279,37 @@ class GraphSlam:
         table = self._local_table()
         dth = default_angular_step(pts, c.resolution)
         centres: list[np.ndarray] = []
+        # candidates (merit, match): the merit is the score times the deviation penalty from
+        # the prediction (centres[0]: the odometry's, else the constant-velocity one). Karto's
+        # penalty around good odometry; around the motion prior its variances grow with the
+        # window (the prior is that much less certain). Standing still is searched too, but
+        # judged from the prediction, so that along a featureless corridor (flat scores) the
+        # prediction wins
+        cands: list[tuple[float, object]] = []
         if good:
             centres.append(_compose(last, delta))
             m = correlative_match(table, pts, centres[0], c.search_linear, c.search_angular, angular_step=dth,
                                   penalty=KARTO_PENALTY)
             self.match_evals += m.evaluations
+            cands.append((m.score * deviation_penalty(m, centres[0]), m))
             wide = m.score < c.retry_score
+            pen = KARTO_PENALTY
         else:
-            m = None
             wide = True
             # the motion prior: the last node-to-node motion again, and standing still
             if len(self._poses) >= 2:
                 centres.append(_compose(last, _between(self._poses[-2], last)))
             centres.append(last.copy())
+            pen = self._prior_penalty
         if wide:
             self.wide_searches += 1
-            # with good odometry the retry keeps Karto's deviation penalty around it: a pose
-            # far from the odometry must match clearly better (up to twice) than one near it
-            pen = KARTO_PENALTY if good else None
-
-            def merit(r):
-                return r.score * (deviation_penalty(r, centres[0]) if good else 1.0)
-
             for ctr in centres:
                 # twice the angular step over the wide window; the refinement recovers it
                 w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth,
                                       penalty=pen)
                 self.match_evals += w.evaluations
-                if m is None or merit(w) > merit(m):
-                    m = w
+                cands.append((w.score * deviation_penalty(w, centres[0], pen), w))
+        m = max(cands, key=lambda mw: mw[0])[1]
         self.scores.append(m.score)
         if m.score < c.poor_score:
             self.poor_matches += 1
