@@ -13,8 +13,9 @@ logs, and the degraded suite (``no-odometry``, ``gaps``, ``drift``) on whole log
 :data:`TARGET_LOGS`. Each run (log, condition, SLAM) is cached as JSON in ``--cache`` (default
 ``~/.cache/dashkb/slam-benchmark``) under a key of its settings and a digest of the code it
 ran (``dashkb/perception`` and the suite's code here, :func:`code_digest`), so an interrupted benchmark resumes where it
-stopped and a changed code re-runs; ``--jobs N`` runs N at once (each single-threaded, the
-longest first).
+stopped and a changed code re-runs; ``--jobs N`` runs N at once (each single-threaded; the
+shortest first, so that an interrupted run has the most rows; ``--order long`` the longest
+first); ``--cached-only`` prints the table of what is cached, running nothing.
 
 Each run is :func:`dashkb.perception.slam.run_slam` with
 :func:`~dashkb.perception.slam.default_slam_config` (what ``dashkb map --slam graph|rbpf``
@@ -218,6 +219,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=None, metavar="DIR",
                     help="one JSON per finished run (default ~/.cache/dashkb/slam-benchmark)")
     ap.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="run nothing: the table of the cached runs, the others listed as not run")
+    ap.add_argument("--order", choices=("short", "long"), default="short",
+                    help="the runs to do, shortest first (default) or longest first")
     ap.add_argument("--max-scans", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=1, help="runs in parallel (each is single-threaded)")
@@ -266,7 +271,19 @@ def main(argv: list[str] | None = None) -> int:
             print(_line(done[i]) + "  (cached)", file=sys.stderr, flush=True)
         else:
             todo.append(i)
-    todo.sort(key=lambda i: -_cost(jobs[i]))
+    # the shortest first: an interrupted benchmark has then the most rows (--order long for
+    # the best use of --jobs on an idle machine)
+    todo.sort(key=lambda i: _cost(jobs[i]) * (-1 if args.order == "long" else 1))
+    if args.cached_only:
+        for i in todo:
+            j = jobs[i]
+            print(f"  {j[1]:<9} {j[2]:<12} {j[3]:<6} not run (--cached-only)", file=sys.stderr)
+        jobs = [jobs[i] for i in sorted(done)]
+        done = {k: done[i] for k, i in enumerate(sorted(done))}
+        todo = []
+        if not jobs:
+            print("no cached runs", file=sys.stderr)
+            return 1
     print(f"{len(jobs)} runs, {len(done)} cached, {len(todo)} to run with --jobs {args.jobs}", file=sys.stderr, flush=True)
 
     def finished(i: int, r: dict) -> None:

@@ -79,6 +79,12 @@ def test_a_finished_run_is_read_back_from_the_cache(tmp_path, monkeypatch):
     argv[-1] = str(tmp_path / "b.json")
     assert bench.main(argv) == 0
     assert json.loads((tmp_path / "b.json").read_text())["table"] == first["table"]
+    # --cached-only runs nothing: the table holds the cached runs only
+    more = ["--conditions" if a == "--conditions" else a for a in argv]
+    more[more.index("--conditions") + 1] = "odometry,gaps,drift"
+    more[-1] = str(tmp_path / "c.json")
+    assert bench.main(more + ["--cached-only"]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["table"] == first["table"]
     # another setting is another run
     with pytest.raises(AssertionError, match="ran"):
         bench.main(argv + ["--set", "graph.loop_score=0.8"])

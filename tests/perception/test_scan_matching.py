@@ -9,10 +9,12 @@ import pytest
 from dashkb.errors import InvalidInputError
 from dashkb.perception.io import default_data_dir
 from dashkb.perception.scan_matching import (
+    KARTO_PENALTY,
     correlative_match,
     correlative_table,
     correlative_table_from_grid,
     default_angular_step,
+    deviation_penalty,
     match_score,
     scan_points,
 )
@@ -42,8 +44,8 @@ def _map_of(scans, skip):
     return np.vstack(pts)
 
 
-def _brute_force(table, pts, centre, nt, na, dth):
-    """Every (dx, dy, dtheta) of the grid scored directly."""
+def _brute_force(table, pts, centre, nt, na, dth, penalty=None):
+    """Every (dx, dy, dtheta) of the grid scored directly (times the deviation penalty)."""
     res = table.resolution
     ox, oy = table.origin
     h, w = table.values.shape
@@ -60,6 +62,8 @@ def _brute_force(table, pts, centre, nt, na, dth):
                 cc, rr = qc + dx, qr + dy
                 ok = (cc >= 0) & (cc < w) & (rr >= 0) & (rr < h)
                 score = float(table.values[rr[ok], cc[ok]].astype(np.float64).sum())
+                if penalty is not None:
+                    score *= deviation_penalty((centre[0] + dx * res, centre[1] + dy * res, th), centre, penalty)
                 if score > best[0] + 1e-9:
                     best = (score, (dx, dy, a))
     return best
@@ -80,6 +84,33 @@ def test_branch_and_bound_equals_brute_force(intel_scans):
         assert m.score * len(pts) == pytest.approx(score, rel=1e-5)
         assert (m.x, m.y, m.theta) == pytest.approx((centre[0] + dx * 0.05, centre[1] + dy * 0.05,
                                                      centre[2] + a * dth), abs=1e-9)
+
+
+def test_penalised_search_equals_brute_force_of_score_times_penalty(intel_scans):
+    assert deviation_penalty((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == 1.0
+    # Karto's floors: far away in both, the factor is 0.5 * 0.9
+    assert deviation_penalty((3.0, 0.0, 2.0), (0.0, 0.0, 0.0)) == pytest.approx(0.45)
+    gd, ga, md, ma = KARTO_PENALTY
+    assert deviation_penalty((0.3, 0.4, 0.1), (0.0, 0.0, 2 * math.pi)) == pytest.approx(
+        (1 - gd * 0.25) * (1 - ga * 0.01))
+    scans = intel_scans[40:60]
+    table = correlative_table(_map_of(scans, 10), 0.05)
+    pts = scan_points(scans[10], max_range=30.0, min_spacing=0.2)
+    ref = scans[10].reference_pose
+    dth = math.radians(1.0)
+    # a strong penalty (a 0.3 m deviation halves the score) against an offset of 0.25 m
+    strong = (1 / 0.18, 1 / 0.03, 0.2, 0.5)
+    for pen in (KARTO_PENALTY, strong):
+        centre = (ref.x + 0.25, ref.y - 0.1, ref.theta + 0.05)
+        m = correlative_match(table, pts, centre, 0.4, math.radians(8), angular_step=dth, refine=False, penalty=pen)
+        merit, (dx, dy, a) = _brute_force(table, pts, centre, 8, 8, dth, penalty=pen)
+        assert (m.x, m.y, m.theta) == pytest.approx((centre[0] + dx * 0.05, centre[1] + dy * 0.05,
+                                                     centre[2] + a * dth), abs=1e-9)
+        # the returned score is the match's own, without the penalty
+        assert m.score * len(pts) * deviation_penalty(m, centre, pen) == pytest.approx(merit, rel=1e-5)
+    # the strong penalty keeps the match nearer the centre than the plain search
+    plain = correlative_match(table, pts, centre, 0.4, math.radians(8), angular_step=dth, refine=False)
+    assert math.hypot(m.x - centre[0], m.y - centre[1]) < math.hypot(plain.x - centre[0], plain.y - centre[1])
 
 
 def test_recovers_known_offsets_up_to_the_window_on_real_scans(intel_scans):
