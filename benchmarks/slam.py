@@ -43,6 +43,7 @@ worse than the undegraded odometry.
 from __future__ import annotations
 
 import argparse
+import ast
 import hashlib
 import inspect
 import json
@@ -157,26 +158,38 @@ def _run(job: tuple) -> dict:
     return s
 
 
-#: what :func:`code_digest` takes from this file (read once, at import)
-_SUITE_SOURCE = inspect.getsource(degrade) + inspect.getsource(_run) + repr((GAP_S, GAP_TURN, GAPS, SYNTHETIC_RATE))
-
-
 def _run_indexed(item: tuple) -> tuple[int, dict]:
     return item[0], _run(item[1])
+
+
+def _code_of(source: str) -> str:
+    """The code of a Python source without its docstrings and comments (``ast.dump``)."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
+#: what :func:`code_digest` takes from this file (read once, at import)
+_SUITE_SOURCE = (_code_of(inspect.getsource(degrade)) + _code_of(inspect.getsource(_run))
+                 + repr((GAP_S, GAP_TURN, GAPS, SYNTHETIC_RATE)))
 
 
 def code_digest(method: str = "graph") -> str:
     """SHA-256 over the code a run of ``method`` depends on: ``dashkb/perception/*.py`` (for
     the RBPF without ``pose_graph.py``, which it never runs), and this file's :func:`degrade`
-    and :func:`_run` with the suite's constants (so that editing the table's printing re-runs
-    nothing)."""
+    and :func:`_run` with the suite's constants; docstrings and comments left out (editing
+    them, or the table's printing, re-runs nothing)."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
     for f in sorted((root / "dashkb" / "perception").glob("*.py")):
         if method == "rbpf" and f.name == "pose_graph.py":
             continue
         h.update(f.name.encode())
-        h.update(f.read_bytes())
+        h.update(_code_of(f.read_text()).encode())
     h.update(_SUITE_SOURCE.encode())
     return h.hexdigest()
 

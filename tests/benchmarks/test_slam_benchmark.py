@@ -88,3 +88,11 @@ def test_a_finished_run_is_read_back_from_the_cache(tmp_path, monkeypatch):
     # another setting is another run
     with pytest.raises(AssertionError, match="ran"):
         bench.main(argv + ["--set", "graph.loop_score=0.8"])
+
+
+def test_the_cache_key_ignores_docstrings_and_comments_not_code():
+    bench = _bench()
+    code = 'def f(x):\n    """Twice x."""\n    # doubled\n    return 2 * x\n'
+    assert bench._code_of(code) == bench._code_of('def f(x):\n    """Other words."""\n    return 2 * x\n')
+    assert bench._code_of(code) != bench._code_of('def f(x):\n    return 3 * x\n')
+    assert bench.code_digest("graph") != bench.code_digest("rbpf")
