@@ -9,8 +9,8 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    missing, stale, or the first reading after a gap).
 2. **Prediction.** With good odometry, the last node's pose composed with the odometry
    motion since it. Without (``"stale"``, ``"none"``), the motion prior of the previous
-   matches: the last node-to-node motion again (constant velocity), and standing still;
-   both are searched and the better match wins.
+   matches: the last node-to-node motion again (constant velocity); standing still is
+   searched too.
 3. **Sequential match.** The scan's end points (within ``max_range``, thinned to
    ``point_spacing``) are matched by correlative scan matching
    (:mod:`~dashkb.perception.scan_matching`) against the *local map*: the end points of the
@@ -18,9 +18,15 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    current estimates. The window is ``search_linear`` x ``search_angular`` around a good
    odometry prediction, ``wide_linear`` x ``wide_angular`` otherwise, and also when the match
    at the odometry window is poor (score below ``retry_score``: the odometry disagrees with
-   the scan). As Karto, the odometry window's search prefers poses near the prediction
-   (Karto's deviation penalty, :data:`~dashkb.perception.scan_matching.KARTO_PENALTY`); the
-   wide and loop-closure searches do not. The match adds a between factor from the previous node (sigmas ``edge_sigma``).
+   the scan). Every search prefers poses near the prediction, as Karto's does around the
+   odometry (its deviation penalty, :data:`~dashkb.perception.scan_matching.KARTO_PENALTY`,
+   :func:`~dashkb.perception.scan_matching.deviation_penalty`), and the candidates are
+   compared on score times penalty from the prediction: around good odometry with Karto's
+   variances (so a wide retry must match clearly better, up to twice, to move the scan far
+   from the odometry), around the motion prior with variances grown as the window (the prior
+   is that much less certain; along a featureless corridor, where scores are flat, the
+   prediction wins over standing still). The loop-closure search has no penalty. The match
+   adds a between factor from the previous node (sigmas ``edge_sigma``).
    A match that stays poor keeps the prediction and the factor is the odometry's (or the
    motion prior's) with ``weak_sigma``; it is reported in ``warnings``.
 4. **Loop closure.** Every ``loop_every`` [m] of travel, the earlier nodes within
