@@ -9,8 +9,8 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    missing, stale, or the first reading after a gap).
 2. **Prediction.** With good odometry, the last node's pose composed with the odometry
    motion since it. Without (``"stale"``, ``"none"``), the motion prior of the previous
-   matches: the last node-to-node motion again (constant velocity), and standing still;
-   both are searched and the better match wins.
+   matches: the last node-to-node motion again (constant velocity); standing still is
+   searched too.
 3. **Sequential match.** The scan's end points (within ``max_range``, thinned to
    ``point_spacing``) are matched by correlative scan matching
    (:mod:`~dashkb.perception.scan_matching`) against the *local map*: the end points of the
@@ -18,9 +18,15 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    current estimates. The window is ``search_linear`` x ``search_angular`` around a good
    odometry prediction, ``wide_linear`` x ``wide_angular`` otherwise, and also when the match
    at the odometry window is poor (score below ``retry_score``: the odometry disagrees with
-   the scan). As Karto, the odometry window's search prefers poses near the prediction
-   (Karto's deviation penalty, :data:`~dashkb.perception.scan_matching.KARTO_PENALTY`); the
-   wide and loop-closure searches do not. The match adds a between factor from the previous node (sigmas ``edge_sigma``).
+   the scan). Every search prefers poses near the prediction, as Karto's does around the
+   odometry (its deviation penalty, :data:`~dashkb.perception.scan_matching.KARTO_PENALTY`,
+   :func:`~dashkb.perception.scan_matching.deviation_penalty`), and the candidates are
+   compared on score times penalty from the prediction: around good odometry with Karto's
+   variances (so a wide retry must match clearly better, up to twice, to move the scan far
+   from the odometry), around the motion prior with variances grown as the window (the prior
+   is that much less certain; along a featureless corridor, where scores are flat, the
+   prediction wins over standing still). The loop-closure search has no penalty. The match
+   adds a between factor from the previous node (sigmas ``edge_sigma``).
    A match that stays poor keeps the prediction and the factor is the odometry's (or the
    motion prior's) with ``weak_sigma``; it is reported in ``warnings``.
 4. **Loop closure.** Every ``loop_every`` [m] of travel, the earlier nodes within
@@ -59,6 +65,7 @@ from dashkb.perception.scan_matching import (
     correlative_match,
     correlative_table,
     default_angular_step,
+    deviation_penalty,
     scan_points,
 )
 from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, feed_message, wrap_angle
@@ -187,6 +194,9 @@ class GraphSlam:
             gtsam.noiseModel.mEstimator.Cauchy.Create(1.0),
             gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.loop_sigma, float)))
         self._loop_gauss = np.asarray(c.loop_sigma, float)
+        gd, ga, md, ma = KARTO_PENALTY
+        self._prior_penalty = (gd * (c.search_linear / c.wide_linear) ** 2,
+                               ga * (c.search_angular / c.wide_angular) ** 2, md, ma)
         self._poses: list[np.ndarray] = []        # corrected pose per node
         self._points: list[np.ndarray] = []       # matched end points per node (robot frame)
         self._scans: list[LaserScan] = []         # the node's scan (for the map)
@@ -265,27 +275,37 @@ class GraphSlam:
         table = self._local_table()
         dth = default_angular_step(pts, c.resolution)
         centres: list[np.ndarray] = []
+        # candidates (merit, match): the merit is the score times the deviation penalty from
+        # the prediction (centres[0]: the odometry's, else the constant-velocity one). Karto's
+        # penalty around good odometry; around the motion prior its variances grow with the
+        # window (the prior is that much less certain). Standing still is searched too, but
+        # judged from the prediction, so that along a featureless corridor (flat scores) the
+        # prediction wins
+        cands: list[tuple[float, object]] = []
         if good:
             centres.append(_compose(last, delta))
             m = correlative_match(table, pts, centres[0], c.search_linear, c.search_angular, angular_step=dth,
                                   penalty=KARTO_PENALTY)
             self.match_evals += m.evaluations
+            cands.append((m.score * deviation_penalty(m, centres[0]), m))
             wide = m.score < c.retry_score
+            pen = KARTO_PENALTY
         else:
-            m = None
             wide = True
             # the motion prior: the last node-to-node motion again, and standing still
             if len(self._poses) >= 2:
                 centres.append(_compose(last, _between(self._poses[-2], last)))
             centres.append(last.copy())
+            pen = self._prior_penalty
         if wide:
             self.wide_searches += 1
             for ctr in centres:
                 # twice the angular step over the wide window; the refinement recovers it
-                w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth)
+                w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth,
+                                      penalty=pen)
                 self.match_evals += w.evaluations
-                if m is None or w.score > m.score:
-                    m = w
+                cands.append((w.score * deviation_penalty(w, centres[0], pen), w))
+        m = max(cands, key=lambda mw: mw[0])[1]
         self.scores.append(m.score)
         if m.score < c.poor_score:
             self.poor_matches += 1
