@@ -15,8 +15,14 @@
 ;                           navigability p and length [m];
 ;   (category-cost ?n ?c) = max(1, round(SCALE * -ln P(c | place n)))  (semantic layer);
 ;   (room-cost ?r ?c)     = max(1, round(SCALE * -ln P(c | room r)));
-;   (assume-cost ?n ?c)   = max(1, round(SCALE * -ln P(c | placeholder n))), P inferred by the
-;                           DGSM from the partial peripersonal grid at the placeholder;
+;   (assume-cost ?n ?c)   = max(1, round(SCALE * -ln P_at(c | placeholder n))), the bet that the
+;                           space at n is of c: the DGSM's expectation from the partial
+;                           peripersonal grid, times the gate of the room n extends (a room
+;                           recognised as another category makes it expensive); for a category
+;                           the DGSM does not know, P(novel) * prior(c | novel), plus ASK_COST
+;                           (only a person's answer settles it) (dashkb.planning.bets);
+;   (beyond-cost ?n ?c)   = max(1, round(SCALE * -ln (P(doorway | n) * P(c | a room)))), the bet
+;                           that n is a doorway and the room behind it is of c;
 ;   (answer-cost ?c)      = ASK_COST + max(1, round(SCALE * -ln P(a person answers c))).
 ; Every action that increases the cost does so once (unified-planning's reader keeps a single
 ; cost per action), and the domain is STRIPS with action costs only (no negative
@@ -33,6 +39,7 @@
     (in-room ?n - node ?r - room)
     (room-category ?r - room ?c - category)     ; room r may be of category c
     (expected-category ?n - node ?c - category) ; placeholder n is expected to be of category c
+    (expected-beyond ?n - node ?c - category)   ; placeholder n may be a door to a room of category c
     (novel ?n - node)                           ; place n is of a category the DGSM does not know
     (novel-answer ?c - category)                ; a person may name c at a novel place
     (asked ?n - node)
@@ -44,6 +51,7 @@
     (category-cost ?n - node ?c - category) - number
     (room-cost ?r - room ?c - category) - number
     (assume-cost ?n - node ?c - category) - number
+    (beyond-cost ?n - node ?c - category) - number
     (answer-cost ?c - category) - number)
 
   ; -- global navigation: along a path to a known place --------------------------------------
@@ -81,6 +89,14 @@
     :precondition (and (at ?n) (placeholder ?n) (expected-category ?n ?c))
     :effect (and (found-place ?c) (found-room ?c)
                  (increase (total-cost) (assume-cost ?n ?c))))
+
+  ; -- assumptive exploration through a door: the placeholder is a doorway, the room behind it of c
+  ; (the all-outcomes determinisation of FF-Replan: each outcome of exploring n an action)
+  (:action assume-beyond
+    :parameters (?n - node ?c - category)
+    :precondition (and (at ?n) (placeholder ?n) (expected-beyond ?n ?c))
+    :effect (and (found-place ?c) (found-room ?c)
+                 (increase (total-cost) (beyond-cost ?n ?c))))
 
   ; -- human interaction: at a novel place, ask a person what it is --------------------------
   (:action ask-person

@@ -21,7 +21,11 @@ such bets would cost more than most plans and only grow the problem. A known pla
 counts as one of a category only when the semantic layer gives it at least
 ``min_known_probability`` (default 0.25): its belief rests on what the robot saw there, and a
 category it gives little weight to is not a known place of that category (a plan "recognising"
-a corridor as an office at P = 0.05 would beat walking 12 m to a real office).
+a corridor as an office at P = 0.05 would beat walking 12 m to a real office). The bets on
+the goal's category at placeholders (:mod:`~dashkb.planning.bets`) are stated down to
+``min_bet_probability`` (default 1e-6, cost 1,382, 55 m of travel): one or two facts per
+placeholder, so that the planner ranks every placeholder (the nearest-frontier behaviour is the
+limit where all bets are equally unlikely) and has a plan while one is reachable.
 
 Examples:
     >>> probability_cost(0.5), probability_cost(1.0), path_cost(1.0, 0.8), path_cost(0.5, 0.8)
@@ -68,6 +72,8 @@ class CostModel:
         min_probability: probabilities below this give no planning fact (in (0, 1)).
         min_known_probability: a known place or room is of a category for the planner when
             its probability reaches this (>= min_probability).
+        min_bet_probability: the goal category's bets at placeholders give a fact when their
+            probability reaches this (in (0, min_probability]).
     """
 
     scale: float = SCALE
@@ -75,6 +81,7 @@ class CostModel:
     ask_cost: int = ASK_COST
     min_probability: float = 0.05
     min_known_probability: float = 0.25
+    min_bet_probability: float = 1e-6
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.scale) and self.scale > 0):
@@ -88,6 +95,9 @@ class CostModel:
         if not (self.min_probability <= self.min_known_probability < 1.0):
             raise InvalidInputError(f"CostModel.min_known_probability must be in [min_probability, 1), got "
                                     f"{self.min_known_probability!r}")
+        if not (0.0 < self.min_bet_probability <= self.min_probability):
+            raise InvalidInputError(f"CostModel.min_bet_probability must be in (0, min_probability], got "
+                                    f"{self.min_bet_probability!r}")
 
     def probability(self, p: float) -> int:
         """``max(1, round(scale * -ln p))`` for p in (0, 1]."""

@@ -13,16 +13,17 @@ same ``step``. One run:
    recomputed from the window (the mapping loop made them from the first scan).
 2. **Plan** with the current knowledge base (:func:`~dashkb.planning.goal_tests.loop_view`,
    :func:`~dashkb.planning.policy.choose_steps`): the planner, flat or hierarchical, with the
-   DGSM's expected categories at placeholders as assumptive actions (cost ``-log P``; at least
-   ``ExploreConfig.min_expectation``, :func:`~dashkb.planning.frontier.expectations_from_window`);
-   when there is no plan but placeholders remain reachable, the nearest reachable placeholder
-   (room-aware and doors first with expectations on). For a goal category the DGSM does not
+   bets on the goal's category at every placeholder as assumptive actions (cost ``-ln P``,
+   :mod:`~dashkb.planning.bets`, from the DGSM's expectations,
+   :func:`~dashkb.planning.frontier.expectations_from_window`); the nearest reachable
+   placeholder only when the planner fails or times out (``ExploreConfig.policy``: the older
+   ``"frontier"`` policy). For a goal category the DGSM does not
    know (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any place no
    answer covers yet.
 3. **Act.** The plan's steps are executed one at a time. A ``move`` / ``explore`` becomes a
    :class:`~dashkb.planning.protocols.FollowPath` along a grid path in the robot's *own* map
    (:func:`~dashkb.planning.motion.path_in_own_map`), given in the robot's body frame; the
-   robot reports it reached, blocked or failed. ``recognise-*`` and ``assume-category`` check
+   robot reports it reached, blocked or failed. ``recognise-*`` and ``assume-*`` check
    the goal where the robot stands; ``ask-person`` becomes an
    :class:`~dashkb.planning.protocols.AskPerson` whose answer is stored with who gave it.
 4. **Replan** when the knowledge base changed in a way that matters
@@ -58,7 +59,8 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default, progress_bar
 from dashkb.perception.sensors import Pose2D
 from dashkb.planning.changes import kb_changes, kb_snapshot
-from dashkb.planning.frontier import door_bet_probability, expectations_from_window, room_prior
+from dashkb.planning.bets import novelty_rate, room_prior_for_bets
+from dashkb.planning.frontier import expectations_from_window
 from dashkb.planning.goal_tests import goal_holds, loop_view
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
@@ -301,25 +303,29 @@ class ExploreLoop:
         self.expectations = {k: v for k, v in self.expectations.items() if k in holders}
         if not self.config.expectations or self.mapper.layer is None:
             return
-        # the planner reads expectations for find goals of a category the DGSM knows only
+        if self.config.policy == "bets":
+            # every find goal: the planner bets on the goal's category at each placeholder, and
+            # on a door to a room of it (planning.bets), from the DGSM's whole expectation
+            if self.goal.kind in ("find-place", "find-room"):
+                self.expectations.update(self._window_expectations(holders))
+            return
+        # the frontier policy: the planner reads expectations for find goals of a category the
+        # DGSM knows only, from min_expectation on
         if not known_find_goal(self.goal, self._classes()):
             return
         new = self._window_expectations(holders)
         lo = self.config.min_expectation
-        kept = {n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()}
-        if self.config.door_bets:  # the bet at or through each placeholder (ExploreConfig.door_bets)
-            c = self.goal.category
-            prior = room_prior(self.model, self._classes())
-            for n, d in new.items():
-                p = door_bet_probability(d, c, prior)
-                if p >= self.config.costs.min_probability:
-                    kept[n][c] = p
-                    if "doorway" in kept[n]:  # the doorway's mass that leads to C moved to C
-                        kept[n]["doorway"] = d["doorway"] * (1.0 - prior.get(c, 0.0))
-                    total = sum(kept[n].values())
-                    if total > 1.0:
-                        kept[n] = {k: v / total for k, v in kept[n].items()}
-        self.expectations.update(kept)
+        self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
+
+    def _room_prior(self) -> dict[str, float]:
+        """P(category | a room not yet seen) for the bets (:func:`~dashkb.planning.bets.room_prior_for_bets`),
+        with P(novel) the novelty rate of the robot's places (:func:`~dashkb.planning.bets.novelty_rate`)."""
+        if not (self.config.expectations and self.config.policy == "bets"
+                and self.goal.kind in ("find-place", "find-room")):
+            return {}
+        sem = self.kb.semantics
+        flags = [s.novel for s in (sem.get(p) for p in self.kb.topology.places()) if s is not None]
+        return room_prior_for_bets(self.model, self._classes(), novelty_rate(sum(map(bool, flags)), len(flags)))
 
     def _window_expectations(self, holders: Mapping[int, tuple]) -> dict:
         """The calibrated expectations (node -> category key -> P, before
@@ -332,7 +338,8 @@ class ExploreLoop:
     def _view(self, rooms=None) -> PlanningView:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},
                          blocked=self.blocked, asked=self.asked, ask_person=self.config.ask_person, rooms=rooms,
-                         answer_hops=self.config.answer_hops, ask_all=ask_all(self.goal, self.config, self._classes()))
+                         answer_hops=self.config.answer_hops, ask_all=ask_all(self.goal, self.config, self._classes()),
+                         room_prior=self._room_prior())
 
     def _committing(self) -> bool:
         """Whether plans are cut after their first placeholder (an explore goal)."""
@@ -590,10 +597,10 @@ class ExploreLoop:
                 need_plan, why = True, [f"the person at {node_name(step.node)} said {answer!r}, "
                                         f"not {step.category!r}"]
                 continue
-            # recognise-place, recognise-room, assume-category: the goal is checked at the top
+            # recognise-place, recognise-room, assume-category, assume-beyond: the goal is checked at the top
             rooms = self.kb.rooms()
             if not goal_holds(self.kb, self.goal, self._view(rooms), asked=self.asked, rooms=rooms):
-                what = "assumption" if step.action == "assume-category" else "recognition"
+                what = "assumption" if step.action in ("assume-category", "assume-beyond") else "recognition"
                 need_plan, why = True, [f"{what} {step} did not hold"]
                 self._event({"event": "bet_failed", "step": self.steps, "action": str(step)})
 

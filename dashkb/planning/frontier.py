@@ -20,11 +20,12 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.maps import UNKNOWN
 from dashkb.perception.polar import polar_grid_from_occupancy_map
 from dashkb.perception.sensors import Pose2D
+from dashkb.planning.bets import CONNECTOR_CATEGORIES
 from dashkb.planning.costs import CostModel
 from dashkb.planning.solve import PlanStep
 from dashkb.planning.view import PlanningView, category_key, node_name
 
-__all__ = ["expectations_from_window", "room_prior", "door_bet_probability", "nearest_placeholder_steps", "closed_room_places", "CONNECTOR_CATEGORIES"]
+__all__ = ["expectations_from_window", "nearest_placeholder_steps", "closed_room_places", "CONNECTOR_CATEGORIES"]
 
 
 def expectations_from_window(model, window, points: Mapping[int, Iterable[float]], classes, *,
@@ -63,42 +64,6 @@ def expectations_from_window(model, window, points: Mapping[int, Iterable[float]
             row = row / s
         out[n] = {k: float(p) for k, p in zip(keys, row)}
     return out
-
-
-def room_prior(model, classes) -> dict[str, float]:
-    """P(category | a room) for the room categories the DGSM knows (its classes without the
-    connectors, :data:`CONNECTOR_CATEGORIES`): the model's learned class priors (``class_prior_``,
-    the training frequencies) renormalised over them; uniform for a model without priors.
-
-    Examples:
-        >>> class M:
-        ...     class_prior_ = [0.5, 0.1, 0.3, 0.1]
-        >>> p = room_prior(M(), ["corridor", "doorway", "small_office", "large_office"])
-        >>> {k: round(v, 6) for k, v in p.items()}
-        {'small_office': 0.75, 'large_office': 0.25}
-    """
-    keys = [category_key(str(c)) for c in classes]
-    pri = getattr(model, "class_prior_", None)
-    pri = np.ones(len(keys)) if pri is None else np.asarray(pri, dtype=float).reshape(-1)
-    if pri.size != len(keys):
-        raise InvalidInputError(f"the model has {pri.size} class priors for {len(keys)} classes")
-    rooms = {k: float(p) for k, p in zip(keys, pri) if k not in CONNECTOR_CATEGORIES and p > 0}
-    total = sum(rooms.values())
-    return {k: p / total for k, p in rooms.items()} if total > 0 else {}
-
-
-def door_bet_probability(expected: Mapping[str, float], category: str, prior: Mapping[str, float]) -> float:
-    """P(the goal's category is found at or through a placeholder): the place there is of it,
-    or the place is a doorway and the room behind it is (the two are disjoint):
-    ``P(c | n) + P(doorway | n) * P(c | a room)`` (the assumptive bet through a door, Dora's
-    determinisation, with the DGSM's expectation and its learned room prior).
-
-    Examples:
-        >>> door_bet_probability({"doorway": 0.6, "small_office": 0.1}, "small_office", {"small_office": 0.5})
-        0.4
-    """
-    p = float(expected.get(category, 0.0)) + float(expected.get("doorway", 0.0)) * float(prior.get(category, 0.0))
-    return min(1.0, p)
 
 
 def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel(), *,
@@ -177,10 +142,6 @@ def nearest_placeholder_steps(view: PlanningView, costs: CostModel = CostModel()
         act = "explore" if b == h else "move"
         steps.append(PlanStep(act, (node_name(a), node_name(b)), int(cost_of.get((a, b), 0)), a, b, b))
     return steps
-
-
-#: Categories that connect rooms: their places' placeholders lead on to other rooms.
-CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
 
 
 def closed_room_places(view: PlanningView, category: str, *, min_probability: float = 0.5,

@@ -22,6 +22,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from dashkb.planning.bets import placeholder_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import (PlanningView, category_key, default_novel_answers, planning_view_from_kb,
@@ -96,7 +97,8 @@ def with_named_places(view: PlanningView, asked: Mapping[int, str | None]) -> Pl
 
 def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, blocked: Iterable = (),
               asked: Mapping[int, str | None] | None = None, ask_person: bool = True,
-              rooms=None, answer_hops: int = 2, ask_all: bool = False) -> PlanningView:
+              rooms=None, answer_hops: int = 2, ask_all: bool = False,
+              room_prior: Mapping[str, float] | None = None) -> PlanningView:
     """The planning view the loop plans on: the knowledge base's
     (:func:`~dashkb.planning.view.planning_view_from_kb`), with
 
@@ -110,6 +112,7 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
     * with ``ask_all`` (and ``ask_person``), every place not covered by an answer in the novel
       set (may be asked about), with :func:`~dashkb.planning.view.default_novel_answers`;
     * a person's answers as facts (:func:`with_named_places`);
+    * ``room_prior``, P(category | a room not yet seen), for the bets (:mod:`~dashkb.planning.bets`);
     * cut to the nodes the robot can reach over the remaining paths (a placeholder no path
       leads to is not left to explore).
     """
@@ -149,6 +152,8 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
         elif asked:
             gone = answered_places(view, asked, rooms, hops=answer_hops)
             changes["novel"] = frozenset(v for v in view.novel if v not in gone)
+    if room_prior:
+        changes["room_prior"] = dict(room_prior)
     view = replace(view, **changes) if changes else view
     view = with_named_places(view, asked)
     reach = view.reachable()
@@ -222,7 +227,7 @@ def goal_achievable(view: PlanningView, goal: str | Goal, costs: CostModel = Cos
     c = goal.category
     if any(v in reach for v in view.novel) and view.novel_answers.get(c, 0.0) >= minp:
         return True
-    if assume and any(h in reach and d.get(c, 0.0) >= minp for h, d in view.expectations.items()):
+    if assume and any(h in reach and max(b) >= costs.min_bet_probability for h, b in placeholder_bets(view, c).items()):
         return True
     if goal.kind == "find-place":
         return any(p in reach and p not in view.novel and d.get(c, 0.0) >= mink for p, d in view.categories.items())

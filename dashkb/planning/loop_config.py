@@ -77,7 +77,7 @@ class ExploreConfig:
             such a category itself, and its novelty flag alone misses rooms whose geometry the
             model finds ordinary. With expectations on, the placeholders of places a person
             named as another category are explored last (room-aware frontier).
-        min_expectation: a placeholder's expected category is given to the planner only when
+        min_expectation: (``policy="frontier"``) a placeholder's expected category is given to the planner only when
             its calibrated probability reaches this (default 0.5: a bet that holds more often
             than not). Weaker bets lead the robot into rooms it has little reason to expect
             the goal in, where plain frontier exploration follows the corridor: on COLD floor
@@ -109,22 +109,20 @@ class ExploreConfig:
             classified from what the robot saw on its way in (the laser covers 180 degrees),
             while the DGSM was trained on complete views; on COLD floor 5 a place just inside
             the door of a large office was taken for a small office on that first view.
-        door_margin_m: [m] the doors-first frontier: for a find goal of a room or place
+        door_margin_m: [m] (``policy="frontier"``) the doors-first frontier: for a find goal of a room or place
             category the DGSM knows, with expectations on and no plan, the robot explores a
             placeholder the DGSM expects to be a doorway (P >= ``min_expectation``) instead of
             the nearest placeholder when it is at most this much farther (0: plain nearest).
             Rooms are entered through doors; along a corridor the nearest placeholder is as
             often the next corridor cell, which leads on past the doors. 5 m is half the
             perceptual window, chosen before measuring.
-        door_bets: the room behind a door as an assumptive bet in the planning model (issue
-            16, off by default: not yet measured against the frontier on the benchmark): for a
-            find goal of category C the DGSM knows, each placeholder in the window is given to
-            the planner as a bet on C with P = P(C | n) + P(doorway | n) * P(C | a room)
-            (:func:`~dashkb.planning.frontier.door_bet_probability`, the room prior learned by
-            the DGSM, :func:`~dashkb.planning.frontier.room_prior`), kept from the cost
-            model's ``min_probability`` on rather than from ``min_expectation``: doors are
-            preferred through their cost ``-ln P``, and the planner decides where the
-            doors-first frontier did.
+        policy: how the loop decides where to explore. ``"bets"`` (the default): the planner
+            decides every step; for a find goal each placeholder carries the bets on the goal's
+            category, at it and through a door (:mod:`~dashkb.planning.bets`, from the DGSM's
+            whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
+            frontier is a fallback for planner errors and timeouts only. ``"frontier"``: the
+            earlier policy, kept for comparison: expectations from ``min_expectation`` on, for
+            a category the DGSM knows only; without a plan, the room-aware, doors-first frontier.
     """
 
     planner: str = DEFAULT_PLANNER
@@ -148,11 +146,13 @@ class ExploreConfig:
     explore_max_drops: int | None = 2
     confirm_look_around: float = 2 * math.pi
     door_margin_m: float = 5.0
-    door_bets: bool = False
+    policy: str = "bets"
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
             raise InvalidInputError(f"ExploreConfig.method must be 'auto', 'flat' or 'hierarchical', got {self.method!r}")
+        if self.policy not in ("bets", "frontier"):
+            raise InvalidInputError(f"ExploreConfig.policy must be 'bets' or 'frontier', got {self.policy!r}")
         if int(self.max_steps) < 1:
             raise InvalidInputError(f"ExploreConfig.max_steps must be >= 1, got {self.max_steps!r}")
         for name in ("plan_timeout_s",):

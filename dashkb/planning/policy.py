@@ -3,8 +3,12 @@
 :func:`choose_steps` plans on the loop's view when the relaxed test
 (:func:`~dashkb.planning.goal_tests.goal_achievable`) allows a plan (flat, or hierarchical from
 :data:`~dashkb.planning.hierarchy.HIERARCHY_MIN_NODES` nodes on, refining only the first
-room-level segment); when there is none, it chooses plain frontier exploration
-(:func:`~dashkb.planning.frontier.nearest_placeholder_steps`): room-aware with expectations on
+room-level segment). With the default policy (``ExploreConfig.policy = "bets"``) every
+placeholder carries a bet on a find goal's category (:mod:`~dashkb.planning.bets`), so there is
+a plan while one is reachable, and the frontier
+(:func:`~dashkb.planning.frontier.nearest_placeholder_steps`, the nearest placeholder) covers
+planner errors and timeouts. The ``"frontier"`` policy chooses the frontier whenever there is no
+plan: room-aware with expectations on
 (:func:`~dashkb.planning.frontier.closed_room_places`; for a goal category the DGSM does not
 know, the places a person named as another room category) and doors first
 (:func:`door_placeholders`, within ``ExploreConfig.door_margin_m``).
@@ -148,12 +152,13 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
                   source="relaxed")
     # why the planner's plan was not taken: the relaxed test, or the planner's status
     ev["fallback_for"] = "relaxed" if res is None else res.status.value
-    # no plan: frontier exploration, room-aware with expectations on
+    # no plan: frontier exploration; the frontier policy's is room-aware with expectations on
     avoid: set[int] = set()
-    if c.expectations and known_find_goal(goal, classes):
+    heuristic = c.policy == "frontier"
+    if heuristic and c.expectations and known_find_goal(goal, classes):
         avoid = closed_room_places(view, goal.category, novel_closed=True)
         ev["avoided_places"] = len(avoid)
-    elif c.expectations and unknown_find_goal(goal, classes):
+    elif heuristic and c.expectations and unknown_find_goal(goal, classes):
         # rooms the DGSM recognises as another category; when the robot asks anywhere, only
         # what a person named (the DGSM may take a room of the goal for a known one)
         avoid = set() if ask_all(goal, c, classes) else closed_room_places(view, goal.category)
@@ -161,7 +166,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
         named = [q for q, a in asked.items() if a is not None and a != goal.category and a not in CONNECTOR_CATEGORIES]
         avoid |= answered_places(view, named, view.rooms, hops=c.answer_hops)
         ev["avoided_places"] = len(avoid)
-    prefer = door_placeholders(goal, expectations) if c.door_margin_m > 0 else set()
+    prefer = door_placeholders(goal, expectations) if heuristic and c.door_margin_m > 0 else set()
     if prefer:
         ev["door_placeholders"] = len(prefer)
     steps = nearest_placeholder_steps(view, c.costs, avoid=avoid, prefer=prefer, prefer_margin_m=c.door_margin_m)

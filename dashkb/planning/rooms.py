@@ -19,6 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from dashkb.errors import InvalidInputError
+from dashkb.planning.bets import known_to_dgsm, placeholder_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.problems import ProblemFacts
@@ -270,6 +271,18 @@ def room_facts(view: PlanningView, graph: RoomGraph, goal: str | Goal, costs: Co
     return room_problem(view, graph, goal, costs, assume=assume)[0]
 
 
+def _bet_costs(view: PlanningView, category: str, costs: CostModel):
+    """(placeholder, cost) of the cheaper of its two bets on a category (the place-level
+    ``assume-cost`` or ``beyond-cost``, :mod:`~dashkb.planning.bets`)."""
+    extra = 0 if known_to_dgsm(view, category) else int(costs.ask_cost)
+    lo = costs.min_bet_probability
+    for h, (p_at, p_beyond) in placeholder_bets(view, category).items():
+        options = ([costs.probability(p_at) + extra] if p_at >= lo else []) + \
+                  ([costs.probability(p_beyond)] if p_beyond >= lo else [])
+        if options:
+            yield h, min(options)
+
+
 def room_problem(view: PlanningView, graph: RoomGraph, goal: str | Goal, costs: CostModel, *,
                   assume: bool = True):
     goal = parse_goal(goal)
@@ -312,8 +325,7 @@ def room_problem(view: PlanningView, graph: RoomGraph, goal: str | Goal, costs: 
         cats.add(c)
         known = node_costs((m, costs.probability(d[c])) for m, d in view.categories.items()
                            if m not in view.novel and d.get(c, 0.0) >= mink) if kind == "find-place" else None
-        expected = node_costs((h, costs.probability(d[c])) for h, d in view.expectations.items()
-                              if d.get(c, 0.0) >= minp) if assume else None
+        expected = node_costs(_bet_costs(view, c, costs)) if assume else None
         for r in regions:
             if kind == "find-room" and r.rooms:
                 p = max(room_by_id[x].categories.get(c, 0.0) for x in r.rooms)

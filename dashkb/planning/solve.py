@@ -39,6 +39,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 
+from dashkb.planning.bets import placeholder_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.planners import (
@@ -189,7 +190,8 @@ def plan_steps_from_lines(lines, facts: ProblemFacts) -> list[PlanStep]:
     """The steps of a planner's plan lines (``(action args)``), each with its cost from ``facts``."""
     value = facts.value_of
     fn = {"move": "path-cost", "explore": "path-cost", "recognise-place": "category-cost",
-          "recognise-room": "room-cost", "assume-category": "assume-cost", "ask-person": None,
+          "recognise-room": "room-cost", "assume-category": "assume-cost", "assume-beyond": "beyond-cost",
+          "ask-person": None,
           "go": "door-cost", "explore-from": "explore-cost"}
     room_fn = {"recognise-room": "room-cost", "recognise-place": "place-cost", "assume-category": "expect-cost",
                "ask-person": "ask-cost"}
@@ -215,7 +217,7 @@ def plan_steps_from_lines(lines, facts: ProblemFacts) -> list[PlanStep]:
             if name in ("move", "explore"):
                 src, tgt = node_from_name(args[0]), node_from_name(args[1])
                 node = tgt
-            elif name in ("recognise-place", "assume-category", "ask-person"):
+            elif name in ("recognise-place", "assume-category", "assume-beyond", "ask-person"):
                 node, cat = node_from_name(args[0]), args[1]
             elif name == "recognise-room":
                 node, cat = node_from_name(args[0]), args[2]
@@ -234,7 +236,7 @@ def plan_summary(steps) -> tuple[tuple, tuple, tuple, tuple, tuple]:
             places.append(s.target)
             if s.action == "explore":
                 explored.append(s.target)
-        elif s.action == "assume-category":
+        elif s.action in ("assume-category", "assume-beyond"):
             assumptions.append((s.node, s.category))
         elif s.action == "ask-person":
             asked.append((s.node, s.category))
@@ -266,7 +268,9 @@ def bets_text(assumptions, asked, view: PlanningView) -> str:
     """The reason text of a plan's bets: the placeholders it assumes and the people it asks."""
     parts = []
     for node, c in assumptions:
-        parts.append(f"assumes placeholder {node_name(node)} is {c} (P={view.expectations[node].get(c, 0):.2f})")
+        p_at, p_beyond = placeholder_bets(view, c).get(node, (0.0, 0.0)) if node in view else (0.0, 0.0)
+        parts.append(f"assumes placeholder {node_name(node)} is {c} or leads to one (P={p_at:.2g} at it, "
+                     f"{p_beyond:.2g} through a door)")
     for node, c in asked:
         parts.append(f"asks a person at novel place {node_name(node)}, hoping for {c} "
                      f"(P={view.novel_answers.get(c, 0):.2f})")
@@ -331,7 +335,8 @@ def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(
     else:
         parts.append(f"no known {what} of category {c} is reachable from {node_name(view.robot)} "
                      f"({len(known)} known)")
-    exp = [h for h in h_reach if view.expectations.get(h, {}).get(c, 0.0) >= minp]
+    bets = placeholder_bets(view, c)
+    exp = [h for h in h_reach if max(bets.get(h, (0.0, 0.0))) >= costs.min_bet_probability]
     if h_reach:
         s = "placeholder could" if len(h_reach) == 1 else "placeholders could"
         if not assume:

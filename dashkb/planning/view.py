@@ -174,6 +174,9 @@ class PlanningView:
         rooms: the semantic layer's rooms.
         expectations: placeholder id -> (category key -> P(category | partial grid)).
         novel_answers: category key -> P(a person names it at a novel place).
+        room_prior: category key -> P(category | a room not yet seen): the room behind a
+            door, and a category the DGSM does not know at a placeholder
+            (:mod:`~dashkb.planning.bets`); empty: no such bets.
     """
 
     nodes: np.ndarray
@@ -188,6 +191,7 @@ class PlanningView:
     rooms: tuple[RoomFacts, ...] = ()
     expectations: Mapping[int, Mapping[str, float]] = field(default_factory=dict)
     novel_answers: Mapping[str, float] = field(default_factory=dict)
+    room_prior: Mapping[str, float] = field(default_factory=dict)
     _index: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -260,6 +264,7 @@ class PlanningView:
                 raise InvalidInputError(f"PlanningView.expectations: {node} is not a placeholder of the view")
             exp[int(node)] = _frozen_dist(dist, f"expectations of placeholder {node}")
         answers = _frozen_dist(self.novel_answers, "novel_answers")
+        room_prior = _frozen_dist(self.room_prior, "room_prior")
         for name, value in (("nodes", nodes), ("placeholder", ph), ("xy", xy), ("edges", edges),
                             ("probability", prob), ("length_m", length)):
             value = np.array(value, copy=True)
@@ -271,6 +276,7 @@ class PlanningView:
         object.__setattr__(self, "rooms", tuple(rooms))
         object.__setattr__(self, "expectations", MappingProxyType(exp))
         object.__setattr__(self, "novel_answers", answers)
+        object.__setattr__(self, "room_prior", room_prior)
         object.__setattr__(self, "_index", index)
 
     # -- queries ----------------------------------------------------------------------------
@@ -361,6 +367,7 @@ def planning_view(
     rooms: Iterable[RoomFacts] = (),
     expectations: Mapping[int, Mapping[str, float]] | None = None,
     novel_answers: Mapping[str, float] | None = None,
+    room_prior: Mapping[str, float] | None = None,
 ) -> PlanningView:
     """A planning view from plain facts.
 
@@ -371,7 +378,7 @@ def planning_view(
             ``length_m`` may be omitted: the straight-line distance is used). Paths of
             probability 0 are dropped.
         robot: the robot's place.
-        categories, novel, rooms, expectations, novel_answers: see :class:`PlanningView`
+        categories, novel, rooms, expectations, novel_answers, room_prior: see :class:`PlanningView`
             (``novel_answers`` defaults to :func:`default_novel_answers` when some place is
             novel, else to none).
     """
@@ -403,7 +410,7 @@ def planning_view(
         novel_answers = default_novel_answers() if novel else {}
     return PlanningView(ids, ph, xy, np.array(e, dtype=np.int64).reshape(-1, 2), np.array(pr, dtype=float),
                         np.array(ln, dtype=float), int(robot), categories or {}, novel, tuple(rooms),
-                        expectations or {}, novel_answers)
+                        expectations or {}, novel_answers, room_prior or {})
 
 
 def default_novel_answers() -> dict[str, float]:
@@ -538,4 +545,4 @@ def restrict_view(view: PlanningView, nodes: Iterable[int], *, robot: int | None
         {k: v for k, v in view.categories.items() if k in places},
         frozenset(v for v in view.novel if v in places), tuple(rooms),
         {k: v for k, v in view.expectations.items() if k in idset and k not in explored},
-        view.novel_answers)
+        view.novel_answers, view.room_prior)

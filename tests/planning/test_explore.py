@@ -538,22 +538,23 @@ def test_step_returns_the_command_under_way_until_its_outcome_comes():
         loop3.run(robot3)
 
 
-def test_door_bets_let_the_planner_decide_where_the_frontier_did():
-    """``ExploreConfig.door_bets``: from the far end of the tiny office corridor the default
-    loop takes frontier steps (no expectation of the office reaches ``min_expectation``); with
-    the bet through doors every decision comes from the planner, and the office is found."""
-    from dashkb.planning.frontier import door_bet_probability, room_prior
+def test_bets_let_the_planner_decide_where_the_frontier_did():
+    """``ExploreConfig.policy``: from the far end of the tiny office corridor the frontier
+    policy takes frontier steps (no expectation of the office reaches ``min_expectation``); with
+    the bets (the default) every decision comes from the planner, and the office is found."""
+    from dashkb.planning.bets import learned_room_prior
 
     runs = {}
-    for on in (False, True):
-        runs[on] = explore(tiny_world("office_corridor"), "find-room:small_office", GeometryModel(),
-                           start=(0.8, 1.0, 3.14), config=_config(max_steps=30, door_bets=on), rng=0)
-    assert runs[False].decisions["fallback"] >= 1 and runs[False].fallback_for.get("relaxed", 0) >= 1
-    assert runs[True].status == "succeeded" and runs[True].decisions["fallback"] == 0
-    assert runs[True].decisions["planner"] >= 1
-    bets = [a for e in runs[True].events if e["event"] == "plan" for a in e.get("assumptions", [])]
+    for policy in ("frontier", "bets"):
+        runs[policy] = explore(tiny_world("office_corridor"), "find-room:small_office", GeometryModel(),
+                               start=(0.8, 1.0, 3.14), config=_config(max_steps=30, policy=policy), rng=0)
+    old, new = runs["frontier"], runs["bets"]
+    assert old.decisions["fallback"] >= 1 and old.fallback_for.get("relaxed", 0) >= 1
+    assert new.status == "succeeded" and new.decisions["fallback"] == 0
+    assert new.decisions["planner"] >= 1
+    bets = [a for e in new.events if e["event"] == "plan" for a in e.get("assumptions", [])]
     assert bets and all(c == "small_office" for _, c in bets)
-    # the probability: the place is of C, or it is a doorway and the room behind it is
-    prior = room_prior(GeometryModel(), ["corridor", "doorway", "small_office", "large_office"])
+    prior = learned_room_prior(GeometryModel(), ["corridor", "doorway", "small_office", "large_office"])
     assert prior == {"small_office": 0.5, "large_office": 0.5}
-    assert door_bet_probability({"doorway": 0.8, "corridor": 0.2}, "small_office", prior) == pytest.approx(0.4)
+    with pytest.raises(InvalidInputError, match="policy"):
+        ExploreConfig(policy="nearest")

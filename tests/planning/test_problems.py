@@ -26,7 +26,7 @@ def _small():
 def test_every_domain_parses_with_the_pddl_reader():
     from unified_planning.io import PDDLReader
 
-    for level, actions in (("places", {"move", "explore", "recognise-place", "recognise-room", "assume-category",
+    for level, actions in (("places", {"move", "explore", "recognise-place", "recognise-room", "assume-category", "assume-beyond",
                                        "ask-person"}),
                            ("rooms", {"go", "recognise-room", "recognise-place", "assume-category", "ask-person",
                                       "explore-from"})):

@@ -1,0 +1,171 @@
+"""The bets of assumptive exploration: what a placeholder promises for a goal category.
+
+Exploration is planned as in Dora (Hanheide et al. 2017), determinised as in FF-Replan (every
+outcome of an observation an action of its own, at cost ``-ln P``): at a placeholder ``n``
+the planner may bet that the goal's category ``C`` is found
+
+* **at** ``n`` (``assume-category``, ``domains/places.pddl``), with
+  ``P_at = P(C | n) * g(n)``;
+* **beyond** ``n`` (``assume-beyond``): ``n`` is a doorway and the room behind it is of ``C``,
+  ``P_beyond = P(doorway | n) * P(C | a room)``. A door leads out of any room, so this bet is
+  not gated; it is how doorways are preferred: through ``P(doorway | n)`` in the costs.
+
+The two outcomes are disjoint, each priced by its own probability. The terms:
+
+* ``P(c | n)``: the DGSM's expectation at the placeholder (its partial peripersonal grid, the
+  unknown cells marginalised; :func:`~dashkb.planning.frontier.expectations_from_window`);
+* for a category the DGSM does not know, ``P(C | n) = P(novel | n) * prior(C | novel)``: the
+  DGSM cannot tell such a category from the geometry, so ``P(novel | n)`` is the novelty rate of
+  the robot's own places (:func:`novelty_rate`, the rule of succession over the semantic
+  layer's novelty flags) and ``prior(C | novel)`` is uniform over the ontology's room
+  categories the model does not know (:func:`~dashkb.planning.view.default_novel_answers`,
+  the same prior a person's answer has). Together they are ``P(C | a room)`` of
+  :attr:`~dashkb.planning.view.PlanningView.room_prior`;
+* ``P(C | a room)`` (``PlanningView.room_prior``, :func:`room_prior_for_bets`): a room not yet
+  seen is novel with ``P(novel)``, else of a known room category in the proportions the DGSM
+  learned (its class priors without the connectors, :func:`learned_room_prior`);
+* ``g(n)``, the **room gate**: a placeholder hanging from a place of a semantic room ``r``
+  extends ``r``, so a room recognised as another category makes the bet expensive through
+  its posterior: ``g = 1 - sum of P(X | r)`` over the room categories ``X`` other than ``C``
+  and the connectors (corridors and doorways lead on); a novel room is none of the known
+  categories (``g = 0`` for a known ``C``, 1 for an unknown one); a room a person named is a
+  fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`); no room: ``g = 1``. The
+  largest gate over the places the placeholder hangs from counts.
+
+A bet on a category the DGSM does not know is settled only by a person's answer: its cost adds
+the cost model's ``ask_cost``. Bets on the goal's category are stated down to the cost model's
+``min_bet_probability`` (one or two facts per placeholder, so the problem grows linearly with
+the frontier): a plan exists while any placeholder is reachable, and the frontier of
+:mod:`~dashkb.planning.frontier` is only the fallback for planner errors and timeouts.
+
+Examples:
+    >>> from dashkb.planning.view import planning_view
+    >>> v = planning_view(places={0: (0, 0)}, placeholders={1: (0.8, 0), 2: (0, 0.8)},
+    ...                   paths=[(0, 1, 0.9), (0, 2, 0.9)], robot=0,
+    ...                   expectations={1: {"doorway": 0.5, "small_office": 0.1, "corridor": 0.4},
+    ...                                 2: {"doorway": 0.0, "small_office": 0.3, "corridor": 0.7}},
+    ...                   room_prior={"small_office": 0.4, "meeting_room": 0.02})
+    >>> {n: tuple(round(p, 3) for p in b) for n, b in placeholder_bets(v, "small_office").items()}
+    {1: (0.1, 0.2), 2: (0.3, 0.0)}
+    >>> {n: tuple(round(p, 3) for p in b) for n, b in placeholder_bets(v, "meeting_room").items()}
+    {1: (0.02, 0.01), 2: (0.02, 0.0)}
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from dashkb.errors import InvalidInputError
+from dashkb.planning.view import PlanningView, category_key, default_novel_answers
+
+__all__ = ["CONNECTOR_CATEGORIES", "placeholder_bets", "known_to_dgsm", "room_gates", "learned_room_prior",
+           "novelty_rate", "room_prior_for_bets"]
+
+#: Categories that connect rooms: their places' placeholders lead on to other rooms.
+CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
+
+
+def known_to_dgsm(view: PlanningView, category: str) -> bool:
+    """Whether the DGSM knows a category: it is one of the categories of the placeholders'
+    expectations (the DGSM gives each of its classes), or of the places' distributions when
+    no placeholder has an expectation."""
+    for d in view.expectations.values():
+        return category in d
+    return any(category in d for d in view.categories.values())
+
+
+def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
+    """The room gate ``g(n)`` of every placeholder (see the module docstring)."""
+    known = known_to_dgsm(view, category)
+    conn = set(connectors) | {category}
+    gate_of_room = {}
+    for r in view.rooms:
+        if r.novel:
+            g = 0.0 if known else 1.0
+        else:
+            g = 1.0 - sum(p for c, p in r.categories.items() if c not in conn)
+        for p in r.places:
+            gate_of_room[int(p)] = min(1.0, max(0.0, g))
+    out = {int(h): 0.0 for h in view.placeholders()}
+    hang = {h: False for h in out}
+    for a, b in view.edges.tolist():
+        for h, q in ((a, b), (b, a)):
+            if h in out and q not in out:
+                out[h] = max(out[h], gate_of_room.get(q, 1.0))
+                hang[h] = True
+    return {h: (g if hang[h] else 1.0) for h, g in out.items()}
+
+
+def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float, float]]:
+    """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring)."""
+    known = known_to_dgsm(view, category)
+    gates = room_gates(view, category)
+    prior = float(view.room_prior.get(category, 0.0))
+    out = {}
+    for h in view.placeholders().tolist():
+        d = view.expectations.get(h, {})
+        p_at = (float(d.get(category, 0.0)) if known else prior) * gates[h]
+        p_beyond = float(d.get("doorway", 0.0)) * prior if category not in CONNECTOR_CATEGORIES else 0.0
+        out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
+    return out
+
+
+def learned_room_prior(model, classes) -> dict[str, float]:
+    """P(category | a room) for the room categories the DGSM knows (its classes without the
+    connectors, :data:`CONNECTOR_CATEGORIES`): the model's learned class priors (``class_prior_``,
+    the training frequencies) renormalised over them; uniform for a model without priors.
+
+    Examples:
+        >>> class M:
+        ...     class_prior_ = [0.5, 0.1, 0.3, 0.1]
+        >>> p = learned_room_prior(M(), ["corridor", "doorway", "small_office", "large_office"])
+        >>> {k: round(v, 6) for k, v in p.items()}
+        {'small_office': 0.75, 'large_office': 0.25}
+    """
+    keys = [category_key(str(c)) for c in classes]
+    pri = getattr(model, "class_prior_", None)
+    pri = np.ones(len(keys)) if pri is None else np.asarray(pri, dtype=float).reshape(-1)
+    if pri.size != len(keys):
+        raise InvalidInputError(f"the model has {pri.size} class priors for {len(keys)} classes")
+    rooms = {k: float(p) for k, p in zip(keys, pri) if k not in CONNECTOR_CATEGORIES and p > 0}
+    total = sum(rooms.values())
+    return {k: p / total for k, p in rooms.items()} if total > 0 else {}
+
+
+def novelty_rate(n_novel: int, n_places: int) -> float:
+    """P(novel | a place), the rule of succession over the robot's places: ``(k + 1) / (n + 2)``
+    for ``k`` novel places of ``n`` (1/2 before any place).
+
+    Examples:
+        >>> novelty_rate(0, 0), novelty_rate(3, 28)
+        (0.5, 0.13333333333333333)
+    """
+    if n_novel < 0 or n_places < n_novel:
+        raise InvalidInputError(f"novelty_rate needs 0 <= novel <= places, got {n_novel} of {n_places}")
+    return (n_novel + 1) / (n_places + 2)
+
+
+def room_prior_for_bets(model, classes, p_novel: float, novel_prior: Mapping[str, float] | None = None) -> dict[str, float]:
+    """P(category | a room not yet seen): novel with ``p_novel`` (then of a category of
+    ``novel_prior``, default :func:`~dashkb.planning.view.default_novel_answers`), else of a known
+    room category in the DGSM's learned proportions (:func:`learned_room_prior`).
+
+    Examples:
+        >>> class M:
+        ...     class_prior_ = [0.5, 0.1, 0.3, 0.1]
+        >>> p = room_prior_for_bets(M(), ["corridor", "doorway", "small_office", "large_office"], 0.2,
+        ...                         {"kitchen": 0.5, "lab": 0.5})
+        >>> {k: round(v, 6) for k, v in p.items()}
+        {'small_office': 0.6, 'large_office': 0.2, 'kitchen': 0.1, 'lab': 0.1}
+    """
+    if not (0.0 <= p_novel <= 1.0):
+        raise InvalidInputError(f"p_novel must be in [0, 1], got {p_novel!r}")
+    known = learned_room_prior(model, classes)
+    novel = default_novel_answers() if novel_prior is None else dict(novel_prior)
+    out = {k: (1.0 - p_novel) * p for k, p in known.items()}
+    for k, p in novel.items():
+        if k not in out:
+            out[k] = p_novel * float(p)
+    return out

@@ -1,0 +1,137 @@
+"""The bets of assumptive exploration (dashkb.planning.bets) and their actions in places.pddl."""
+
+import math
+import shutil
+
+import pytest
+
+from dashkb.errors import InvalidInputError
+from dashkb.planning.bets import (novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
+from dashkb.planning.costs import CostModel
+from dashkb.planning.goal_tests import goal_achievable, with_named_places
+from dashkb.planning.problems import pddl_problem_signature, pddl_problem_text, place_facts
+from dashkb.planning.solve import PlanStatus, solve_flat
+from dashkb.planning.view import RoomFacts, default_novel_answers, planning_view
+
+KNOWN = ("corridor", "doorway", "small_office", "large_office")
+
+
+def _exp(doorway, small, corridor=None):
+    """An expectation over the four known classes."""
+    corridor = 1.0 - doorway - small if corridor is None else corridor
+    return {"doorway": doorway, "small_office": small, "corridor": corridor, "large_office": 0.0}
+
+
+def corridor_view(**kw):
+    """A corridor of places 0..4 (0.8 m apart); placeholder 10 beside place 1 (a door, 0.8 m
+    from the robot's path), placeholder 11 at the corridor's end beside place 4 (3.2 m on)."""
+    places = {i: (0.8 * i, 0.0) for i in range(5)}
+    holders = {10: (0.8, 0.8), 11: (4.0, 0.0)}
+    paths = [(i, i + 1, 0.9, 0.8) for i in range(4)] + [(1, 10, 0.9, 0.8), (4, 11, 0.9, 0.8)]
+    base = dict(places=places, placeholders=holders, paths=paths, robot=0,
+                expectations={10: _exp(0.6, 0.05), 11: _exp(0.02, 0.05)},
+                room_prior={"small_office": 0.5, "large_office": 0.3, "meeting_room": 0.2 / 15})
+    base.update(kw)
+    return planning_view(**base)
+
+
+def test_the_two_bets_by_hand():
+    v = corridor_view()
+    b = placeholder_bets(v, "small_office")
+    # at it: P(C | n) (no room: gate 1); beyond it: P(doorway | n) * P(C | a room)
+    assert b[10] == pytest.approx((0.05, 0.6 * 0.5)) and b[11] == pytest.approx((0.05, 0.02 * 0.5))
+    # a category the DGSM does not know: P(novel) prior(C | novel) at it, the same behind a door
+    u = placeholder_bets(v, "meeting_room")
+    p = 0.2 / 15
+    assert u[10] == pytest.approx((p, 0.6 * p)) and u[11] == pytest.approx((p, 0.02 * p))
+    # a connector goal has no bet behind a door
+    assert placeholder_bets(v, "corridor")[10] == pytest.approx((v.expectations[10]["corridor"], 0.0))
+
+
+def test_a_room_recognised_as_another_category_makes_the_bet_inside_it_expensive():
+    rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
+    v = corridor_view(rooms=rooms)
+    assert room_gates(v, "small_office") == pytest.approx({10: 1.0, 11: 0.2})   # 1 - P(large_office | r)
+    assert placeholder_bets(v, "small_office")[11] == pytest.approx((0.05 * 0.2, 0.02 * 0.5))
+    # a novel room is none of the known categories, and may be of an unknown one
+    nv = corridor_view(rooms=[RoomFacts(3, (3, 4), {"large_office": 0.8, "corridor": 0.2}, novel=True)])
+    assert room_gates(nv, "small_office")[11] == 0.0 and room_gates(nv, "meeting_room")[11] == 1.0
+    # a room a person named is a fact: no bet on another category in it (only through a door)
+    named = with_named_places(corridor_view(rooms=rooms), {4: "Large office"})
+    assert placeholder_bets(named, "small_office")[11] == pytest.approx((0.0, 0.02 * 0.5))
+    named_c = with_named_places(corridor_view(rooms=rooms), {4: "corridor"})
+    assert room_gates(named_c, "small_office")[11] == 1.0
+
+
+def test_the_bets_are_facts_of_the_problem_with_their_costs():
+    v = corridor_view()
+    costs = CostModel()
+    f = place_facts(v, "find-room:small_office", costs)
+    val = f.value_of
+    assert ("expected-category", "n10", "small_office") in f.atoms
+    assert ("expected-beyond", "n10", "small_office") in f.atoms
+    assert val[("assume-cost", "n10", "small_office")] == round(-100 * math.log(0.05))
+    assert val[("beyond-cost", "n10", "small_office")] == round(-100 * math.log(0.3))
+    # only the goal's category: the problem holds no other expectation
+    assert {a[2] for a in f.atoms if a[0] in ("expected-category", "expected-beyond")} == {"small_office"}
+    # an unknown category's bet is settled by a person: its cost adds the ask cost
+    u = place_facts(v, "find-room:meeting_room", costs).value_of
+    p = 0.2 / 15
+    assert u[("assume-cost", "n10", "meeting_room")] == costs.ask_cost + round(-100 * math.log(p))
+    assert u[("beyond-cost", "n10", "meeting_room")] == round(-100 * math.log(0.6 * p))
+    # below min_bet_probability: no fact; then the relaxed test finds no plan
+    weak = corridor_view(expectations={10: _exp(0.0, 0.0), 11: _exp(0.0, 0.0)}, room_prior={})
+    assert goal_achievable(v, "find-room:small_office") and not goal_achievable(weak, "find-room:small_office")
+    assert goal_achievable(v, "find-room:meeting_room")
+    # the text the writer gives is the facts' (a round trip through the signature)
+    sig = pddl_problem_signature(pddl_problem_text(v, "find-room:small_office"))
+    assert "(expected-beyond n10 small_office)" in sig["init"]
+    assert "(= (beyond-cost n10 small_office) 120)" in sig["init"]
+
+
+def test_the_planner_takes_the_door_when_its_bet_outweighs_the_extra_travel():
+    """Fast Downward on the bets: the doorway placeholder 10 (P 0.3 through the door, cost 120)
+    beats the corridor's end (P 0.05 at it, cost 300) though it is no nearer; with the door
+    expectation gone the planner goes to the nearer one (the nearest-frontier limit)."""
+    v = corridor_view()
+    r = solve_flat(v, "find-room:small_office")
+    assert r.solved and r.validated is True
+    assert [s.action for s in r.steps[-2:]] == ["explore", "assume-beyond"] and r.explored == (10,)
+    assert r.assumptions == ((10, "small_office"),)
+    # the cost is travel + the bet, the cheapest of the two placeholders by brute force
+    costs = CostModel()
+    travel = {10: costs.path(0.9, 0.8) * 2, 11: costs.path(0.9, 0.8) * 5}
+    bets = placeholder_bets(v, "small_office")
+    best = min(travel[h] + min(costs.probability(p) for p in b if p > 0) for h, b in bets.items())
+    assert r.cost == best
+    flat = corridor_view(expectations={10: _exp(0.0, 0.05), 11: _exp(0.0, 0.05)})
+    r2 = solve_flat(flat, "find-room:small_office")
+    assert r2.solved and r2.explored == (10,)            # 2 paths against 5
+    far = corridor_view(expectations={10: _exp(0.0, 0.01), 11: _exp(0.0, 0.2)})
+    assert solve_flat(far, "find-room:small_office").explored == (11,)   # a likelier office is worth 2.4 m
+
+
+@pytest.mark.parametrize("planner", ["pyperplan", "enhsp"])
+def test_other_planners_read_the_bets(planner):
+    if planner == "enhsp" and shutil.which("java") is None:
+        pytest.skip("java absent (enhsp runs on java)")
+    r = solve_flat(corridor_view(), "find-room:small_office", planner=planner, timeout=60)
+    assert r.status is PlanStatus.SOLVED and r.validated is True
+    assert r.steps[-1].action in ("assume-category", "assume-beyond")
+
+
+def test_room_prior_and_novelty_rate():
+    class M:
+        class_prior_ = [0.4, 0.1, 0.3, 0.2]
+
+    nov = default_novel_answers()
+    p = room_prior_for_bets(M(), KNOWN, novelty_rate(1, 18))   # (1 + 1) / (18 + 2)
+    assert p["small_office"] == pytest.approx(0.9 * 0.6) and p["large_office"] == pytest.approx(0.9 * 0.4)
+    assert p["meeting_room"] == pytest.approx(0.1 / len(nov)) and sum(p.values()) == pytest.approx(1.0)
+    assert "corridor" not in p and "doorway" not in p
+    with pytest.raises(InvalidInputError):
+        novelty_rate(3, 2)
+    with pytest.raises(InvalidInputError):
+        room_prior_for_bets(M(), KNOWN, 1.5)
+    with pytest.raises(InvalidInputError, match="min_bet_probability"):
+        CostModel(min_bet_probability=0.5)
