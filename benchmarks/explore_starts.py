@@ -5,22 +5,25 @@ where the robot starts and on which doors it happens to pass first. This script 
 goal (default ``find-room:small_office`` on COLD floor 5) from ``--starts`` poses spread along
 the corridor (:func:`dashkb.simulation.corridor_poses`: the far end, the issue's start,
 first), for each of ``--seeds``, with expectations on and off (same world, goal, model, start and
-seed), and reports for
+seed; with ``--old-policy`` also with expectations on under ``ExploreConfig.policy = "frontier"``,
+the heuristic the planner's bets replaced, as setting ``heuristic``), and reports for
 each run its status, distance, actions and the annotated room where it stopped (the JSON's
 ``runs[].actions`` hold every action as ``[action, outcome, true pose]``, to compare two
 commits event for event), with
 ``goal_true`` (:func:`dashkb.simulation.goal_true`): a run that "succeeds" in a room of
 another category (the DGSM took it for the goal's) counts as a false success, not as a find.
 
-The summary, per setting: true finds, false successes, other outcomes; over the (start, seed)
+The summary, per setting: true finds, false successes, other outcomes, the planner's share of the
+decisions (the least of any run) and the mean planning time per decision; over the (start, seed)
 pairs where both settings truly found the goal, the mean and median distance and the wins, ties and losses
-of expectations against the nearest frontier (ties: within 0.5 m).
+of expectations against the nearest frontier (ties: within 0.5 m), and of the heuristic against it
+and against expectations (``paired_heuristic``, ``paired_bets_vs_heuristic``).
 
 Usage::
 
     .venv/bin/python benchmarks/explore_starts.py [--world cold:stockholm-5] [--goal find-room:small_office]
                                                   [--starts 5] [--max-steps 400] [--seeds 0 1 ...] [--jobs 2]
-                                                  [--set NAME=VALUE ...] [--json FILE]
+                                                  [--set NAME=VALUE ...] [--old-policy] [--json FILE]
 """
 
 from __future__ import annotations
@@ -54,10 +57,13 @@ def _world_and_model(world_name: str):
 
 
 def _run(args: tuple) -> dict:
-    """One run (in a worker process): (world, goal, start (x, y, theta), expectations, max_steps, seed,
-    ExploreConfig overrides)."""
+    """One run (in a worker process): (world, goal, start (x, y, theta), setting, max_steps, seed,
+    ExploreConfig overrides); setting ``expectations``, ``heuristic`` or ``nearest``."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    world_name, goal, start, expectations, max_steps, seed, overrides = args
+    world_name, goal, start, setting, max_steps, seed, overrides = args
+    expectations = setting != "nearest"
+    if setting == "heuristic":
+        overrides = {**overrides, "policy": "frontier"}
     from dashkb.planning.loop_config import ExploreConfig
     from dashkb.simulation import explore, true_outcome
 
@@ -66,7 +72,8 @@ def _run(args: tuple) -> dict:
     res = explore(world, goal, model, start=start,
                   config=ExploreConfig(expectations=expectations, max_steps=max_steps, **overrides), rng=seed,
                   novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)))
-    return {"start": [round(float(v), 3) for v in start], "seed": seed, "expectations": expectations, "status": res.status,
+    return {"start": [round(float(v), 3) for v in start], "seed": seed, "setting": setting,
+            "expectations": expectations, "status": res.status,
             "reason": res.reason, "distance_m": round(float(res.distance_m), 3), "steps": res.steps,
             "decisions": dict(res.to_dict()["decisions"]), "planning_s": res.to_dict()["planning_s"],
             **true_outcome(world, goal, res), "wall_s": round(time.perf_counter() - t0, 1),
@@ -79,12 +86,38 @@ def _share(run: dict) -> float:
     return d["planner"] / n if n else 1.0
 
 
+def _setting(run: dict) -> str:
+    return run.get("setting", "expectations" if run["expectations"] else "nearest")
+
+
+def _paired(runs: list[dict], a: str, b: str) -> dict:
+    """Setting a against setting b over the (start, seed) pairs where both truly found the goal."""
+    pairs = []
+    for r in runs:
+        if _setting(r) != a:
+            continue
+        other = next((q for q in runs if _setting(q) == b and q["start"] == r["start"] and q["seed"] == r["seed"]), None)
+        if other is not None and r["goal_true"] and other["goal_true"]:
+            pairs.append((r["distance_m"], other["distance_m"]))
+    cmp: dict = {"both_found": len(pairs)}
+    if pairs:
+        e, n = zip(*pairs)
+        cmp.update(mean_expectations_m=statistics.fmean(e), mean_nearest_m=statistics.fmean(n),
+                   median_expectations_m=statistics.median(e), median_nearest_m=statistics.median(n),
+                   wins=sum(x < y - TIE_M for x, y in pairs), ties=sum(abs(x - y) <= TIE_M for x, y in pairs),
+                   losses=sum(x > y + TIE_M for x, y in pairs))
+    return cmp
+
+
 def summarise(runs: list[dict]) -> dict:
-    """The per-setting counts and the paired comparison (see the module docstring)."""
+    """The per-setting counts and the paired comparisons (see the module docstring)."""
     out: dict = {}
-    for on in (True, False):
-        rs = [r for r in runs if r["expectations"] is on]
-        out["expectations" if on else "nearest"] = {
+    for setting in ("expectations", "heuristic", "nearest"):
+        rs = [r for r in runs if _setting(r) == setting]
+        if not rs and setting == "heuristic":
+            continue
+        n_dec = sum(r["planning_s"].get("n", 0) for r in rs)
+        out[setting] = {
             "runs": len(rs),
             "true_finds": sum(r["goal_true"] is True for r in rs),
             "false_successes": sum(r["status"] == "succeeded" and r["goal_true"] is False for r in rs),
@@ -92,22 +125,13 @@ def summarise(runs: list[dict]) -> dict:
             # per run, the share of decisions from the planner (the rest: the frontier fallback)
             "planner_share_min": min((_share(r) for r in rs), default=None),
             "decisions": {k: sum(r["decisions"][k] for r in rs) for k in ("planner", "fallback")},
+            "mean_distance_m": statistics.fmean(r["distance_m"] for r in rs) if rs else None,
+            "mean_planning_s": (sum(r["planning_s"].get("total", 0.0) for r in rs) / n_dec) if n_dec else None,
         }
-    pairs = []
-    for r in runs:
-        if r["expectations"]:
-            other = next(q for q in runs if not q["expectations"] and q["start"] == r["start"]
-                         and q["seed"] == r["seed"])
-            if r["goal_true"] and other["goal_true"]:
-                pairs.append((r["distance_m"], other["distance_m"]))
-    cmp: dict = {"both_found": len(pairs)}
-    if pairs:
-        e, n = zip(*pairs)
-        cmp.update(mean_expectations_m=statistics.fmean(e), mean_nearest_m=statistics.fmean(n),
-                   median_expectations_m=statistics.median(e), median_nearest_m=statistics.median(n),
-                   wins=sum(a < b - TIE_M for a, b in pairs), ties=sum(abs(a - b) <= TIE_M for a, b in pairs),
-                   losses=sum(a > b + TIE_M for a, b in pairs))
-    out["paired"] = cmp
+    out["paired"] = _paired(runs, "expectations", "nearest")
+    if "heuristic" in out:
+        out["paired_heuristic"] = _paired(runs, "heuristic", "nearest")
+        out["paired_bets_vs_heuristic"] = _paired(runs, "expectations", "heuristic")
     return out
 
 
@@ -122,6 +146,8 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="an ExploreConfig field for both settings, e.g. --set min_expectation=0.3 (repeatable)")
+    ap.add_argument("--old-policy", action="store_true",
+                    help='also run the heuristic the bets replaced (ExploreConfig.policy="frontier"), setting "heuristic"')
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
     overrides = {}
@@ -156,8 +182,9 @@ def main(argv=None) -> int:
         ExploreConfig(**overrides)
     except (TypeError, InvalidInputError) as e:
         ap.error(f"--set: {e}")
+    settings = ("expectations", "heuristic", "nearest") if args.old_policy else ("expectations", "nearest")
     tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides)
-             for s in starts for seed in args.seeds for on in (True, False)]
+             for s in starts for seed in args.seeds for on in settings]
     t0 = time.perf_counter()
     runs: list[dict] = []
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
@@ -173,20 +200,27 @@ def main(argv=None) -> int:
         room = r["final_true_room"]
         where = "(no annotated room)" if room is None else f"{room['id']} ({room['category']})"
         flag = {True: "", False: "  FALSE SUCCESS", None: ""}[r["goal_true"]] if r["status"] == "succeeded" else ""
-        print(f"({r['start'][0]:6.2f}, {r['start'][1]:5.2f}) {r['seed']:>4} {'expectations' if r['expectations'] else 'nearest':<13} "
+        print(f"({r['start'][0]:6.2f}, {r['start'][1]:5.2f}) {r['seed']:>4} {_setting(r):<13} "
               f"{r['status']:<13} {r['distance_m']:>7.1f} m {r['steps']:>8}  {where}{flag}")
-    for k in ("expectations", "nearest"):
+    for k in settings:
         s = summary[k]
+        share = "-" if s["planner_share_min"] is None else f"{100 * s['planner_share_min']:.1f} %"
+        mp = "-" if s["mean_planning_s"] is None else f"{s['mean_planning_s']:.3f} s"
         print(f"{k:<13} true finds {s['true_finds']}/{s['runs']}, false successes {s['false_successes']}, "
-              f"other {s['other']}")
-    p = summary["paired"]
-    if p["both_found"]:
-        print(f"runs where both found the goal: {p['both_found']}; mean {p['mean_expectations_m']:.1f} m with "
-              f"expectations vs {p['mean_nearest_m']:.1f} m nearest (ratio {p['mean_expectations_m'] / p['mean_nearest_m']:.2f}); "
-              f"median {p['median_expectations_m']:.1f} vs {p['median_nearest_m']:.1f} m; "
-              f"expectations shorter {p['wins']}, tie {p['ties']}, longer {p['losses']}")
-    else:
-        print("no (start, seed) where both settings found the goal")
+              f"other {s['other']}; mean {s['mean_distance_m']:.1f} m; decisions {s['decisions']}, planner share "
+              f">= {share} per run; planning {mp} per decision")
+    for key, (a, b) in (("paired", ("expectations", "nearest")), ("paired_heuristic", ("heuristic", "nearest")),
+                        ("paired_bets_vs_heuristic", ("expectations", "heuristic"))):
+        p = summary.get(key)
+        if p is None:
+            continue
+        if p["both_found"]:
+            print(f"{a} vs {b}, where both found the goal: {p['both_found']}; mean {p['mean_expectations_m']:.1f} vs "
+                  f"{p['mean_nearest_m']:.1f} m (ratio {p['mean_expectations_m'] / p['mean_nearest_m']:.2f}); "
+                  f"median {p['median_expectations_m']:.1f} vs {p['median_nearest_m']:.1f} m; "
+                  f"{a} shorter {p['wins']}, tie {p['ties']}, longer {p['losses']}")
+        else:
+            print(f"{a} vs {b}: no (start, seed) where both found the goal")
     if args.json:
         Path(args.json).write_text(json.dumps({"world": args.world, "goal": str(goal), "seeds": args.seeds, "config": overrides,
                                                "starts": starts, "wall_s": wall, "runs": runs, "summary": summary},

@@ -22,7 +22,8 @@
 ;                           the DGSM does not know, P(novel) * prior(c | novel), plus ASK_COST
 ;                           (only a person's answer settles it) (dashkb.planning.bets);
 ;   (beyond-cost ?n ?c)   = max(1, round(SCALE * -ln (P(doorway | n) * P(c | a room)))), the bet
-;                           that n is a doorway and the room behind it is of c;
+;                           that n is a doorway and the room behind it is of c (+ ASK_COST for
+;                           a category the DGSM does not know, as above);
 ;   (answer-cost ?c)      = ASK_COST + max(1, round(SCALE * -ln P(a person answers c))).
 ; Every action that increases the cost does so once (unified-planning's reader keeps a single
 ; cost per action), and the domain is STRIPS with action costs only (no negative

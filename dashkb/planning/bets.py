@@ -32,8 +32,8 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
   fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`); no room: ``g = 1``. The
   largest gate over the places the placeholder hangs from counts.
 
-A bet on a category the DGSM does not know is settled only by a person's answer: its cost adds
-the cost model's ``ask_cost``. Bets on the goal's category are stated down to the cost model's
+A bet on a category the DGSM does not know is settled only by a person's answer: the cost of
+either bet adds the cost model's ``ask_cost``, as asking at a place does. Bets on the goal's category are stated down to the cost model's
 ``min_bet_probability`` (one or two facts per placeholder, so the problem grows linearly with
 the frontier): a plan exists while any placeholder is reachable, and the frontier of
 :mod:`~dashkb.planning.frontier` is only the fallback for planner errors and timeouts.

@@ -151,6 +151,7 @@ class ExploreLoop:
         self.answers: list[dict] = []
         self.events: list[dict] = []
         self.planning_s: list[float] = []
+        self.planning_cpu_s: list[float] = []
         self.planner_calls = 0
         self.decisions = {"planner": 0, "fallback": 0}
         self.fallback_for: dict[str, int] = {}
@@ -374,6 +375,7 @@ class ExploreLoop:
                               expectations=self.expectations, asked=self.asked, committing=self._committing(),
                               keep_pddl=self.pddl_dir is not None, on_planned=self._write_problem)
         self.planning_s.append(choice.planning_s)
+        self.planning_cpu_s.append(choice.planning_cpu_s)
         if choice.failure is None:
             self.plan_steps = choice.steps
             self.plan_source = choice.source
@@ -504,7 +506,8 @@ class ExploreLoop:
         traj = np.array(self.mapper.trajectory).reshape(-1, 3)
         return ExploreResult(
             status=status, reason=reason, goal=self.goal, distance_m=float(self.distance_m), steps=self.steps,
-            replans=max(0, self.plans - 1), planning_s=tuple(self.planning_s), planner_calls=self.planner_calls,
+            replans=max(0, self.plans - 1), planning_s=tuple(self.planning_s),
+            planning_cpu_s=tuple(self.planning_cpu_s), planner_calls=self.planner_calls,
             decisions=dict(self.decisions), fallback_for=dict(self.fallback_for), places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
             novel_places=tuple(novel), ask_affordances=affordances, asked=tuple(self.asked.items()),
             failed_actions=self.failed_actions, trajectory=traj,

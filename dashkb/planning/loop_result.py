@@ -41,6 +41,8 @@ class ExploreResult:
             choice when there is no plan).
         planning_s: [s] the time of each planning call (the relaxed test, the problem and the
             planner; not the writing of the problem file), in order.
+        planning_cpu_s: [s] the CPU time of each planning call (the loop's process and the
+            planner processes), in order.
         planner_calls: planning calls that ran the planner (the others were proved unsolvable
             by :func:`goal_achievable`).
         decisions: ``{"planner": n, "fallback": n}``: the choices of steps made from a
@@ -90,6 +92,7 @@ class ExploreResult:
     answers: tuple[dict, ...] = ()
     decisions: Mapping = field(default_factory=lambda: {"planner": 0, "fallback": 0})
     fallback_for: Mapping = field(default_factory=dict)
+    planning_cpu_s: tuple[float, ...] = ()
 
     @property
     def succeeded(self) -> bool:
@@ -97,7 +100,7 @@ class ExploreResult:
 
     def to_dict(self) -> dict:
         """The JSON summary (the keys ``dashkb explore --json`` writes, without the run's paths)."""
-        ps = list(self.planning_s)
+        ps, cs = list(self.planning_s), list(self.planning_cpu_s)
         who = {int(a["place"]): a["who"] for a in self.answers}
         return {
             "status": self.status,
@@ -107,6 +110,8 @@ class ExploreResult:
             "replans": int(self.replans),
             "planning_s": {"mean": float(np.mean(ps)) if ps else None, "max": float(np.max(ps)) if ps else None,
                            "n": len(ps), "total": float(np.sum(ps)) if ps else 0.0},
+            "planning_cpu_s": {"mean": float(np.mean(cs)) if cs else None, "max": float(np.max(cs)) if cs else None,
+                               "n": len(cs), "total": float(np.sum(cs)) if cs else 0.0},
             "planner_calls": int(self.planner_calls),
             "decisions": {"planner": int(self.decisions.get("planner", 0)),
                           "fallback": int(self.decisions.get("fallback", 0))},

@@ -16,6 +16,7 @@ know, the places a person named as another room category) and doors first
 
 from __future__ import annotations
 
+import resource
 import shutil
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -41,7 +42,8 @@ __all__ = ["ProblemFiles", "PlanChoice", "choose_steps", "door_placeholders", "k
 class PlanChoice:
     """What :func:`choose_steps` chose: the steps (may be []), their source (``planner``,
     ``frontier`` or ``none``), a failure reason (the run ends) or None, and the planning time [s]
-    (the relaxed test, the problem and the planner; not the writing of the problem file).
+    (the relaxed test, the problem and the planner; not the writing of the problem file), and its CPU
+time [s] (this process's and the planner processes', :func:`cpu_seconds`: comparable under load).
 
     :attr:`decision` names the choice for the loop's count: ``planner``, ``fallback`` (frontier
     steps) or None (no steps were chosen by the frontier, or the run ends)."""
@@ -50,6 +52,7 @@ class PlanChoice:
     source: str
     failure: str | None
     planning_s: float
+    planning_cpu_s: float = 0.0
 
     @property
     def decision(self) -> str | None:
@@ -58,6 +61,13 @@ class PlanChoice:
         if self.source == "planner":
             return "planner"
         return "fallback" if self.source == "frontier" and self.steps else None
+
+
+def cpu_seconds() -> float:
+    """[s] CPU time (user + system) of this process and of its finished child processes (the
+    planners run as children)."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
 def unknown_find_goal(goal: Goal, classes: Iterable) -> bool:
@@ -105,7 +115,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
             returns the problem file's name (or None).
     """
     c = config
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     classes = tuple(classes)
     if goal.node is not None and goal.node not in view:
         ev.update(status="unsolvable", source="none", reason=f"node {goal.node} is not in the knowledge base")
@@ -123,19 +133,20 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
         else:
             res = solve_flat(view, goal, planner=c.planner, timeout=c.plan_timeout_s, costs=c.costs,
                              assume=c.expectations, validate=False, keep_pddl=keep_pddl, search=search)
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, cpu_seconds() - c0
         ev["method"] = method
         ev["problem"] = on_planned(view, res, method == "hierarchical") if on_planned is not None else None
     else:
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, cpu_seconds() - c0
     ev["planning_s"] = round(dt, 4)
+    ev["planning_cpu_s"] = round(dc, 4)
     if res is not None:
         ev.update(status=res.status.value, planner=res.planner, reason=res.reason, cost=res.cost,
                   actions=list(res.actions), assumptions=[list(a) for a in res.assumptions],
                   asked=[list(a) for a in res.asked], timings={k: round(v, 4) for k, v in res.timings.items()})
         if res.status in (PlanStatus.PLANNER_NOT_INSTALLED, PlanStatus.ERROR):
             ev["source"] = "none"
-            return PlanChoice([], "none", f"planner {c.planner}: {res.status.value}: {res.reason}", dt)
+            return PlanChoice([], "none", f"planner {c.planner}: {res.status.value}: {res.reason}", dt, dc)
         if res.solved:
             steps = list(res.steps)
             if committing:
@@ -146,7 +157,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
             if res.unrefined:
                 ev["unrefined"] = [str(s) for s in res.unrefined]
             ev["source"] = "planner"
-            return PlanChoice(steps, "planner", None, dt)
+            return PlanChoice(steps, "planner", None, dt, dc)
     else:
         ev.update(status="unsolvable", reason="no action reachable achieves the goal (relaxed test)",
                   source="relaxed")
@@ -172,7 +183,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
     steps = nearest_placeholder_steps(view, c.costs, avoid=avoid, prefer=prefer, prefer_margin_m=c.door_margin_m)
     ev["frontier"] = [str(s) for s in steps]
     ev["source"] = "frontier" if steps else "none"
-    return PlanChoice(steps, "frontier", None, dt)
+    return PlanChoice(steps, "frontier", None, dt, dc)
 
 
 class ProblemFiles:

@@ -258,7 +258,7 @@ def place_facts(view: PlanningView, goal: str | Goal, costs: CostModel = CostMod
                     stated("expected-category", "assume-cost", (node_name(node), target), p_at, extra=extra)
                 if p_beyond >= costs.min_bet_probability:
                     cats.add(target)
-                    stated("expected-beyond", "beyond-cost", (node_name(node), target), p_beyond)
+                    stated("expected-beyond", "beyond-cost", (node_name(node), target), p_beyond, extra=extra)
     if asking and view.novel:
         atoms.extend(("novel", node_name(v)) for v in sorted(view.novel))
         for c, p in sorted(view.novel_answers.items()):

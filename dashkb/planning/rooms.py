@@ -278,7 +278,7 @@ def _bet_costs(view: PlanningView, category: str, costs: CostModel):
     lo = costs.min_bet_probability
     for h, (p_at, p_beyond) in placeholder_bets(view, category).items():
         options = ([costs.probability(p_at) + extra] if p_at >= lo else []) + \
-                  ([costs.probability(p_beyond)] if p_beyond >= lo else [])
+                  ([costs.probability(p_beyond) + extra] if p_beyond >= lo else [])
         if options:
             yield h, min(options)
 

@@ -28,6 +28,11 @@ its plans cost the optimum (``fast-downward-opt``: A* with LM-cut) for ``at``,
 1,000-node floor the optimal search times out on ``explore`` (25 placeholders) while this one
 plans in seconds, 22 % cheaper than greedy best-first search.
 
+**Incremental replanning.** The Fast Downward searches are deterministic, so a problem text
+that was planned already (the view did not change in anything the problem states) gets the
+same plan again: :func:`solve_flat` keeps the last :data:`PLAN_CACHE_SIZE` solved or unsolvable
+runs by (planner, search, problem text) and answers those from memory (``timings["cached"]``).
+
 Plans are validated with unified-planning's ``SequentialPlanValidator`` on problems small
 enough (``validate="auto"``: up to ``VALIDATE_MAX_NODES`` nodes; the validator, like the
 writer, grounds every fluent).
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 from dashkb.planning.bets import placeholder_bets
@@ -75,6 +81,24 @@ __all__ = [
 
 #: validate="auto" validates plans of problems with at most this many nodes.
 VALIDATE_MAX_NODES = 200
+
+#: Fast Downward runs remembered by (planner, search, problem text) (see the module docstring).
+PLAN_CACHE_SIZE = 32
+_PLAN_CACHE: OrderedDict = OrderedDict()
+
+
+def _cached_run(facts: ProblemFacts, planner: str, timeout, search, route, text) -> tuple[PlannerRun, bool]:
+    """``run_planner``, answered from :data:`_PLAN_CACHE` for a problem text planned already."""
+    key = (planner, search, text) if text is not None and planner in FD_SEARCH and route != "up" else None
+    if key is not None and key in _PLAN_CACHE:
+        _PLAN_CACHE.move_to_end(key)
+        return _PLAN_CACHE[key], True
+    run = run_planner(facts, planner, timeout=timeout, search=search, route=route, text=text)
+    if key is not None and run.status in (PlanStatus.SOLVED, PlanStatus.UNSOLVABLE):
+        _PLAN_CACHE[key] = run
+        while len(_PLAN_CACHE) > PLAN_CACHE_SIZE:
+            _PLAN_CACHE.popitem(last=False)
+    return run, False
 
 
 @dataclass(frozen=True)
@@ -395,13 +419,16 @@ def solve_flat(
     t0 = time.perf_counter()
     facts = place_facts(view, goal, costs, assume=assume, prune=prune)
     text = pddl_from_facts(facts) if (keep_pddl or (planner in FD_SEARCH and route != "up")) else None
+    cached_flag = False
     t1 = time.perf_counter()
     if not facts.goals:  # nothing left to do, or nothing of it reachable (left_out: unsolvable)
         run = PlannerRun(PlanStatus.UNSOLVABLE if facts.left_out else PlanStatus.SOLVED, ())
     else:
-        run = run_planner(facts, planner, timeout=timeout, search=search, route=route, text=text)
+        run, cached_flag = _cached_run(facts, planner, timeout, search, route, text)
     t2 = time.perf_counter()
     timings = {"problem_s": t1 - t0, "planner_s": t2 - t1}
+    if cached_flag:
+        timings["cached"] = 1.0
     installed = installed_planners() if run.status is PlanStatus.PLANNER_NOT_INSTALLED else ()
     if run.status is not PlanStatus.SOLVED:
         reason = run.reason

@@ -78,7 +78,7 @@ def test_the_bets_are_facts_of_the_problem_with_their_costs():
     u = place_facts(v, "find-room:meeting_room", costs).value_of
     p = 0.2 / 15
     assert u[("assume-cost", "n10", "meeting_room")] == costs.ask_cost + round(-100 * math.log(p))
-    assert u[("beyond-cost", "n10", "meeting_room")] == round(-100 * math.log(0.6 * p))
+    assert u[("beyond-cost", "n10", "meeting_room")] == costs.ask_cost + round(-100 * math.log(0.6 * p))
     # below min_bet_probability: no fact; then the relaxed test finds no plan
     weak = corridor_view(expectations={10: _exp(0.0, 0.0), 11: _exp(0.0, 0.0)}, room_prior={})
     assert goal_achievable(v, "find-room:small_office") and not goal_achievable(weak, "find-room:small_office")

@@ -221,3 +221,17 @@ def test_an_unknown_planner_is_refused_by_the_commands(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("dashkb explore: error: planner 'nosuch' is not installed; installed: "), err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_problem_planned_already_is_answered_from_memory():
+    """Incremental replanning: the same problem text gets the same plan without a planner run."""
+    from dashkb.planning import solve
+
+    solve._PLAN_CACHE.clear()
+    v = two_room_view()
+    first = solve_flat(v, "at:18", validate=False)
+    again = solve_flat(v, "at:18", validate=False)
+    assert "cached" not in first.timings and again.timings["cached"] == 1.0
+    assert again.steps == first.steps and again.cost == first.cost
+    other = solve_flat(v, "at:17", validate=False)      # another problem: planned
+    assert "cached" not in other.timings and other.places[-1] == 17
