@@ -190,6 +190,9 @@ def main(argv=None) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         for r in tqdm(pool.map(_run, tasks), total=len(tasks), desc="explore runs", unit="run"):
             runs.append(r)
+            if args.json:  # the runs so far, for a long benchmark's progress (the summary at the end)
+                Path(args.json).write_text(json.dumps({"world": args.world, "goal": str(goal), "partial": True,
+                                                       "runs": runs}, indent=1))
     wall = time.perf_counter() - t0
     summary = summarise(runs)
 
