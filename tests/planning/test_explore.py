@@ -190,6 +190,9 @@ def test_the_loop_reaches_a_find_goal(office_run):
     assert res.events[-2] is confirms[-1] or res.events[-2]["event"] == "confirm"
     assert res.distance_m > 0.5 and res.steps >= 1 and len(res.planning_s) == res.replans + 1
     assert res.to_dict()["planning_s"]["max"] >= res.to_dict()["planning_s"]["mean"] > 0
+    # the CPU time of each planning call: the loop's and its Fast Downward processes'
+    cpu = res.to_dict()["planning_cpu_s"]
+    assert len(res.planning_cpu_s) == len(res.planning_s) and cpu["n"] == len(res.planning_s) and cpu["total"] > 0
 
 
 def test_the_loop_writes_every_problem_and_a_log_line_per_event(office_run):
@@ -528,8 +531,8 @@ def test_step_returns_the_command_under_way_until_its_outcome_comes():
     assert res.status in ("succeeded", "failed") and loop.step() is res      # over: the result again
     loop2, robot2, person2 = _loop(world, "find-room:small_office", GeometryModel(), **kw)
     res2 = loop2.run(robot2, person2)
-    strip = [{k: v for k, v in e.items() if k not in ("t", "seconds", "planning_s", "timings")} for e in res.events]
-    strip2 = [{k: v for k, v in e.items() if k not in ("t", "seconds", "planning_s", "timings")} for e in res2.events]
+    strip = [{k: v for k, v in e.items() if k not in ("t", "seconds", "planning_s", "planning_cpu_s", "timings")} for e in res.events]
+    strip2 = [{k: v for k, v in e.items() if k not in ("t", "seconds", "planning_s", "planning_cpu_s", "timings")} for e in res2.events]
     assert strip == strip2
     with pytest.raises(InvalidInputError, match="Observations"):
         loop2.step("scans")
