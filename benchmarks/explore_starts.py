@@ -5,8 +5,8 @@ where the robot starts and on which doors it happens to pass first. This script 
 goal (default ``find-room:small_office`` on COLD floor 5) from ``--starts`` poses spread along
 the corridor (:func:`dashkb.simulation.corridor_poses`: the far end, the issue's start,
 first), for each of ``--seeds``, with expectations on and off (same world, goal, model, start and
-seed; with ``--old-policy`` also with expectations on under ``ExploreConfig.policy = "frontier"``,
-the heuristic the planner's bets replaced, as setting ``heuristic``), and reports for
+seed; with ``--bets`` also with expectations on under ``ExploreConfig.policy = "bets"``, every
+decision the planner's, as setting ``bets``), and reports for
 each run its status, distance, actions and the annotated room where it stopped (the JSON's
 ``runs[].actions`` hold every action as ``[action, outcome, true pose]``, to compare two
 commits event for event), with
@@ -16,14 +16,14 @@ another category (the DGSM took it for the goal's) counts as a false success, no
 The summary, per setting: true finds, false successes, other outcomes, the planner's share of the
 decisions (the least of any run) and the mean planning time per decision; over the (start, seed)
 pairs where both settings truly found the goal, the mean and median distance and the wins, ties and losses
-of expectations against the nearest frontier (ties: within 0.5 m), and of the heuristic against it
-and against expectations (``paired_heuristic``, ``paired_bets_vs_heuristic``).
+of expectations against the nearest frontier (ties: within 0.5 m), and of the bets against it
+and against expectations (``paired_bets``, ``paired_bets_vs_expectations``).
 
 Usage::
 
     .venv/bin/python benchmarks/explore_starts.py [--world cold:stockholm-5] [--goal find-room:small_office]
                                                   [--starts 5] [--max-steps 400] [--seeds 0 1 ...] [--jobs 2]
-                                                  [--set NAME=VALUE ...] [--old-policy] [--json FILE]
+                                                  [--set NAME=VALUE ...] [--bets] [--json FILE]
 """
 
 from __future__ import annotations
@@ -58,12 +58,12 @@ def _world_and_model(world_name: str):
 
 def _run(args: tuple) -> dict:
     """One run (in a worker process): (world, goal, start (x, y, theta), setting, max_steps, seed,
-    ExploreConfig overrides); setting ``expectations``, ``heuristic`` or ``nearest``."""
+    ExploreConfig overrides); setting ``expectations``, ``bets`` or ``nearest``."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     world_name, goal, start, setting, max_steps, seed, overrides = args
     expectations = setting != "nearest"
-    if setting == "heuristic":
-        overrides = {**overrides, "policy": "frontier"}
+    if setting == "bets":
+        overrides = {**overrides, "policy": "bets"}
     from dashkb.planning.loop_config import ExploreConfig
     from dashkb.simulation import explore, true_outcome
 
@@ -112,9 +112,9 @@ def _paired(runs: list[dict], a: str, b: str) -> dict:
 def summarise(runs: list[dict]) -> dict:
     """The per-setting counts and the paired comparisons (see the module docstring)."""
     out: dict = {}
-    for setting in ("expectations", "heuristic", "nearest"):
+    for setting in ("expectations", "bets", "nearest"):
         rs = [r for r in runs if _setting(r) == setting]
-        if not rs and setting == "heuristic":
+        if not rs and setting == "bets":
             continue
         n_dec = sum(r["planning_s"].get("n", 0) for r in rs)
         out[setting] = {
@@ -129,9 +129,9 @@ def summarise(runs: list[dict]) -> dict:
             "mean_planning_s": (sum(r["planning_s"].get("total", 0.0) for r in rs) / n_dec) if n_dec else None,
         }
     out["paired"] = _paired(runs, "expectations", "nearest")
-    if "heuristic" in out:
-        out["paired_heuristic"] = _paired(runs, "heuristic", "nearest")
-        out["paired_bets_vs_heuristic"] = _paired(runs, "expectations", "heuristic")
+    if "bets" in out:
+        out["paired_bets"] = _paired(runs, "bets", "nearest")
+        out["paired_bets_vs_expectations"] = _paired(runs, "bets", "expectations")
     return out
 
 
@@ -146,8 +146,8 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="an ExploreConfig field for both settings, e.g. --set min_expectation=0.3 (repeatable)")
-    ap.add_argument("--old-policy", action="store_true",
-                    help='also run the heuristic the bets replaced (ExploreConfig.policy="frontier"), setting "heuristic"')
+    ap.add_argument("--bets", action="store_true",
+                    help='also run with every decision the planner\'s (ExploreConfig.policy="bets"), setting "bets"')
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
     overrides = {}
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
         ExploreConfig(**overrides)
     except (TypeError, InvalidInputError) as e:
         ap.error(f"--set: {e}")
-    settings = ("expectations", "heuristic", "nearest") if args.old_policy else ("expectations", "nearest")
+    settings = ("expectations", "bets", "nearest") if args.bets else ("expectations", "nearest")
     tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides)
              for s in starts for seed in args.seeds for on in settings]
     t0 = time.perf_counter()
@@ -212,8 +212,8 @@ def main(argv=None) -> int:
         print(f"{k:<13} true finds {s['true_finds']}/{s['runs']}, false successes {s['false_successes']}, "
               f"other {s['other']}; mean {s['mean_distance_m']:.1f} m; decisions {s['decisions']}, planner share "
               f">= {share} per run; planning {mp} per decision")
-    for key, (a, b) in (("paired", ("expectations", "nearest")), ("paired_heuristic", ("heuristic", "nearest")),
-                        ("paired_bets_vs_heuristic", ("expectations", "heuristic"))):
+    for key, (a, b) in (("paired", ("expectations", "nearest")), ("paired_bets", ("bets", "nearest")),
+                        ("paired_bets_vs_expectations", ("bets", "expectations"))):
         p = summary.get(key)
         if p is None:
             continue

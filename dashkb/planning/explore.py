@@ -13,11 +13,12 @@ same ``step``. One run:
    recomputed from the window (the mapping loop made them from the first scan).
 2. **Plan** with the current knowledge base (:func:`~dashkb.planning.goal_tests.loop_view`,
    :func:`~dashkb.planning.policy.choose_steps`): the planner, flat or hierarchical, with the
-   bets on the goal's category at every placeholder as assumptive actions (cost ``-ln P``,
-   :mod:`~dashkb.planning.bets`, from the DGSM's expectations,
-   :func:`~dashkb.planning.frontier.expectations_from_window`); the nearest reachable
-   placeholder only when the planner fails or times out (``ExploreConfig.policy``: the older
-   ``"frontier"`` policy). For a goal category the DGSM does not
+   DGSM's expected categories at placeholders as assumptive actions (cost ``-ln P``; at least
+   ``ExploreConfig.min_expectation``, :func:`~dashkb.planning.frontier.expectations_from_window`);
+   when there is no plan but placeholders remain reachable, the nearest reachable placeholder
+   (room-aware and doors first with expectations on). With ``ExploreConfig.policy = "bets"``
+   every placeholder is a bet of the planner instead (:mod:`~dashkb.planning.bets`), and the
+   frontier covers planner errors and timeouts only. For a goal category the DGSM does not
    know (``ExploreConfig.ask_unknown_goal``), the robot may ask a person at any place no
    answer covers yet.
 3. **Act.** The plan's steps are executed one at a time. A ``move`` / ``explore`` becomes a

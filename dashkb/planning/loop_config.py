@@ -116,13 +116,17 @@ class ExploreConfig:
             Rooms are entered through doors; along a corridor the nearest placeholder is as
             often the next corridor cell, which leads on past the doors. 5 m is half the
             perceptual window, chosen before measuring.
-        policy: how the loop decides where to explore. ``"bets"`` (the default): the planner
+        policy: how the loop decides where to explore. ``"frontier"`` (the default):
+            expectations from ``min_expectation`` on, for a category the DGSM knows only;
+            without a plan, the room-aware, doors-first frontier. ``"bets"``: the planner
             decides every step; for a find goal each placeholder carries the bets on the goal's
             category, at it and through a door (:mod:`~dashkb.planning.bets`, from the DGSM's
             whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
-            frontier is a fallback for planner errors and timeouts only. ``"frontier"``: the
-            earlier policy, kept for comparison: expectations from ``min_expectation`` on, for
-            a category the DGSM knows only; without a plan, the room-aware, doors-first frontier.
+            frontier is a fallback for planner errors and timeouts only. Not the default:
+            on the demo floor (``find-room:meeting_room``, a category the shipped model does
+            not know) the bets took every one of 213 decisions but the robot had travelled
+            167 m without reaching the meeting room when stopped, against 47.3 m under the
+            frontier policy (``docs/decisions/0010-planner-bets.md``).
     """
 
     planner: str = DEFAULT_PLANNER
@@ -146,7 +150,7 @@ class ExploreConfig:
     explore_max_drops: int | None = 2
     confirm_look_around: float = 2 * math.pi
     door_margin_m: float = 5.0
-    policy: str = "bets"
+    policy: str = "frontier"
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
