@@ -32,7 +32,9 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
   fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`); no room: ``g = 1``. The
   largest gate over the places the placeholder hangs from counts.
 
-A bet on a category the DGSM does not know is settled only by a person's answer: the cost of
+These are the bets of a view with a room prior (the loop's ``ExploreConfig.policy = "bets"``,
+:func:`goal_bets`); without one, the planner bets on the DGSM's expectation as it is. A bet on a
+category the DGSM does not know is settled only by a person's answer: the cost of
 either bet adds the cost model's ``ask_cost``, as asking at a place does. Bets on the goal's category are stated down to the cost model's
 ``min_bet_probability`` (one or two facts per placeholder, so the problem grows linearly with
 the frontier): a plan exists while any placeholder is reachable, and the frontier of
@@ -60,7 +62,7 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.planning.view import PlanningView, category_key, default_novel_answers
 
-__all__ = ["CONNECTOR_CATEGORIES", "placeholder_bets", "known_to_dgsm", "room_gates", "learned_room_prior",
+__all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "known_to_dgsm", "room_gates", "learned_room_prior",
            "novelty_rate", "room_prior_for_bets"]
 
 #: Categories that connect rooms: their places' placeholders lead on to other rooms.
@@ -109,6 +111,30 @@ def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float
         p_at = (float(d.get(category, 0.0)) if known else prior) * gates[h]
         p_beyond = float(d.get("doorway", 0.0)) * prior if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
+    return out
+
+
+def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, str, float, int]]:
+    """The facts of the placeholders' bets on a goal category: ``(placeholder, predicate,
+    cost function, P, extra cost)``.
+
+    A view with a :attr:`~dashkb.planning.view.PlanningView.room_prior` (the loop's
+    ``policy="bets"``) gets both bets of the module docstring from the cost model's
+    ``min_bet_probability`` on; a view without one the DGSM's expectation of the category
+    as it is, ``expected-category`` from ``min_probability`` on (the ``"frontier"`` policy).
+    """
+    if not view.room_prior:
+        return [(int(h), "expected-category", "assume-cost", float(d[category]), 0)
+                for h, d in sorted(view.expectations.items())
+                if d.get(category, 0.0) >= costs.min_probability]
+    extra = 0 if known_to_dgsm(view, category) else int(costs.ask_cost)
+    lo = costs.min_bet_probability
+    out = []
+    for h, (p_at, p_beyond) in sorted(placeholder_bets(view, category).items()):
+        if p_at >= lo:
+            out.append((h, "expected-category", "assume-cost", p_at, extra))
+        if p_beyond >= lo:
+            out.append((h, "expected-beyond", "beyond-cost", p_beyond, extra))
     return out
 
 

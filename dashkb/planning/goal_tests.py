@@ -22,7 +22,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dashkb.planning.bets import placeholder_bets
+from dashkb.planning.bets import goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import (PlanningView, category_key, default_novel_answers, planning_view_from_kb,
@@ -227,7 +227,7 @@ def goal_achievable(view: PlanningView, goal: str | Goal, costs: CostModel = Cos
     c = goal.category
     if any(v in reach for v in view.novel) and view.novel_answers.get(c, 0.0) >= minp:
         return True
-    if assume and any(h in reach and max(b) >= costs.min_bet_probability for h, b in placeholder_bets(view, c).items()):
+    if assume and any(h in reach for h, *_ in goal_bets(view, c, costs)):
         return True
     if goal.kind == "find-place":
         return any(p in reach and p not in view.novel and d.get(c, 0.0) >= mink for p, d in view.categories.items())

@@ -21,9 +21,9 @@ reads; the plans are the same):
 * ``find-place``: ``(of-category n c)`` + ``category-cost`` for the categories of P >= the
   cost model's ``min_known_probability`` (novel places: none); ``find-room``:
   ``(in-room n r)``, ``(room-category r c)`` + ``room-cost`` (the same threshold); both: the
-  placeholders' bets on the goal's category (unless ``assume=False``; :mod:`~dashkb.planning.bets`),
-  ``(expected-category n c)`` + ``assume-cost`` and ``(expected-beyond n c)`` + ``beyond-cost``
-  from the cost model's ``min_bet_probability``, and ``(novel n)``, ``(novel-answer c)`` + ``answer-cost``, for P >= ``min_probability``;
+  placeholders' bets on the goal's category (unless ``assume=False``;
+  :func:`~dashkb.planning.bets.goal_bets`), ``(expected-category n c)`` + ``assume-cost`` and,
+  for a view with a room prior, ``(expected-beyond n c)`` + ``beyond-cost``, and ``(novel n)``, ``(novel-answer c)`` + ``answer-cost``, for P >= ``min_probability``;
 * ``ask``: the novel places and the answers.
 
 ``explore`` and ``ask`` mean the *reachable* placeholders and novel places: those not connected
@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import known_to_dgsm, placeholder_bets
+from dashkb.planning.bets import goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import PlanningView, node_name
@@ -251,14 +251,9 @@ def place_facts(view: PlanningView, goal: str | Goal, costs: CostModel = CostMod
                         cats.add(c)
                         stated("expected-category", "assume-cost", (node_name(node), c), p)
         if target is not None:
-            extra = 0 if known_to_dgsm(view, target) else int(costs.ask_cost)
-            for node, (p_at, p_beyond) in sorted(placeholder_bets(view, target).items()):
-                if p_at >= costs.min_bet_probability:
-                    cats.add(target)
-                    stated("expected-category", "assume-cost", (node_name(node), target), p_at, extra=extra)
-                if p_beyond >= costs.min_bet_probability:
-                    cats.add(target)
-                    stated("expected-beyond", "beyond-cost", (node_name(node), target), p_beyond, extra=extra)
+            for node, pred, fn, p, extra in goal_bets(view, target, costs):
+                cats.add(target)
+                stated(pred, fn, (node_name(node), target), p, extra=extra)
     if asking and view.novel:
         atoms.extend(("novel", node_name(v)) for v in sorted(view.novel))
         for c, p in sorted(view.novel_answers.items()):

@@ -19,7 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import known_to_dgsm, placeholder_bets
+from dashkb.planning.bets import goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.problems import ProblemFacts
@@ -274,13 +274,11 @@ def room_facts(view: PlanningView, graph: RoomGraph, goal: str | Goal, costs: Co
 def _bet_costs(view: PlanningView, category: str, costs: CostModel):
     """(placeholder, cost) of the cheaper of its two bets on a category (the place-level
     ``assume-cost`` or ``beyond-cost``, :mod:`~dashkb.planning.bets`)."""
-    extra = 0 if known_to_dgsm(view, category) else int(costs.ask_cost)
-    lo = costs.min_bet_probability
-    for h, (p_at, p_beyond) in placeholder_bets(view, category).items():
-        options = ([costs.probability(p_at) + extra] if p_at >= lo else []) + \
-                  ([costs.probability(p_beyond) + extra] if p_beyond >= lo else [])
-        if options:
-            yield h, min(options)
+    best: dict[int, int] = {}
+    for h, _, _, p, extra in goal_bets(view, category, costs):
+        c = costs.probability(p) + extra
+        best[h] = min(best.get(h, c), c)
+    return list(best.items())
 
 
 def room_problem(view: PlanningView, graph: RoomGraph, goal: str | Goal, costs: CostModel, *,

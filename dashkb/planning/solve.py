@@ -45,7 +45,7 @@ import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
-from dashkb.planning.bets import placeholder_bets
+from dashkb.planning.bets import goal_bets, placeholder_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.planners import (
@@ -292,9 +292,13 @@ def bets_text(assumptions, asked, view: PlanningView) -> str:
     """The reason text of a plan's bets: the placeholders it assumes and the people it asks."""
     parts = []
     for node, c in assumptions:
-        p_at, p_beyond = placeholder_bets(view, c).get(node, (0.0, 0.0)) if node in view else (0.0, 0.0)
-        parts.append(f"assumes placeholder {node_name(node)} is {c} or leads to one (P={p_at:.2g} at it, "
-                     f"{p_beyond:.2g} through a door)")
+        if view.room_prior:
+            p_at, p_beyond = placeholder_bets(view, c).get(node, (0.0, 0.0)) if node in view else (0.0, 0.0)
+            parts.append(f"assumes placeholder {node_name(node)} is {c} or leads to one (P={p_at:.2g} at it, "
+                         f"{p_beyond:.2g} through a door)")
+        else:
+            parts.append(f"assumes placeholder {node_name(node)} is {c} "
+                         f"(P={view.expectations.get(node, {}).get(c, 0):.2f})")
     for node, c in asked:
         parts.append(f"asks a person at novel place {node_name(node)}, hoping for {c} "
                      f"(P={view.novel_answers.get(c, 0):.2f})")
@@ -359,8 +363,8 @@ def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(
     else:
         parts.append(f"no known {what} of category {c} is reachable from {node_name(view.robot)} "
                      f"({len(known)} known)")
-    bets = placeholder_bets(view, c)
-    exp = [h for h in h_reach if max(bets.get(h, (0.0, 0.0))) >= costs.min_bet_probability]
+    betted = {h for h, *_ in goal_bets(view, c, costs)}
+    exp = [h for h in h_reach if h in betted]
     if h_reach:
         s = "placeholder could" if len(h_reach) == 1 else "placeholders could"
         if not assume:

@@ -46,8 +46,12 @@ def test_assumptive_exploration_is_chosen_when_no_known_place_satisfies_the_goal
     _check_walk(r, v)
     assert [s.action for s in r.steps[-2:]] == ["explore", "assume-category"]
     assert r.explored == (19,) and r.assumptions == ((19, "kitchen"),)
-    # the bet is gated by the room it extends: the large office (P = 0.9 of known offices), 0.6 x 0.1
-    assert "assumes placeholder n19 is kitchen or leads to one (P=0.06 at it, 0 through a door)" in r.reason
+    assert "assumes placeholder n19 is kitchen (P=0.60)" in r.reason
+    # with a room prior (the bets), the bet is gated by the room it extends: the large office
+    # (P = 0.9 of known offices), 0.6 x 0.1
+    from dataclasses import replace
+    g = solve_flat(replace(v, room_prior={"kitchen": 0.1}), "find-place:kitchen")
+    assert "assumes placeholder n19 is kitchen or leads to one (P=0.06 at it, 0 through a door)" in g.reason
     # a known place of the category is preferred to the bet: recognised, no exploration
     r2 = solve_flat(v, "find-place:large_office")
     assert r2.solved and r2.steps[-1].action == "recognise-place" and not r2.explored
