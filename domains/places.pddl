@@ -17,7 +17,8 @@
 ;   (room-cost ?r ?c)     = max(1, round(SCALE * -ln P(c | room r)));
 ;   (assume-cost ?n ?c)   = max(1, round(SCALE * -ln P_at(c | placeholder n))), the bet that the
 ;                           space at n is of c: the DGSM's expectation from the partial
-;                           peripersonal grid, times the gate of the room n extends (a room
+;                           peripersonal grid; with a room prior (the loop's policy "bets",
+;                           which also states beyond-cost) times the gate of the room n extends (a room
 ;                           recognised as another category makes it expensive); for a category
 ;                           the DGSM does not know, P(novel) * prior(c | novel), plus ASK_COST
 ;                           (only a person's answer settles it) (dashkb.planning.bets);

@@ -21,8 +21,9 @@ such bets would cost more than most plans and only grow the problem. A known pla
 counts as one of a category only when the semantic layer gives it at least
 ``min_known_probability`` (default 0.25): its belief rests on what the robot saw there, and a
 category it gives little weight to is not a known place of that category (a plan "recognising"
-a corridor as an office at P = 0.05 would beat walking 12 m to a real office). The bets on
-the goal's category at placeholders (:mod:`~dashkb.planning.bets`) are stated down to
+a corridor as an office at P = 0.05 would beat walking 12 m to a real office). Under the
+loop's ``policy="bets"`` the bets on the goal's category at placeholders
+(:mod:`~dashkb.planning.bets`) are stated down to
 ``min_bet_probability`` (default 1e-6, cost 1,382, 55 m of travel): one or two facts per
 placeholder, so that the planner ranks every placeholder (the nearest-frontier behaviour is the
 limit where all bets are equally unlikely) and has a plan while one is reachable.
