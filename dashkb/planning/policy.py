@@ -3,8 +3,11 @@
 :func:`choose_steps` plans on the loop's view when the relaxed test
 (:func:`~dashkb.planning.goal_tests.goal_achievable`) allows a plan (flat, or hierarchical from
 :data:`~dashkb.planning.hierarchy.HIERARCHY_MIN_NODES` nodes on, refining only the first
-room-level segment); when there is none, it chooses plain frontier exploration
-(:func:`~dashkb.planning.frontier.nearest_placeholder_steps`): room-aware with expectations on
+room-level segment). With ``ExploreConfig.policy = "bets"`` every placeholder carries a bet on
+a find goal's category (:mod:`~dashkb.planning.bets`), so there is a plan while one is
+reachable, and the frontier (:func:`~dashkb.planning.frontier.nearest_placeholder_steps`, the
+nearest placeholder) covers planner errors and timeouts. The default ``"frontier"`` policy
+chooses the frontier whenever there is no plan: room-aware with expectations on
 (:func:`~dashkb.planning.frontier.closed_room_places`; for a goal category the DGSM does not
 know, the places a person named as another room category) and doors first
 (:func:`door_placeholders`, within ``ExploreConfig.door_margin_m``).
@@ -12,6 +15,7 @@ know, the places a person named as another room category) and doors first
 
 from __future__ import annotations
 
+import resource
 import shutil
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -37,7 +41,8 @@ __all__ = ["ProblemFiles", "PlanChoice", "choose_steps", "door_placeholders", "k
 class PlanChoice:
     """What :func:`choose_steps` chose: the steps (may be []), their source (``planner``,
     ``frontier`` or ``none``), a failure reason (the run ends) or None, and the planning time [s]
-    (the relaxed test, the problem and the planner; not the writing of the problem file).
+    (the relaxed test, the problem and the planner; not the writing of the problem file), and its CPU
+time [s] (this process's and the planner processes', :func:`cpu_seconds`: comparable under load).
 
     :attr:`decision` names the choice for the loop's count: ``planner``, ``fallback`` (frontier
     steps) or None (no steps were chosen by the frontier, or the run ends)."""
@@ -46,6 +51,7 @@ class PlanChoice:
     source: str
     failure: str | None
     planning_s: float
+    planning_cpu_s: float = 0.0
 
     @property
     def decision(self) -> str | None:
@@ -54,6 +60,13 @@ class PlanChoice:
         if self.source == "planner":
             return "planner"
         return "fallback" if self.source == "frontier" and self.steps else None
+
+
+def cpu_seconds() -> float:
+    """[s] CPU time (user + system) of this process and of its finished child processes (the
+    planners run as children)."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
 def unknown_find_goal(goal: Goal, classes: Iterable) -> bool:
@@ -101,7 +114,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
             returns the problem file's name (or None).
     """
     c = config
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     classes = tuple(classes)
     if goal.node is not None and goal.node not in view:
         ev.update(status="unsolvable", source="none", reason=f"node {goal.node} is not in the knowledge base")
@@ -119,19 +132,20 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
         else:
             res = solve_flat(view, goal, planner=c.planner, timeout=c.plan_timeout_s, costs=c.costs,
                              assume=c.expectations, validate=False, keep_pddl=keep_pddl, search=search)
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, cpu_seconds() - c0
         ev["method"] = method
         ev["problem"] = on_planned(view, res, method == "hierarchical") if on_planned is not None else None
     else:
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, cpu_seconds() - c0
     ev["planning_s"] = round(dt, 4)
+    ev["planning_cpu_s"] = round(dc, 4)
     if res is not None:
         ev.update(status=res.status.value, planner=res.planner, reason=res.reason, cost=res.cost,
                   actions=list(res.actions), assumptions=[list(a) for a in res.assumptions],
                   asked=[list(a) for a in res.asked], timings={k: round(v, 4) for k, v in res.timings.items()})
         if res.status in (PlanStatus.PLANNER_NOT_INSTALLED, PlanStatus.ERROR):
             ev["source"] = "none"
-            return PlanChoice([], "none", f"planner {c.planner}: {res.status.value}: {res.reason}", dt)
+            return PlanChoice([], "none", f"planner {c.planner}: {res.status.value}: {res.reason}", dt, dc)
         if res.solved:
             steps = list(res.steps)
             if committing:
@@ -142,18 +156,19 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
             if res.unrefined:
                 ev["unrefined"] = [str(s) for s in res.unrefined]
             ev["source"] = "planner"
-            return PlanChoice(steps, "planner", None, dt)
+            return PlanChoice(steps, "planner", None, dt, dc)
     else:
         ev.update(status="unsolvable", reason="no action reachable achieves the goal (relaxed test)",
                   source="relaxed")
     # why the planner's plan was not taken: the relaxed test, or the planner's status
     ev["fallback_for"] = "relaxed" if res is None else res.status.value
-    # no plan: frontier exploration, room-aware with expectations on
+    # no plan: frontier exploration; the frontier policy's is room-aware with expectations on
     avoid: set[int] = set()
-    if c.expectations and known_find_goal(goal, classes):
+    heuristic = c.policy == "frontier"
+    if heuristic and c.expectations and known_find_goal(goal, classes):
         avoid = closed_room_places(view, goal.category, novel_closed=True)
         ev["avoided_places"] = len(avoid)
-    elif c.expectations and unknown_find_goal(goal, classes):
+    elif heuristic and c.expectations and unknown_find_goal(goal, classes):
         # rooms the DGSM recognises as another category; when the robot asks anywhere, only
         # what a person named (the DGSM may take a room of the goal for a known one)
         avoid = set() if ask_all(goal, c, classes) else closed_room_places(view, goal.category)
@@ -161,13 +176,13 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
         named = [q for q, a in asked.items() if a is not None and a != goal.category and a not in CONNECTOR_CATEGORIES]
         avoid |= answered_places(view, named, view.rooms, hops=c.answer_hops)
         ev["avoided_places"] = len(avoid)
-    prefer = door_placeholders(goal, expectations) if c.door_margin_m > 0 else set()
+    prefer = door_placeholders(goal, expectations) if heuristic and c.door_margin_m > 0 else set()
     if prefer:
         ev["door_placeholders"] = len(prefer)
     steps = nearest_placeholder_steps(view, c.costs, avoid=avoid, prefer=prefer, prefer_margin_m=c.door_margin_m)
     ev["frontier"] = [str(s) for s in steps]
     ev["source"] = "frontier" if steps else "none"
-    return PlanChoice(steps, "frontier", None, dt)
+    return PlanChoice(steps, "frontier", None, dt, dc)
 
 
 class ProblemFiles:

@@ -28,6 +28,11 @@ its plans cost the optimum (``fast-downward-opt``: A* with LM-cut) for ``at``,
 1,000-node floor the optimal search times out on ``explore`` (25 placeholders) while this one
 plans in seconds, 22 % cheaper than greedy best-first search.
 
+**Incremental replanning.** The Fast Downward searches are deterministic, so a problem text
+that was planned already (the view did not change in anything the problem states) gets the
+same plan again: :func:`solve_flat` keeps the last :data:`PLAN_CACHE_SIZE` solved or unsolvable
+runs by (planner, search, problem text) and answers those from memory (``timings["cached"]``).
+
 Plans are validated with unified-planning's ``SequentialPlanValidator`` on problems small
 enough (``validate="auto"``: up to ``VALIDATE_MAX_NODES`` nodes; the validator, like the
 writer, grounds every fluent).
@@ -37,8 +42,10 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
+from dashkb.planning.bets import goal_bets, placeholder_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.planners import (
@@ -74,6 +81,24 @@ __all__ = [
 
 #: validate="auto" validates plans of problems with at most this many nodes.
 VALIDATE_MAX_NODES = 200
+
+#: Fast Downward runs remembered by (planner, search, problem text) (see the module docstring).
+PLAN_CACHE_SIZE = 32
+_PLAN_CACHE: OrderedDict = OrderedDict()
+
+
+def _cached_run(facts: ProblemFacts, planner: str, timeout, search, route, text) -> tuple[PlannerRun, bool]:
+    """``run_planner``, answered from :data:`_PLAN_CACHE` for a problem text planned already."""
+    key = (planner, search, text) if text is not None and planner in FD_SEARCH and route != "up" else None
+    if key is not None and key in _PLAN_CACHE:
+        _PLAN_CACHE.move_to_end(key)
+        return _PLAN_CACHE[key], True
+    run = run_planner(facts, planner, timeout=timeout, search=search, route=route, text=text)
+    if key is not None and run.status in (PlanStatus.SOLVED, PlanStatus.UNSOLVABLE):
+        _PLAN_CACHE[key] = run
+        while len(_PLAN_CACHE) > PLAN_CACHE_SIZE:
+            _PLAN_CACHE.popitem(last=False)
+    return run, False
 
 
 @dataclass(frozen=True)
@@ -189,7 +214,8 @@ def plan_steps_from_lines(lines, facts: ProblemFacts) -> list[PlanStep]:
     """The steps of a planner's plan lines (``(action args)``), each with its cost from ``facts``."""
     value = facts.value_of
     fn = {"move": "path-cost", "explore": "path-cost", "recognise-place": "category-cost",
-          "recognise-room": "room-cost", "assume-category": "assume-cost", "ask-person": None,
+          "recognise-room": "room-cost", "assume-category": "assume-cost", "assume-beyond": "beyond-cost",
+          "ask-person": None,
           "go": "door-cost", "explore-from": "explore-cost"}
     room_fn = {"recognise-room": "room-cost", "recognise-place": "place-cost", "assume-category": "expect-cost",
                "ask-person": "ask-cost"}
@@ -215,7 +241,7 @@ def plan_steps_from_lines(lines, facts: ProblemFacts) -> list[PlanStep]:
             if name in ("move", "explore"):
                 src, tgt = node_from_name(args[0]), node_from_name(args[1])
                 node = tgt
-            elif name in ("recognise-place", "assume-category", "ask-person"):
+            elif name in ("recognise-place", "assume-category", "assume-beyond", "ask-person"):
                 node, cat = node_from_name(args[0]), args[1]
             elif name == "recognise-room":
                 node, cat = node_from_name(args[0]), args[2]
@@ -234,7 +260,7 @@ def plan_summary(steps) -> tuple[tuple, tuple, tuple, tuple, tuple]:
             places.append(s.target)
             if s.action == "explore":
                 explored.append(s.target)
-        elif s.action == "assume-category":
+        elif s.action in ("assume-category", "assume-beyond"):
             assumptions.append((s.node, s.category))
         elif s.action == "ask-person":
             asked.append((s.node, s.category))
@@ -266,7 +292,13 @@ def bets_text(assumptions, asked, view: PlanningView) -> str:
     """The reason text of a plan's bets: the placeholders it assumes and the people it asks."""
     parts = []
     for node, c in assumptions:
-        parts.append(f"assumes placeholder {node_name(node)} is {c} (P={view.expectations[node].get(c, 0):.2f})")
+        if view.room_prior:
+            p_at, p_beyond = placeholder_bets(view, c).get(node, (0.0, 0.0)) if node in view else (0.0, 0.0)
+            parts.append(f"assumes placeholder {node_name(node)} is {c} or leads to one (P={p_at:.2g} at it, "
+                         f"{p_beyond:.2g} through a door)")
+        else:
+            parts.append(f"assumes placeholder {node_name(node)} is {c} "
+                         f"(P={view.expectations.get(node, {}).get(c, 0):.2f})")
     for node, c in asked:
         parts.append(f"asks a person at novel place {node_name(node)}, hoping for {c} "
                      f"(P={view.novel_answers.get(c, 0):.2f})")
@@ -331,7 +363,8 @@ def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(
     else:
         parts.append(f"no known {what} of category {c} is reachable from {node_name(view.robot)} "
                      f"({len(known)} known)")
-    exp = [h for h in h_reach if view.expectations.get(h, {}).get(c, 0.0) >= minp]
+    betted = {h for h, *_ in goal_bets(view, c, costs)}
+    exp = [h for h in h_reach if h in betted]
     if h_reach:
         s = "placeholder could" if len(h_reach) == 1 else "placeholders could"
         if not assume:
@@ -390,13 +423,16 @@ def solve_flat(
     t0 = time.perf_counter()
     facts = place_facts(view, goal, costs, assume=assume, prune=prune)
     text = pddl_from_facts(facts) if (keep_pddl or (planner in FD_SEARCH and route != "up")) else None
+    cached_flag = False
     t1 = time.perf_counter()
     if not facts.goals:  # nothing left to do, or nothing of it reachable (left_out: unsolvable)
         run = PlannerRun(PlanStatus.UNSOLVABLE if facts.left_out else PlanStatus.SOLVED, ())
     else:
-        run = run_planner(facts, planner, timeout=timeout, search=search, route=route, text=text)
+        run, cached_flag = _cached_run(facts, planner, timeout, search, route, text)
     t2 = time.perf_counter()
     timings = {"problem_s": t1 - t0, "planner_s": t2 - t1}
+    if cached_flag:
+        timings["cached"] = 1.0
     installed = installed_planners() if run.status is PlanStatus.PLANNER_NOT_INSTALLED else ()
     if run.status is not PlanStatus.SOLVED:
         reason = run.reason

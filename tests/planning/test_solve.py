@@ -47,6 +47,11 @@ def test_assumptive_exploration_is_chosen_when_no_known_place_satisfies_the_goal
     assert [s.action for s in r.steps[-2:]] == ["explore", "assume-category"]
     assert r.explored == (19,) and r.assumptions == ((19, "kitchen"),)
     assert "assumes placeholder n19 is kitchen (P=0.60)" in r.reason
+    # with a room prior (the bets), the bet is gated by the room it extends: the large office
+    # (P = 0.9 of known offices), 0.6 x 0.1
+    from dataclasses import replace
+    g = solve_flat(replace(v, room_prior={"kitchen": 0.1}), "find-place:kitchen")
+    assert "assumes placeholder n19 is kitchen or leads to one (P=0.06 at it, 0 through a door)" in g.reason
     # a known place of the category is preferred to the bet: recognised, no exploration
     r2 = solve_flat(v, "find-place:large_office")
     assert r2.solved and r2.steps[-1].action == "recognise-place" and not r2.explored
@@ -220,3 +225,17 @@ def test_an_unknown_planner_is_refused_by_the_commands(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("dashkb explore: error: planner 'nosuch' is not installed; installed: "), err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_problem_planned_already_is_answered_from_memory():
+    """Incremental replanning: the same problem text gets the same plan without a planner run."""
+    from dashkb.planning import solve
+
+    solve._PLAN_CACHE.clear()
+    v = two_room_view()
+    first = solve_flat(v, "at:18", validate=False)
+    again = solve_flat(v, "at:18", validate=False)
+    assert "cached" not in first.timings and again.timings["cached"] == 1.0
+    assert again.steps == first.steps and again.cost == first.cost
+    other = solve_flat(v, "at:17", validate=False)      # another problem: planned
+    assert "cached" not in other.timings and other.places[-1] == 17
