@@ -11,7 +11,7 @@ import numpy as np
 
 from dashkb.errors import NoPathError
 from dashkb.perception.occupancy import occupancy_map_from_log_odds
-from dashkb.perception.simulator import grid_path, path_grid_from_map
+from dashkb.perception.paths import grid_path, path_grid_from_map
 
 __all__ = ["path_in_own_map", "ESCAPE_M"]
 

@@ -219,7 +219,7 @@ def route_along_points(world, points, *, snap_m: float = 0.6, path_grid=None) ->
     such cell or in another region are skipped. Returns ``(route, skipped)``.
     """
     from dashkb.errors import NoPathError
-    from dashkb.perception.simulator import grid_path, path_grid_from_map
+    from dashkb.perception.paths import grid_path, path_grid_from_map
 
     pg = path_grid if path_grid is not None else path_grid_from_map(world.map, robot_radius=0.2, resolution=0.1)
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
@@ -510,7 +510,7 @@ def _drive_sequence(root: str, building: str, floor_dir: str, pts: np.ndarray, s
     import warnings
 
     from dashkb.perception.cold import cold_floor_world
-    from dashkb.perception.simulator import path_grid_from_map
+    from dashkb.perception.paths import path_grid_from_map
 
     key = (root, building, floor_dir)
     if key not in _DRIVE_WORLDS:

@@ -7,11 +7,10 @@ from pathlib import Path
 
 PLANNING = Path(__file__).resolve().parents[2] / "dashkb" / "planning"
 
-#: what planning may import from perception: sensor types, occupancy / polar / path grids
-#: (the path grids live in the simulator module), and the file helpers
+#: what planning may import from perception: sensor types, occupancy / polar / path grids, and
+#: the file helpers; never the simulator
 PERCEPTION_OK = {"dashkb.perception.sensors", "dashkb.perception.maps", "dashkb.perception.occupancy",
-                 "dashkb.perception.polar", "dashkb.perception.io"}
-PATH_GRIDS = {"grid_path", "path_grid_from_map", "PathGrid"}
+                 "dashkb.perception.polar", "dashkb.perception.paths", "dashkb.perception.io"}
 
 
 def _modules():
@@ -35,10 +34,7 @@ def test_planning_imports_at_the_top_and_from_perception_only_sensor_and_map_typ
                 assert all(n.startswith("unified_planning") for n in names), (path.name, node.lineno, names)
             for n in names:
                 if n.startswith("dashkb.perception"):
-                    if n == "dashkb.perception.simulator":
-                        assert {a.name for a in node.names} <= PATH_GRIDS, (path.name, node.lineno)
-                    else:
-                        assert n in PERCEPTION_OK, (path.name, node.lineno, n)
+                    assert n in PERCEPTION_OK, (path.name, node.lineno, n)
 
 
 def _depth(obj) -> int:
