@@ -458,6 +458,24 @@ def _peek_layout(reader, bag: Path, scan_topic: str) -> dict:
 # --------------------------------------------------------------------------- the stream
 
 
+def _read_raw(reader, topics: list[str], bag: Path, errors: tuple, of: str = "") -> Iterator[tuple]:
+    """The ``(connection, bag time [ns], raw bytes)`` of the topics' messages in bag order; a
+    reader error stops it with a :class:`FileFormatError` naming the message it could not read
+    (``of``: what the messages are of, for the text)."""
+    it = reader.messages(_connections(reader, topics))
+    index = 0
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except errors as err:
+            raise FileFormatError(f"cannot read past message {index}{of}: {_describe(err)}",
+                                  path=str(bag), line=index + 1) from err
+        index += 1
+        yield item
+
+
 def _messages(
     bag: Path,
     is_ros1: bool,
@@ -475,18 +493,7 @@ def _messages(
         heap: list[tuple[float, int, Message]] = []
         newest = -math.inf  # newest stamp read so far
         released = -math.inf  # stamp of the last message yielded
-        index = 0
-        it = reader.messages(_connections(reader, topics))
-        while True:
-            try:
-                conn, bag_ns, raw = next(it)
-            except StopIteration:
-                break
-            except errors as err:
-                raise FileFormatError(
-                    f"cannot read past message {index}: {_describe(err)}", path=str(bag), line=index + 1
-                ) from err
-            index += 1
+        for index, (conn, bag_ns, raw) in enumerate(_read_raw(reader, topics, bag, errors), start=1):
             topic = conn.topic
             per_topic[topic] += 1
             where = f"{topic} message {per_topic[topic]}"
@@ -573,17 +580,9 @@ def read_pose_topic(path: str | os.PathLike, topic: str):
                                     f"{', '.join(POSE_TYPES)}")
         msgtype = topics[topic]
         zero_reported = False
-        it = reader.messages(_connections(reader, [topic]))
         index = 0
-        while True:
-            try:
-                conn, bag_ns, raw = next(it)
-            except StopIteration:
-                break
-            except errors as err:
-                raise FileFormatError(f"cannot read past message {index} of {topic}: {_describe(err)}",
-                                      path=str(bag), line=index + 1) from err
-            index += 1
+        for index, (conn, bag_ns, raw) in enumerate(_read_raw(reader, [topic], bag, errors, f" of {topic}"),
+                                                    start=1):
             where = f"{topic} message {index}"
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
