@@ -8,11 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dashkb.perception.io import default_data_dir
 from dashkb.perception.sensors import Odometry
 
 ROOT = Path(__file__).resolve().parents[2]
-LOG = default_data_dir() / "carmen-radish-corrected" / "intel-corrected.log.gz"
 
 
 def _bench():
@@ -23,10 +21,10 @@ def _bench():
 
 
 @pytest.fixture(scope="module")
-def messages():
+def messages(carmen_dir):
     from dashkb.perception.carmen import read_carmen
 
-    return list(read_carmen(LOG))
+    return list(read_carmen(carmen_dir / "intel-corrected.log.gz"))
 
 
 def test_gaps_are_five_three_second_holes_over_turns(messages):
@@ -63,9 +61,9 @@ def test_drift_scales_and_turns_every_step(messages):
     assert not any(isinstance(m, Odometry) for m in bench.degrade(messages, "no-odometry", None)[0])
 
 
-def test_a_finished_run_is_read_back_from_the_cache(tmp_path, monkeypatch):
+def test_a_finished_run_is_read_back_from_the_cache(carmen_dir, tmp_path, monkeypatch):
     bench = _bench()
-    argv = ["--logs", "aces", "--slams", "graph", "--conditions", "odometry,drift", "--max-scans", "12",
+    argv = ["--data", str(carmen_dir.parent), "--logs", "aces", "--slams", "graph", "--conditions", "odometry,drift", "--max-scans", "12",
             "--cache", str(tmp_path / "cache"), "--json", str(tmp_path / "a.json")]
     assert bench.main(argv) == 0
     first = json.loads((tmp_path / "a.json").read_text())
