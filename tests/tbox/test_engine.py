@@ -20,13 +20,7 @@ from dashkb.tbox.spn import LEAF, PRODUCT, SPNBuilder, class_mixture_structure, 
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Small tensors: one thread is faster than two on a shared machine (restored after)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _reference(structure, log_w, x, missing, mode):
