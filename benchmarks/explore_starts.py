@@ -42,6 +42,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TIE_M = 0.5  # [m] distances closer than this are a tie
+#: The settings: the frontier policy with expectations, the bets, the nearest frontier.
+SETTINGS = ("expectations", "bets", "nearest")
 
 
 @functools.lru_cache(maxsize=None)
@@ -62,8 +64,8 @@ def _run(args: tuple) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     world_name, goal, start, setting, max_steps, seed, overrides = args
     expectations = setting != "nearest"
-    if setting == "bets":
-        overrides = {**overrides, "policy": "bets"}
+    # each setting names its policy: the comparison does not follow ExploreConfig's default
+    overrides = {**overrides, "policy": "bets" if setting == "bets" else "frontier"}
     from dashkb.planning.loop_config import ExploreConfig
     from dashkb.simulation import explore, true_outcome
 
@@ -76,6 +78,7 @@ def _run(args: tuple) -> dict:
             "expectations": expectations, "status": res.status,
             "reason": res.reason, "distance_m": round(float(res.distance_m), 3), "steps": res.steps,
             "decisions": dict(res.to_dict()["decisions"]), "planning_s": res.to_dict()["planning_s"],
+            "planning_cpu_s": res.to_dict()["planning_cpu_s"], "asks": len(res.answers),
             **true_outcome(world, goal, res), "wall_s": round(time.perf_counter() - t0, 1),
             "actions": [[e["action"], e["outcome"], e["true_pose"]] for e in res.events if e["event"] == "action"]}
 
@@ -112,9 +115,9 @@ def _paired(runs: list[dict], a: str, b: str) -> dict:
 def summarise(runs: list[dict]) -> dict:
     """The per-setting counts and the paired comparisons (see the module docstring)."""
     out: dict = {}
-    for setting in ("expectations", "bets", "nearest"):
+    for setting in SETTINGS:
         rs = [r for r in runs if _setting(r) == setting]
-        if not rs and setting == "bets":
+        if not rs:
             continue
         n_dec = sum(r["planning_s"].get("n", 0) for r in rs)
         out[setting] = {
@@ -127,8 +130,11 @@ def summarise(runs: list[dict]) -> dict:
             "decisions": {k: sum(r["decisions"][k] for r in rs) for k in ("planner", "fallback")},
             "mean_distance_m": statistics.fmean(r["distance_m"] for r in rs) if rs else None,
             "mean_planning_s": (sum(r["planning_s"].get("total", 0.0) for r in rs) / n_dec) if n_dec else None,
+            "mean_planning_cpu_s": (sum((r.get("planning_cpu_s") or {}).get("total", 0.0) for r in rs) / n_dec)
+            if n_dec else None,
         }
-    out["paired"] = _paired(runs, "expectations", "nearest")
+    if "expectations" in out and "nearest" in out:
+        out["paired"] = _paired(runs, "expectations", "nearest")
     if "bets" in out:
         out["paired_bets"] = _paired(runs, "bets", "nearest")
         out["paired_bets_vs_expectations"] = _paired(runs, "bets", "expectations")
@@ -148,6 +154,10 @@ def main(argv=None) -> int:
                     help="an ExploreConfig field for both settings, e.g. --set min_expectation=0.3 (repeatable)")
     ap.add_argument("--bets", action="store_true",
                     help='also run with every decision the planner\'s (ExploreConfig.policy="bets"), setting "bets"')
+    ap.add_argument("--only", nargs="+", choices=SETTINGS, default=None, metavar="SETTING",
+                    help="run only these settings (expectations, bets, nearest), for a quick look")
+    ap.add_argument("--start-index", type=int, nargs="+", default=None, metavar="I",
+                    help="run only these of the --starts poses (0: the far end), for a quick look")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
     overrides = {}
@@ -183,6 +193,13 @@ def main(argv=None) -> int:
     except (TypeError, InvalidInputError) as e:
         ap.error(f"--set: {e}")
     settings = ("expectations", "bets", "nearest") if args.bets else ("expectations", "nearest")
+    if args.only:
+        settings = tuple(k for k in SETTINGS if k in args.only)
+    if args.start_index:
+        bad = [i for i in args.start_index if not 0 <= i < len(starts)]
+        if bad:
+            ap.error(f"--start-index {bad}: there are {len(starts)} starts (0 .. {len(starts) - 1})")
+        starts = [starts[i] for i in args.start_index]
     tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides)
              for s in starts for seed in args.seeds for on in settings]
     t0 = time.perf_counter()
@@ -209,6 +226,8 @@ def main(argv=None) -> int:
         s = summary[k]
         share = "-" if s["planner_share_min"] is None else f"{100 * s['planner_share_min']:.1f} %"
         mp = "-" if s["mean_planning_s"] is None else f"{s['mean_planning_s']:.3f} s"
+        if s.get("mean_planning_cpu_s") is not None:
+            mp += f" ({s['mean_planning_cpu_s']:.3f} s CPU)"
         print(f"{k:<13} true finds {s['true_finds']}/{s['runs']}, false successes {s['false_successes']}, "
               f"other {s['other']}; mean {s['mean_distance_m']:.1f} m; decisions {s['decisions']}, planner share "
               f">= {share} per run; planning {mp} per decision")

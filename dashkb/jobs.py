@@ -77,6 +77,7 @@ def _one_run(world, goal, model, info, out: Path, *, config: ExploreConfig, mapp
         "start": list(loop.start.as_tuple()),
         "planner": config.planner,
         "expectations": config.expectations,
+        "policy": config.policy,
         "ask": ask,
         "kb": str(kb_dir),
         "figures": [str(fig)],
@@ -93,7 +94,7 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
                 seed: int = 0, max_steps: int | None = None, compare: bool = False, particles: int | None = None,
                 progress: bool = True, training: str = "auto", config: ExploreConfig | None = None,
                 mapping: MappingConfig | None = None, novelty_threshold: float | None = None,
-                ask: str = "simulated", observers=()) -> dict:
+                ask: str = "simulated", observers=(), policy: str | None = None) -> dict:
     """The ``dashkb explore`` job: the loop on a world, its figures, knowledge base, PDDL problems
     and log written under ``out_dir``; returns the JSON summary. ``observers``: see
     :class:`~dashkb.planning.explore.ExploreLoop` (the first run's only, not the ``compare`` run's).
@@ -104,6 +105,7 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
     ``"simulated"`` (the world's annotation), ``"terminal"`` (a person at the terminal,
     :class:`~dashkb.planning.person.TerminalPerson`; a figure per question under
     ``out_dir/questions``) or ``"none"`` (no questions: ``ExploreConfig.ask_person`` off).
+    ``policy``: ``ExploreConfig.policy`` (None: the config's).
 
     Raises:
         InvalidInputError: ``ask`` is none of those.
@@ -124,6 +126,8 @@ def run_explore(*, world: str, goal: str, out_dir: str | os.PathLike, planner: s
         changes["max_steps"] = int(max_steps)
     if ask == "none":
         changes["ask_person"] = False
+    if policy is not None:
+        changes["policy"] = policy
     cfg = replace(cfg, **changes)
     mapping = loop_mapping_config() if mapping is None else mapping
     if particles is not None:
@@ -193,7 +197,7 @@ def run_plan(kb_path, goal: str, *, planner: str = DEFAULT_PLANNER, pddl_out=Non
 
 def run_demo(out_dir: str | os.PathLike = "demo-out", *, world: str = "generated:0",
              goal: str = "find-room:meeting_room", data_dir=None, cache_dir=None, seed: int = 0,
-             progress: bool = True, max_steps: int = 400) -> dict:
+             progress: bool = True, max_steps: int = 400, policy: str | None = None) -> dict:
     """The main job (``dashkb demo``, ``make demo``): the plan-and-explore loop from scratch on a
     generated office floor (default ``generated:0``), finding a meeting room, with the default
     DGSM (generated worlds are modelled on generated training floors, trained on first use
@@ -202,7 +206,7 @@ def run_demo(out_dir: str | os.PathLike = "demo-out", *, world: str = "generated
     t0 = time.perf_counter()
     training = "generated" if not world.startswith("cold:") else "auto"
     summary = run_explore(world=world, goal=goal, out_dir=out_dir, data_dir=data_dir, cache_dir=cache_dir, seed=seed,
-                          max_steps=max_steps, progress=progress, training=training)
+                          max_steps=max_steps, progress=progress, training=training, policy=policy)
     summary["wall_s"] = round(time.perf_counter() - t0, 3)
     atomic_write_text(Path(out_dir) / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     return summary

@@ -25,7 +25,10 @@
 ;   (beyond-cost ?n ?c)   = max(1, round(SCALE * -ln (P(doorway | n) * P(c | a room)))), the bet
 ;                           that n is a doorway and the room behind it is of c (+ ASK_COST for
 ;                           a category the DGSM does not know, as above);
-;   (answer-cost ?c)      = ASK_COST + max(1, round(SCALE * -ln P(a person answers c))).
+;   (answer-cost ?n ?c)   = ASK_COST + max(1, round(SCALE * -ln P(a person asked at n answers c))):
+;                           P(c | a novel place) of the answers; with a room prior (policy "bets"),
+;                           for a category the DGSM does not know, the DGSM's evidence at n: the
+;                           room mass of n's own distribution times P(c | a room) (dashkb.planning.bets).
 ; Every action that increases the cost does so once (unified-planning's reader keeps a single
 ; cost per action), and the domain is STRIPS with action costs only (no negative
 ; preconditions), so every planner unified-planning offers can read it.
@@ -43,7 +46,7 @@
     (expected-category ?n - node ?c - category) ; placeholder n is expected to be of category c
     (expected-beyond ?n - node ?c - category)   ; placeholder n may be a door to a room of category c
     (novel ?n - node)                           ; place n is of a category the DGSM does not know
-    (novel-answer ?c - category)                ; a person may name c at a novel place
+    (novel-answer ?n - node ?c - category)      ; a person asked at novel place n may name c
     (asked ?n - node)
     (found-place ?c - category)                 ; the robot is at a place of category c
     (found-room ?c - category))                 ; the robot is in a room of category c
@@ -54,7 +57,7 @@
     (room-cost ?r - room ?c - category) - number
     (assume-cost ?n - node ?c - category) - number
     (beyond-cost ?n - node ?c - category) - number
-    (answer-cost ?c - category) - number)
+    (answer-cost ?n - node ?c - category) - number)
 
   ; -- global navigation: along a path to a known place --------------------------------------
   (:action move
@@ -103,7 +106,7 @@
   ; -- human interaction: at a novel place, ask a person what it is --------------------------
   (:action ask-person
     :parameters (?n - node ?c - category)
-    :precondition (and (at ?n) (novel ?n) (novel-answer ?c))
+    :precondition (and (at ?n) (novel ?n) (novel-answer ?n ?c))
     :effect (and (asked ?n) (found-place ?c) (found-room ?c)
-                 (increase (total-cost) (answer-cost ?c))))
+                 (increase (total-cost) (answer-cost ?n ?c))))
 )

@@ -16,7 +16,7 @@
 ;   (room-cost ?r ?c)      travel to a place of r + the place-level room-cost of r for c;
 ;   (place-cost ?r ?c)     min over places n of r of travel + category-cost(n, c);
 ;   (expect-cost ?r ?c)    min over placeholders n of r of travel + path cost + assume-cost(n, c);
-;   (ask-cost ?r ?c)       min over novel places of r of travel, + answer-cost(c);
+;   (ask-cost ?r ?c)       min over novel places n of r of travel + answer-cost(n, c);
 ;   (explore-cost ?r)      twice the travel to the farthest placeholder of r (out and back).
 (define (domain dash-rooms)
   (:requirements :strips :typing :action-costs)

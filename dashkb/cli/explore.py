@@ -12,7 +12,7 @@ from dashkb.cli.common import add_data, add_json, model_line, write_json
 def _cmd_demo(args: argparse.Namespace) -> int:
     from dashkb.jobs import run_demo
 
-    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed,
+    summary = run_demo(args.out, world=args.world, data_dir=args.data, seed=args.seed, policy=args.policy,
                        progress=not getattr(args, "quiet", False))
     _print_explore(summary)
     print(f"  summary: {Path(args.out) / 'summary.json'}")
@@ -97,7 +97,8 @@ def _cmd_explore(args: argparse.Namespace) -> int:
                               expectations=not args.no_expectations, start=args.start, model_path=args.model,
                               data_dir=args.data, seed=args.seed, max_steps=args.max_steps, compare=args.compare,
                               particles=args.particles, novelty_threshold=args.novelty_threshold,
-                              ask=args.ask, observers=observers, progress=not getattr(args, "quiet", False))
+                              ask=args.ask, observers=observers, policy=args.policy,
+                              progress=not getattr(args, "quiet", False))
     finally:
         for tap in observers:
             tap.close()
@@ -141,9 +142,16 @@ def add_demo(sub) -> None:
     p.add_argument("--world", default="generated:0", help="the world (default generated:0; e.g. cold:stockholm-7 "
                    "with the COLD data)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter (default 0)")
+    _add_policy(p)
     add_data(p)
     add_json(p)
     p.set_defaults(func=_cmd_demo)
+
+
+def _add_policy(p) -> None:
+    p.add_argument("--policy", choices=("bets", "frontier"), default=None,
+                   help="how the loop decides where to explore (default frontier): bets, the planner decides every "
+                   "step on bets priced by the DGSM; frontier, the nearest-placeholder rules where there is no plan")
 
 
 def add_explore(sub) -> None:
@@ -163,6 +171,7 @@ def add_explore(sub) -> None:
     p.add_argument("--model", default=None, help="a trained DGSM (default: the cached default model for the world)")
     p.add_argument("--out", required=True, help="output folder: knowledge.png, kb/, pddl/, plans.jsonl")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the particle filter (default 0)")
+    _add_policy(p)
     p.add_argument("--max-steps", type=int, default=None, help="fail after this many actions (default 2000)")
     p.add_argument("--particles", type=int, default=None, help="particles of the filter (default 30)")
     p.add_argument("--novelty-threshold", type=float, default=None,

@@ -50,7 +50,7 @@ Examples:
     >>> {n: tuple(round(p, 3) for p in b) for n, b in placeholder_bets(v, "small_office").items()}
     {1: (0.1, 0.2), 2: (0.3, 0.0)}
     >>> {n: tuple(round(p, 3) for p in b) for n, b in placeholder_bets(v, "meeting_room").items()}
-    {1: (0.02, 0.01), 2: (0.02, 0.0)}
+    {1: (0.002, 0.01), 2: (0.006, 0.0)}
 """
 
 from __future__ import annotations
@@ -62,8 +62,8 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.planning.view import PlanningView, category_key, default_novel_answers
 
-__all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "known_to_dgsm", "room_gates", "learned_room_prior",
-           "novelty_rate", "room_prior_for_bets"]
+__all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "answer_probabilities", "goal_answers", "known_to_dgsm",
+           "room_gates", "room_mass", "learned_room_prior", "novelty_rate", "room_prior_for_bets"]
 
 #: Categories that connect rooms: their places' placeholders lead on to other rooms.
 CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
@@ -78,6 +78,19 @@ def known_to_dgsm(view: PlanningView, category: str) -> bool:
     return any(category in d for d in view.categories.values())
 
 
+def room_mass(dist: Mapping[str, float] | None) -> float:
+    """P(a room | the DGSM's distribution at a node): ``1 - P(corridor) - P(doorway)`` (the
+    connectors, :data:`CONNECTOR_CATEGORIES`); 1 for a node without a distribution.
+
+    Examples:
+        >>> round(room_mass({"corridor": 0.7, "doorway": 0.1, "small_office": 0.2}), 6), room_mass(None)
+        (0.2, 1.0)
+    """
+    if not dist:
+        return 1.0
+    return min(1.0, max(0.0, 1.0 - sum(float(dist.get(c, 0.0)) for c in CONNECTOR_CATEGORIES)))
+
+
 def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
     """The room gate ``g(n)`` of every placeholder (see the module docstring)."""
     known = known_to_dgsm(view, category)
@@ -86,10 +99,17 @@ def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CO
     for r in view.rooms:
         if r.novel:
             g = 0.0 if known else 1.0
-        else:
+        elif known or r.named:
             g = 1.0 - sum(p for c, p in r.categories.items() if c not in conn)
+        else:  # the DGSM's posterior over its own categories says nothing against one it does not know
+            g = 1.0
         for p in r.places:
             gate_of_room[int(p)] = min(1.0, max(0.0, g))
+    for q, a in view.named.items():  # a person's answer is a fact for the places it covers
+        if a == category:
+            gate_of_room[int(q)] = 1.0
+        elif a not in conn:
+            gate_of_room[int(q)] = 0.0
     out = {int(h): 0.0 for h in view.placeholders()}
     hang = {h: False for h in out}
     for a, b in view.edges.tolist():
@@ -108,10 +128,40 @@ def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float
     out = {}
     for h in view.placeholders().tolist():
         d = view.expectations.get(h, {})
-        p_at = (float(d.get(category, 0.0)) if known else prior) * gates[h]
+        p_at = (float(d.get(category, 0.0)) if known else room_mass(d) * prior) * gates[h]
         p_beyond = float(d.get("doorway", 0.0)) * prior if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
     return out
+
+
+def answer_probabilities(view: PlanningView, category: str) -> dict[int, float]:
+    """Novel place -> P(a person asked there names ``category``).
+
+    Without a room prior (the ``"frontier"`` policy): ``novel_answers[category]`` at every novel
+    place. With one (``"bets"``), for a category the DGSM does not know, the DGSM's evidence at
+    the place: ``P(a room | its own grid) * P(C | a room)``, the room mass of the place's
+    category distribution (:func:`room_mass`) times :attr:`~dashkb.planning.view.PlanningView.room_prior`,
+    the price of a placeholder's bet on the same space seen from outside (a corridor the DGSM
+    recognises is a poor place to ask for a meeting room). A category the DGSM knows is not asked
+    for under the bets: its posterior at a seen place is the place's own recognition.
+
+    Examples:
+        >>> from dashkb.planning.view import planning_view
+        >>> v = planning_view(places={0: (0, 0), 1: (0.8, 0)}, paths=[(0, 1, 0.9)], robot=0, novel=[0, 1],
+        ...                   categories={0: {"corridor": 0.9, "small_office": 0.1},
+        ...                               1: {"corridor": 0.2, "small_office": 0.8}},
+        ...                   novel_answers={"meeting_room": 0.5, "kitchen": 0.5},
+        ...                   room_prior={"small_office": 0.9, "meeting_room": 0.05, "kitchen": 0.05})
+        >>> {n: round(p, 3) for n, p in answer_probabilities(v, "meeting_room").items()}
+        {0: 0.005, 1: 0.04}
+    """
+    if not view.room_prior:
+        p = float(view.novel_answers.get(category, 0.0))
+        return {int(v): p for v in sorted(view.novel)}
+    if known_to_dgsm(view, category):
+        return {}
+    prior = float(view.room_prior.get(category, 0.0))
+    return {int(v): min(1.0, room_mass(view.categories.get(v)) * prior) for v in sorted(view.novel)}
 
 
 def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, str, float, int]]:
@@ -136,6 +186,14 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
         if p_beyond >= lo:
             out.append((h, "expected-beyond", "beyond-cost", p_beyond, extra))
     return out
+
+
+def goal_answers(view: PlanningView, category: str, costs) -> dict[int, float]:
+    """Novel place -> P(a person names ``category`` there) for the places where it gives a fact
+    (:func:`answer_probabilities`): from the cost model's ``min_bet_probability`` on for a view
+    with a room prior (the bets), from ``min_probability`` on without one."""
+    lo = costs.min_bet_probability if view.room_prior else costs.min_probability
+    return {v: p for v, p in answer_probabilities(view, category).items() if p >= lo}
 
 
 def learned_room_prior(model, classes) -> dict[str, float]:

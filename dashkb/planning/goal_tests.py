@@ -22,7 +22,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dashkb.planning.bets import goal_bets
+from dashkb.planning.bets import goal_answers, goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import (PlanningView, category_key, default_novel_answers, planning_view_from_kb,
@@ -90,7 +90,8 @@ def with_named_places(view: PlanningView, asked: Mapping[int, str | None]) -> Pl
     for r in view.rooms:
         said = [named[q] for q in r.places if q in named]
         if said:
-            r = replace(r, categories={a: said.count(a) / len(said) for a in sorted(set(said))}, novel=False)
+            r = replace(r, categories={a: said.count(a) / len(said) for a in sorted(set(said))}, novel=False,
+                        named=True)
         rooms.append(r)
     return replace(view, categories=cats, rooms=tuple(rooms), novel=frozenset(v for v in view.novel if v not in named))
 
@@ -113,6 +114,7 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
       set (may be asked about), with :func:`~dashkb.planning.view.default_novel_answers`;
     * a person's answers as facts (:func:`with_named_places`);
     * ``room_prior``, P(category | a room not yet seen), for the bets (:mod:`~dashkb.planning.bets`);
+    * ``named``: each answer for the places it covers (:func:`answered_places`), for the bets;
     * cut to the nodes the robot can reach over the remaining paths (a placeholder no path
       leads to is not left to explore).
     """
@@ -154,6 +156,12 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
             changes["novel"] = frozenset(v for v in view.novel if v not in gone)
     if room_prior:
         changes["room_prior"] = dict(room_prior)
+    said = [(int(q), category_key(a)) for q, a in asked.items() if a is not None and int(q) in view]
+    if said:  # the places each answer covers, then the asked places themselves
+        places = {int(v) for v in view.nodes[~view.placeholder]}
+        named = {p: a for q, a in said for p in answered_places(view, [q], rooms, hops=answer_hops) if p in places}
+        named.update((q, a) for q, a in said if q in places)
+        changes["named"] = named
     view = replace(view, **changes) if changes else view
     view = with_named_places(view, asked)
     reach = view.reachable()
@@ -225,7 +233,7 @@ def goal_achievable(view: PlanningView, goal: str | Goal, costs: CostModel = Cos
             return goal.node in view.novel and goal.node in reach
         return any(v in reach for v in view.novel)
     c = goal.category
-    if any(v in reach for v in view.novel) and view.novel_answers.get(c, 0.0) >= minp:
+    if any(v in reach for v in goal_answers(view, c, costs)):
         return True
     if assume and any(h in reach for h, *_ in goal_bets(view, c, costs)):
         return True

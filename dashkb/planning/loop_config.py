@@ -21,7 +21,10 @@ from dashkb.perception.sensors import ROBOT_RADIUS_M
 from dashkb.planning.costs import CostModel
 from dashkb.planning.solve import DEFAULT_PLANNER
 
-__all__ = ["ExploreConfig", "loop_mapping_config"]
+__all__ = ["POLICIES", "ExploreConfig", "loop_mapping_config"]
+
+#: The loop's policies (:attr:`ExploreConfig.policy`).
+POLICIES = ("bets", "frontier")
 
 
 def loop_mapping_config() -> MappingConfig:
@@ -155,7 +158,7 @@ class ExploreConfig:
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
             raise InvalidInputError(f"ExploreConfig.method must be 'auto', 'flat' or 'hierarchical', got {self.method!r}")
-        if self.policy not in ("bets", "frontier"):
+        if self.policy not in POLICIES:
             raise InvalidInputError(f"ExploreConfig.policy must be 'bets' or 'frontier', got {self.policy!r}")
         if int(self.max_steps) < 1:
             raise InvalidInputError(f"ExploreConfig.max_steps must be >= 1, got {self.max_steps!r}")

@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import goal_bets
+from dashkb.planning.bets import goal_answers, goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import PlanningView, node_name
@@ -256,10 +256,13 @@ def place_facts(view: PlanningView, goal: str | Goal, costs: CostModel = CostMod
                 stated(pred, fn, (node_name(node), target), p, extra=extra)
     if asking and view.novel:
         atoms.extend(("novel", node_name(v)) for v in sorted(view.novel))
-        for c, p in sorted(view.novel_answers.items()):
-            if p >= minp:
+        target = goal.category if (prune and kind in ("find-place", "find-room")) else None
+        for c in sorted(view.novel_answers):
+            if target is not None and c != target:
+                continue  # only the goal's category answers towards a find goal
+            for v, p in goal_answers(view, c, costs).items():
                 cats.add(c)
-                stated("novel-answer", "answer-cost", (c,), p, extra=int(costs.ask_cost))
+                stated("novel-answer", "answer-cost", (node_name(v), c), p, extra=int(costs.ask_cost))
 
     if kind == "at":
         goals = [("at", node_name(goal.node))]

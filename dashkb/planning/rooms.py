@@ -19,7 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import goal_bets
+from dashkb.planning.bets import goal_answers, goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.problems import ProblemFacts
@@ -342,17 +342,25 @@ def room_problem(view: PlanningView, graph: RoomGraph, goal: str | Goal, costs: 
             answers = {a: p for a, p in answers.items() if a == goal.category}
         else:  # asking needs one answer; the likeliest is the cheapest
             answers = dict(sorted(answers.items(), key=lambda kv: -kv[1])[:1])
+        if kind != "ask" and view.room_prior:  # the bets: the answer's probability is the place's
+            answers = {goal.category: 1.0} if goal_answers(view, goal.category, costs) else {}
+        wanted = None if not (kind == "ask" and goal.node is not None) else goal.node
+        # per answer, the cost of asking at each novel place (answer-cost of places.pddl)
+        ask_at = {a: node_costs((m, int(costs.ask_cost) + costs.probability(p))
+                                for m, p in goal_answers(view, a, costs).items() if wanted is None or m == wanted)
+                  for a in answers}
         for a in answers:
             atoms.append(("novel-answer", a))
             cats.add(a)
-        wanted = None if not (kind == "ask" and goal.node is not None) else goal.node
-        novel = node_costs((m, 0) for m in view.novel if wanted is None or m == wanted)
         for r in regions:
-            if not answers or (v := best(r, novel)) is None:
-                continue
-            atoms.append(("has-novel", r.name))
-            for a, p in answers.items():
-                values.append((("ask-cost", r.name, a), v + int(costs.ask_cost) + costs.probability(p)))
+            has = False
+            for a in answers:
+                if (v := best(r, ask_at[a])) is None:
+                    continue
+                has = True
+                values.append((("ask-cost", r.name, a), v))
+            if has:
+                atoms.append(("has-novel", r.name))
     if kind == "explore":
         for r in regions:
             if r.placeholders:

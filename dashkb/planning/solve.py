@@ -45,7 +45,7 @@ import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
-from dashkb.planning.bets import goal_bets, placeholder_bets
+from dashkb.planning.bets import answer_probabilities, goal_answers, goal_bets, placeholder_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.planners import (
@@ -230,7 +230,7 @@ def plan_steps_from_lines(lines, facts: ProblemFacts) -> list[PlanStep]:
             f = room_fn.get(name, fn.get(name))
             key = (f, *args)
         elif name == "ask-person":
-            key = ("answer-cost", args[1])
+            key = ("answer-cost", args[0], args[1])
         elif name == "recognise-room":
             key = ("room-cost", args[1], args[2])
         else:
@@ -301,7 +301,7 @@ def bets_text(assumptions, asked, view: PlanningView) -> str:
                          f"(P={view.expectations.get(node, {}).get(c, 0):.2f})")
     for node, c in asked:
         parts.append(f"asks a person at novel place {node_name(node)}, hoping for {c} "
-                     f"(P={view.novel_answers.get(c, 0):.2f})")
+                     f"(P={answer_probabilities(view, c).get(node, 0.0):.2g})")
     return "; ".join(parts)
 
 
@@ -376,7 +376,7 @@ def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(
     else:
         parts.append("no placeholder is left to explore")
     novel_reach = [n for n in view.novel if n in reach]
-    if novel_reach and view.novel_answers.get(c, 0.0) < minp:
+    if novel_reach and not any(n in reach for n in goal_answers(view, c, costs)):
         parts.append(f"{len(novel_reach)} novel places, but a person is not expected to name {c} there")
     return "; ".join(parts)
 

@@ -148,12 +148,14 @@ class RoomFacts:
         places: ids of its places.
         categories: category key -> P(category | room).
         novel: whether the room is of a category the DGSM does not know.
+        named: whether its categories are a person's answers (a fact), not the DGSM's posterior.
     """
 
     id: int
     places: tuple[int, ...]
     categories: Mapping[str, float]
     novel: bool = False
+    named: bool = False
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,9 @@ class PlanningView:
         room_prior: category key -> P(category | a room not yet seen): the room behind a
             door, and a category the DGSM does not know at a placeholder
             (:mod:`~dashkb.planning.bets`); empty: no such bets.
+        named: place id -> the category key a person's answer gives it (the asked place and
+            the places the answer covers, :func:`~dashkb.planning.goal_tests.answered_places`):
+            facts for the bets' room gates.
     """
 
     nodes: np.ndarray
@@ -192,6 +197,7 @@ class PlanningView:
     expectations: Mapping[int, Mapping[str, float]] = field(default_factory=dict)
     novel_answers: Mapping[str, float] = field(default_factory=dict)
     room_prior: Mapping[str, float] = field(default_factory=dict)
+    named: Mapping[int, str] = field(default_factory=dict)
     _index: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -254,7 +260,7 @@ class PlanningView:
                     raise InvalidInputError(f"place {p} is in two rooms, {seen[p]} and {r.id}")
                 seen[p] = int(r.id)
             rooms.append(RoomFacts(int(r.id), places, _frozen_dist(r.categories, f"categories of room {r.id}"),
-                                   bool(r.novel)))
+                                   bool(r.novel), bool(r.named)))
         if len({r.id for r in rooms}) != len(rooms):
             raise InvalidInputError("PlanningView.rooms must have distinct ids")
         exp = {}
@@ -265,6 +271,12 @@ class PlanningView:
             exp[int(node)] = _frozen_dist(dist, f"expectations of placeholder {node}")
         answers = _frozen_dist(self.novel_answers, "novel_answers")
         room_prior = _frozen_dist(self.room_prior, "room_prior")
+        named = {}
+        for node, key in dict(self.named).items():
+            i = index.get(int(node))
+            if i is None or ph[i]:
+                raise InvalidInputError(f"PlanningView.named: {node} is not a place of the view")
+            named[int(node)] = _check_key(key, f"PlanningView.named[{node}]")
         for name, value in (("nodes", nodes), ("placeholder", ph), ("xy", xy), ("edges", edges),
                             ("probability", prob), ("length_m", length)):
             value = np.array(value, copy=True)
@@ -277,6 +289,7 @@ class PlanningView:
         object.__setattr__(self, "expectations", MappingProxyType(exp))
         object.__setattr__(self, "novel_answers", answers)
         object.__setattr__(self, "room_prior", room_prior)
+        object.__setattr__(self, "named", MappingProxyType(named))
         object.__setattr__(self, "_index", index)
 
     # -- queries ----------------------------------------------------------------------------
@@ -539,10 +552,10 @@ def restrict_view(view: PlanningView, nodes: Iterable[int], *, robot: int | None
     for r in view.rooms:
         kept = tuple(p for p in r.places if p in places)
         if kept:
-            rooms.append(RoomFacts(r.id, kept, r.categories, r.novel))
+            rooms.append(RoomFacts(r.id, kept, r.categories, r.novel, r.named))
     return PlanningView(
         ids, ph, view.xy[keep], view.edges[emask], view.probability[emask], view.length_m[emask], robot,
         {k: v for k, v in view.categories.items() if k in places},
         frozenset(v for v in view.novel if v in places), tuple(rooms),
         {k: v for k, v in view.expectations.items() if k in idset and k not in explored},
-        view.novel_answers, view.room_prior)
+        view.novel_answers, view.room_prior, {k: a for k, a in view.named.items() if k in places})

@@ -40,10 +40,13 @@ def test_the_two_bets_by_hand():
     b = placeholder_bets(v, "small_office")
     # at it: P(C | n) (no room: gate 1); beyond it: P(doorway | n) * P(C | a room)
     assert b[10] == pytest.approx((0.05, 0.6 * 0.5)) and b[11] == pytest.approx((0.05, 0.02 * 0.5))
-    # a category the DGSM does not know: P(novel) prior(C | novel) at it, the same behind a door
+    # a category the DGSM does not know: P(a room | n) P(C | a room) at it (the expectation's mass
+    # off the connectors: 1 - 0.6 - 0.35 at 10, 1 - 0.02 - 0.93 at 11), P(doorway | n) P(C | a room) behind a door
     u = placeholder_bets(v, "meeting_room")
     p = 0.2 / 15
-    assert u[10] == pytest.approx((p, 0.6 * p)) and u[11] == pytest.approx((p, 0.02 * p))
+    assert u[10] == pytest.approx((0.05 * p, 0.6 * p)) and u[11] == pytest.approx((0.05 * p, 0.02 * p))
+    office = corridor_view(expectations={10: _exp(0.1, 0.8, 0.1), 11: _exp(0.02, 0.05)})
+    assert placeholder_bets(office, "meeting_room")[10] == pytest.approx((0.8 * p, 0.1 * p))
     # a connector goal has no bet behind a door
     assert placeholder_bets(v, "corridor")[10] == pytest.approx((v.expectations[10]["corridor"], 0.0))
 
@@ -77,7 +80,7 @@ def test_the_bets_are_facts_of_the_problem_with_their_costs():
     # an unknown category's bet is settled by a person: its cost adds the ask cost
     u = place_facts(v, "find-room:meeting_room", costs).value_of
     p = 0.2 / 15
-    assert u[("assume-cost", "n10", "meeting_room")] == costs.ask_cost + round(-100 * math.log(p))
+    assert u[("assume-cost", "n10", "meeting_room")] == costs.ask_cost + round(-100 * math.log(0.05 * p))
     assert u[("beyond-cost", "n10", "meeting_room")] == costs.ask_cost + round(-100 * math.log(0.6 * p))
     # below min_bet_probability: no fact; then the relaxed test finds no plan
     weak = corridor_view(expectations={10: _exp(0.0, 0.0), 11: _exp(0.0, 0.0)}, room_prior={})

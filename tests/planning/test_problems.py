@@ -98,7 +98,9 @@ def test_facts_state_what_the_view_holds():
     assert ("of-category", "n1", "corridor") not in atoms          # 0.2 < min_known_probability
     assert ("of-category", "n3", "corridor") not in atoms          # novel: its classes do not hold
     assert f.value_of[("assume-cost", "n2", "kitchen")] == 69
-    assert f.value_of[("answer-cost", "kitchen")] == 300 + 92      # ask cost + round(100 * -ln 0.4)
+    assert f.value_of[("answer-cost", "n3", "kitchen")] == 300 + 92  # ask cost + round(100 * -ln 0.4)
+    assert ("novel-answer", "n3", "kitchen") in atoms
+    assert not any(a[0] == "novel-answer" and a[2] == "meeting_room" for a in atoms)  # not the goal's answer
     assert f.goals == [("found-place", "kitchen")]
     # pruning: an at goal needs no semantics
     assert {a[0] for a in place_facts(v, "at:4").atoms} == {"at", "explored", "placeholder", "path"}
