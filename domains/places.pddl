@@ -20,7 +20,7 @@
 ;                           peripersonal grid; with a room prior (the loop's policy "bets",
 ;                           which also states beyond-cost) times the gate of the room n extends (a room
 ;                           recognised as another category makes it expensive); for a category
-;                           the DGSM does not know, P(novel) * prior(c | novel), plus ASK_COST
+;                           the DGSM does not know, P(a room | n) * P(novel) * prior(c | novel), + ASK_COST
 ;                           (only a person's answer settles it) (dashkb.planning.bets);
 ;   (beyond-cost ?n ?c)   = max(1, round(SCALE * -ln (P(doorway | n) * P(c | a room)))), the bet
 ;                           that n is a doorway and the room behind it is of c (+ ASK_COST for

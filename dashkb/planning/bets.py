@@ -14,13 +14,18 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
 
 * ``P(c | n)``: the DGSM's expectation at the placeholder (its partial peripersonal grid, the
   unknown cells marginalised; :func:`~dashkb.planning.frontier.expectations_from_window`);
-* for a category the DGSM does not know, ``P(C | n) = P(novel | n) * prior(C | novel)``: the
-  DGSM cannot tell such a category from the geometry, so ``P(novel | n)`` is the novelty rate of
-  the robot's own places (:func:`novelty_rate`, the rule of succession over the semantic
-  layer's novelty flags) and ``prior(C | novel)`` is uniform over the ontology's room
-  categories the model does not know (:func:`~dashkb.planning.view.default_novel_answers`,
-  the same prior a person's answer has). Together they are ``P(C | a room)`` of
-  :attr:`~dashkb.planning.view.PlanningView.room_prior`;
+* for a category the DGSM does not know, ``P(C | n) = P(a room | n) * P(C | a room)``: the
+  DGSM cannot tell such a category from the geometry, but it can tell a room from a connector,
+  so ``P(a room | n)`` is the mass of its expectation off the connectors (:func:`room_mass`) and
+  ``P(C | a room) = P(novel) * prior(C | novel)``, with ``P(novel)`` the novelty rate of the
+  robot's own places (:func:`novelty_rate`, the rule of succession over the semantic layer's
+  novelty flags) and ``prior(C | novel)`` uniform over the ontology's room categories the
+  model does not know (:func:`~dashkb.planning.view.default_novel_answers`, the same prior a
+  person's answer has);
+* **asking at a seen place** ``q`` (``ask-person``) for such a category is priced by the DGSM's
+  evidence at ``q`` itself, not by the prior of unexplored space: ``P(C | q) = P(a room | q's
+  own grid) * P(C | a room)`` (:func:`answer_probabilities`), so a corridor the DGSM recognises
+  is a poor place to ask, and a room-like place a good one;
 * ``P(C | a room)`` (``PlanningView.room_prior``, :func:`room_prior_for_bets`): a room not yet
   seen is novel with ``P(novel)``, else of a known room category in the proportions the DGSM
   learned (its class priors without the connectors, :func:`learned_room_prior`);
@@ -28,9 +33,12 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
   extends ``r``, so a room recognised as another category makes the bet expensive through
   its posterior: ``g = 1 - sum of P(X | r)`` over the room categories ``X`` other than ``C``
   and the connectors (corridors and doorways lead on); a novel room is none of the known
-  categories (``g = 0`` for a known ``C``, 1 for an unknown one); a room a person named is a
-  fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`); no room: ``g = 1``. The
-  largest gate over the places the placeholder hangs from counts.
+  categories (``g = 0`` for a known ``C``, 1 for an unknown one); for an unknown ``C`` the
+  posterior over the DGSM's own categories is no evidence (``g = 1``); a room a person named is
+  a fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`), and so is every place
+  an answer covers (``PlanningView.named``): ``g = 0`` where a person named another room
+  category, 1 where they named ``C``; no room: ``g = 1``. The largest gate over the places the
+  placeholder hangs from counts.
 
 These are the bets of a view with a room prior (the loop's ``ExploreConfig.policy = "bets"``,
 :func:`goal_bets`); without one, the planner bets on the DGSM's expectation as it is. A bet on a

@@ -92,6 +92,12 @@ class ExploreConfig:
             default). Exploring every placeholder is a travelling-salesman problem: weighted
             A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
             after most steps anyway, so the default is greedy best-first search on FF.
+        bets_search: the Fast Downward search for the other goals under ``policy="bets"`` (None:
+            the planner's default): A* on LM-cut, the cheapest plan. The default weighted A*
+            (w = 2, FF) returns plans up to twice the cheapest, and the bets' costs differ by tens
+            of units among hundreds (a unit of travel is 4 cm): on a corridor with a room-like
+            placeholder two paths away it asked a person where the DGSM sees a corridor
+            (cost 1,123) instead of betting on the room (816).
         explore_commit: for an ``explore`` goal, execute the plan only to its first
             placeholder, then replan; new nodes on the way do not trigger a replan. Without
             it, each replan of the whole tour (the planner's tours differ from call to call)
@@ -148,6 +154,7 @@ class ExploreConfig:
     answer_hops: int = 2
     ask_unknown_goal: bool = True
     explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
+    bets_search: str | None = "astar(lmcut())"
     min_expectation: float = 0.5
     explore_commit: bool = True
     explore_max_drops: int | None = 2

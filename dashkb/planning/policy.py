@@ -121,7 +121,9 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
         return PlanChoice([], "none", f"the goal {goal} names node {goal.node}, which the knowledge base does not "
                           f"hold", time.perf_counter() - t0)
     res = None
-    search = c.explore_search if (goal.kind == "explore" and c.planner == "fast-downward") else None
+    search = None
+    if c.planner == "fast-downward":
+        search = c.explore_search if goal.kind == "explore" else (c.bets_search if c.policy == "bets" else None)
     if goal_achievable(view, goal, c.costs, assume=c.expectations):
         method = c.method
         if method == "auto":

@@ -381,6 +381,7 @@ def planning_view(
     expectations: Mapping[int, Mapping[str, float]] | None = None,
     novel_answers: Mapping[str, float] | None = None,
     room_prior: Mapping[str, float] | None = None,
+    named: Mapping[int, str] | None = None,
 ) -> PlanningView:
     """A planning view from plain facts.
 
@@ -391,7 +392,7 @@ def planning_view(
             ``length_m`` may be omitted: the straight-line distance is used). Paths of
             probability 0 are dropped.
         robot: the robot's place.
-        categories, novel, rooms, expectations, novel_answers, room_prior: see :class:`PlanningView`
+        categories, novel, rooms, expectations, novel_answers, room_prior, named: see :class:`PlanningView`
             (``novel_answers`` defaults to :func:`default_novel_answers` when some place is
             novel, else to none).
     """
@@ -423,7 +424,7 @@ def planning_view(
         novel_answers = default_novel_answers() if novel else {}
     return PlanningView(ids, ph, xy, np.array(e, dtype=np.int64).reshape(-1, 2), np.array(pr, dtype=float),
                         np.array(ln, dtype=float), int(robot), categories or {}, novel, tuple(rooms),
-                        expectations or {}, novel_answers, room_prior or {})
+                        expectations or {}, novel_answers, room_prior or {}, named or {})
 
 
 def default_novel_answers() -> dict[str, float]:

@@ -9,6 +9,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.planning.bets import (novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goal_tests import goal_achievable, with_named_places
+from dashkb.planning.loop_config import ExploreConfig
 from dashkb.planning.problems import pddl_problem_signature, pddl_problem_text, place_facts
 from dashkb.planning.solve import PlanStatus, solve_flat
 from dashkb.planning.view import RoomFacts, default_novel_answers, planning_view
@@ -138,3 +139,46 @@ def test_room_prior_and_novelty_rate():
         room_prior_for_bets(M(), KNOWN, 1.5)
     with pytest.raises(InvalidInputError, match="min_bet_probability"):
         CostModel(min_bet_probability=0.5)
+
+
+def test_asking_at_a_seen_place_is_priced_by_the_dgsm_there():
+    """An unknown category (meeting_room): asking where the DGSM recognises a corridor costs
+    -ln(P(a room | its grid) P(C | a room)), so the planner goes on to a room-like placeholder
+    instead; at a place the DGSM takes for a room it asks where it stands. Without a room prior
+    (the frontier policy) every novel place has the answer's prior, as before."""
+    from dashkb.planning.bets import answer_probabilities
+
+    p = 0.2 / 15
+    corridor = {i: {"corridor": 0.95, "doorway": 0.03, "small_office": 0.02} for i in range(5)}
+    office = {**corridor, 0: {"corridor": 0.1, "doorway": 0.05, "small_office": 0.85}}
+    ask_all = dict(novel=range(5), novel_answers=default_novel_answers(),
+                   expectations={10: _exp(0.1, 0.8, 0.1), 11: _exp(0.02, 0.05)})
+    v = corridor_view(categories=corridor, **ask_all)
+    assert answer_probabilities(v, "meeting_room") == pytest.approx({i: 0.02 * p for i in range(5)})
+    costs = CostModel()
+    f = place_facts(v, "find-room:meeting_room", costs).value_of
+    assert f[("answer-cost", "n0", "meeting_room")] == costs.ask_cost + round(-100 * math.log(0.02 * p))
+    best = ExploreConfig().bets_search                          # the cheapest plan (A* on LM-cut)
+    r = solve_flat(v, "find-room:meeting_room", search=best)
+    assert r.solved and not r.asked and r.explored == (10,)      # 0.8 p at the office-like placeholder
+    assert r.cost == 2 * costs.path(0.9, 0.8) + costs.ask_cost + costs.probability(0.8 * p)
+    w = corridor_view(categories=office, **ask_all)
+    r2 = solve_flat(w, "find-room:meeting_room", search=best)
+    assert r2.solved and r2.asked == ((0, "meeting_room"),) and not r2.explored
+    # the frontier policy's view (no room prior): the answer's prior at every novel place
+    plain = corridor_view(categories=corridor, room_prior={}, **ask_all)
+    nov = default_novel_answers()["meeting_room"]
+    assert answer_probabilities(plain, "meeting_room") == {i: nov for i in range(5)}
+    # a category the DGSM knows is not asked for under the bets
+    assert answer_probabilities(v, "small_office") == {}
+
+
+def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
+    """A person named place 4 a kitchen: the placeholder hanging from it (11) is no meeting room
+    (gate 0), whatever the DGSM's rooms; a corridor answer leaves the gate open."""
+    v = corridor_view(named={4: "kitchen", 3: "kitchen"})
+    assert room_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
+    assert room_gates(corridor_view(named={4: "corridor"}), "meeting_room") == {10: 1.0, 11: 1.0}
+    assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
+    with pytest.raises(InvalidInputError, match="named"):
+        corridor_view(named={11: "kitchen"})                     # a placeholder is named by no one
