@@ -133,9 +133,9 @@ class ExploreConfig:
             whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
             frontier is a fallback for planner errors and timeouts only. Not the default:
             on the demo floor (``find-room:meeting_room``, a category the shipped model does
-            not know) the bets took every one of 213 decisions but the robot had travelled
-            167 m without reaching the meeting room when stopped, against 47.3 m under the
-            frontier policy (``docs/decisions/0012-planner-bets.md``).
+            not know) the bets took every decision but the robot had travelled 110 m in 152
+            actions without reaching the meeting room when stopped, against 47.3 m under the
+            frontier policy (``docs/decisions/0014-16-ask-priced-by-evidence.md``).
     """
 
     planner: str = DEFAULT_PLANNER
