@@ -7,8 +7,11 @@ the planner may bet that the goal's category ``C`` is found
 * **at** ``n`` (``assume-category``, ``domains/places.pddl``), with
   ``P_at = P(C | n) * g(n)``;
 * **beyond** ``n`` (``assume-beyond``): ``n`` is a doorway and the room behind it is of ``C``,
-  ``P_beyond = P(doorway | n) * P(C | a room)``. A door leads out of any room, so this bet is
-  not gated; it is how doorways are preferred: through ``P(doorway | n)`` in the costs.
+  ``P_beyond = P(doorway | n) * P(C | a room)``. A door leads out of any room, so the DGSM's
+  posterior does not gate this bet; it is how doorways are preferred: through
+  ``P(doorway | n)`` in the costs. Inside a room a person named as another room category
+  neither bet is placed (:func:`named_gates`): the frontier policy's rule that answered rooms
+  are explored last, as a fact of the planning model.
 
 The two outcomes are disjoint, each priced by its own probability. The terms:
 
@@ -71,7 +74,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.planning.view import PlanningView, category_key, default_novel_answers
 
 __all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "answer_probabilities", "goal_answers", "known_to_dgsm",
-           "room_gates", "room_mass", "learned_room_prior", "novelty_rate", "room_prior_for_bets"]
+           "room_gates", "named_gates", "room_mass", "learned_room_prior", "novelty_rate", "room_prior_for_bets"]
 
 #: Categories that connect rooms: their places' placeholders lead on to other rooms.
 CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
@@ -99,6 +102,27 @@ def room_mass(dist: Mapping[str, float] | None) -> float:
     return min(1.0, max(0.0, 1.0 - sum(float(dist.get(c, 0.0)) for c in CONNECTOR_CATEGORIES)))
 
 
+def _hanging_max(view: PlanningView, gate_of_place: Mapping[int, float]) -> dict[int, float]:
+    """Per placeholder, the largest gate of the places it hangs from (1 for a place without
+    one, and for a placeholder that hangs from no place)."""
+    out = {int(h): 0.0 for h in view.placeholders()}
+    hang = {h: False for h in out}
+    for a, b in view.edges.tolist():
+        for h, q in ((a, b), (b, a)):
+            if h in out and q not in out:
+                out[h] = max(out[h], gate_of_place.get(q, 1.0))
+                hang[h] = True
+    return {h: (g if hang[h] else 1.0) for h, g in out.items()}
+
+
+def named_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
+    """Per placeholder, 0 when every place it hangs from is one a person's answer covers as
+    another room category (``PlanningView.named``), else 1: no bet, at it or through a door, is
+    placed inside a room a person named."""
+    conn = set(connectors) | {category}
+    return _hanging_max(view, {int(q): 0.0 for q, a in view.named.items() if a not in conn})
+
+
 def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
     """The room gate ``g(n)`` of every placeholder (see the module docstring)."""
     known = known_to_dgsm(view, category)
@@ -118,26 +142,20 @@ def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CO
             gate_of_room[int(q)] = 1.0
         elif a not in conn:
             gate_of_room[int(q)] = 0.0
-    out = {int(h): 0.0 for h in view.placeholders()}
-    hang = {h: False for h in out}
-    for a, b in view.edges.tolist():
-        for h, q in ((a, b), (b, a)):
-            if h in out and q not in out:
-                out[h] = max(out[h], gate_of_room.get(q, 1.0))
-                hang[h] = True
-    return {h: (g if hang[h] else 1.0) for h, g in out.items()}
+    return _hanging_max(view, gate_of_room)
 
 
 def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float, float]]:
     """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring)."""
     known = known_to_dgsm(view, category)
     gates = room_gates(view, category)
+    named = named_gates(view, category)
     prior = float(view.room_prior.get(category, 0.0))
     out = {}
     for h in view.placeholders().tolist():
         d = view.expectations.get(h, {})
         p_at = (float(d.get(category, 0.0)) if known else room_mass(d) * prior) * gates[h]
-        p_beyond = float(d.get("doorway", 0.0)) * prior if category not in CONNECTOR_CATEGORIES else 0.0
+        p_beyond = float(d.get("doorway", 0.0)) * prior * named[h] if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
     return out
 

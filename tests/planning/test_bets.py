@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import (novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
+from dashkb.planning.bets import (named_gates, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goal_tests import goal_achievable, with_named_places
 from dashkb.planning.loop_config import ExploreConfig
@@ -178,6 +178,9 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     (gate 0), whatever the DGSM's rooms; a corridor answer leaves the gate open."""
     v = corridor_view(named={4: "kitchen", 3: "kitchen"})
     assert room_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
+    assert named_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
+    assert placeholder_bets(v, "meeting_room")[11] == (0.0, 0.0)      # neither bet inside the kitchen
+    assert placeholder_bets(v, "meeting_room")[10][1] > 0
     assert room_gates(corridor_view(named={4: "corridor"}), "meeting_room") == {10: 1.0, 11: 1.0}
     assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
     with pytest.raises(InvalidInputError, match="named"):
