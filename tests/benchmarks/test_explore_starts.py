@@ -38,3 +38,15 @@ def test_summary_counts_settings_and_pairs(bench):
     # without the bets setting, no bets keys; a run the goal was not truly found in is not paired
     s2 = bench.summarise([_run("expectations", 0, 20.0, found=False), _run("nearest", 0, 30.0)])
     assert "bets" not in s2 and "paired_bets" not in s2 and s2["paired"] == {"both_found": 0}
+
+
+def test_summary_of_one_setting_and_planning_cpu(bench):
+    """A quick look runs one setting (``--only bets``): its summary alone, no pairs; the planning
+    CPU per decision is the runs' total over their decisions."""
+    runs = [_run("bets", 0, 18.0, planner=9, fallback=1), _run("bets", 1, 30.0, planner=10)]
+    runs[0]["planning_cpu_s"] = {"n": 10, "total": 1.5}
+    runs[1]["planning_cpu_s"] = {"n": 10, "total": 2.5}
+    s = bench.summarise(runs)
+    assert set(s) == {"bets", "paired_bets", "paired_bets_vs_expectations"}
+    assert s["bets"]["mean_planning_cpu_s"] == pytest.approx(4.0 / 20)
+    assert s["paired_bets"] == {"both_found": 0}
