@@ -196,8 +196,11 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
 
     A view with a :attr:`~dashkb.planning.view.PlanningView.room_prior` (the loop's
     ``policy="bets"``) gets both bets of the module docstring from the cost model's
-    ``min_bet_probability`` on; a view without one the DGSM's expectation of the category
-    as it is, ``expected-category`` from ``min_probability`` on (the ``"frontier"`` policy).
+    ``min_bet_probability`` on, and a placeholder whose bets are both below it (a room gate of
+    0: inside a room a person named, a novel room for a known category) the bet at it at
+    ``min_bet_probability``, the last resort (explored last, nearest first); a view without a
+    room prior the DGSM's expectation of the category as it is, ``expected-category`` from
+    ``min_probability`` on (the ``"frontier"`` policy).
     """
     if not view.room_prior:
         return [(int(h), "expected-category", "assume-cost", float(d[category]), 0)
@@ -207,8 +210,8 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
     lo = costs.min_bet_probability
     out = []
     for h, (p_at, p_beyond) in sorted(placeholder_bets(view, category).items()):
-        if p_at >= lo:
-            out.append((h, "expected-category", "assume-cost", p_at, extra))
+        if p_at >= lo or p_beyond < lo:  # the last resort: a placeholder's bet is at least ``lo``
+            out.append((h, "expected-category", "assume-cost", max(p_at, lo), extra))
         if p_beyond >= lo:
             out.append((h, "expected-beyond", "beyond-cost", p_beyond, extra))
     return out

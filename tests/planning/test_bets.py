@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import (named_gates, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
+from dashkb.planning.bets import (goal_bets, named_gates, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goal_tests import goal_achievable, with_named_places
 from dashkb.planning.loop_config import ExploreConfig
@@ -181,6 +181,13 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     assert named_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
     assert placeholder_bets(v, "meeting_room")[11] == (0.0, 0.0)      # neither bet inside the kitchen
     assert placeholder_bets(v, "meeting_room")[10][1] > 0
+    # ... but it stays a bet of last resort, so that there is a plan while it is reachable
+    costs = CostModel()
+    last = [b for b in goal_bets(v, "meeting_room", costs) if b[0] == 11]
+    assert last == [(11, "expected-category", "assume-cost", costs.min_bet_probability, costs.ask_cost)]
+    only = corridor_view(named={4: "kitchen", 3: "kitchen", 1: "kitchen", 0: "kitchen"})
+    r = solve_flat(only, "find-room:meeting_room", search=ExploreConfig().bets_search)
+    assert r.solved and r.explored == (10,)                      # the nearer of two last resorts
     assert room_gates(corridor_view(named={4: "corridor"}), "meeting_room") == {10: 1.0, 11: 1.0}
     assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
     with pytest.raises(InvalidInputError, match="named"):
