@@ -24,6 +24,11 @@ Usage::
     .venv/bin/python benchmarks/explore_starts.py [--world cold:stockholm-5] [--goal find-room:small_office]
                                                   [--starts 5] [--max-steps 400] [--seeds 0 1 ...] [--jobs 2]
                                                   [--set NAME=VALUE ...] [--bets] [--json FILE]
+                                                  [--only SETTING ...] [--start-index I ...]
+
+Each setting names its policy (``expectations`` and ``nearest`` the frontier policy, ``bets``
+the bets), whatever ``ExploreConfig``'s default. ``--only`` and ``--start-index`` run a part,
+for a quick look.
 """
 
 from __future__ import annotations
