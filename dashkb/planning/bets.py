@@ -7,20 +7,28 @@ the planner may bet that the goal's category ``C`` is found
 * **at** ``n`` (``assume-category``, ``domains/places.pddl``), with
   ``P_at = P(C | n) * g(n)``;
 * **beyond** ``n`` (``assume-beyond``): ``n`` is a doorway and the room behind it is of ``C``,
-  ``P_beyond = P(doorway | n) * P(C | a room)``. A door leads out of any room, so this bet is
-  not gated; it is how doorways are preferred: through ``P(doorway | n)`` in the costs.
+  ``P_beyond = P(doorway | n) * P(C | a room)``. A door leads out of any room, so the DGSM's
+  posterior does not gate this bet; it is how doorways are preferred: through
+  ``P(doorway | n)`` in the costs. Inside a room a person named as another room category
+  neither bet is placed (:func:`named_gates`): the frontier policy's rule that answered rooms
+  are explored last, as a fact of the planning model.
 
 The two outcomes are disjoint, each priced by its own probability. The terms:
 
 * ``P(c | n)``: the DGSM's expectation at the placeholder (its partial peripersonal grid, the
   unknown cells marginalised; :func:`~dashkb.planning.frontier.expectations_from_window`);
-* for a category the DGSM does not know, ``P(C | n) = P(novel | n) * prior(C | novel)``: the
-  DGSM cannot tell such a category from the geometry, so ``P(novel | n)`` is the novelty rate of
-  the robot's own places (:func:`novelty_rate`, the rule of succession over the semantic
-  layer's novelty flags) and ``prior(C | novel)`` is uniform over the ontology's room
-  categories the model does not know (:func:`~dashkb.planning.view.default_novel_answers`,
-  the same prior a person's answer has). Together they are ``P(C | a room)`` of
-  :attr:`~dashkb.planning.view.PlanningView.room_prior`;
+* for a category the DGSM does not know, ``P(C | n) = P(a room | n) * P(C | a room)``: the
+  DGSM cannot tell such a category from the geometry, but it can tell a room from a connector,
+  so ``P(a room | n)`` is the mass of its expectation off the connectors (:func:`room_mass`) and
+  ``P(C | a room) = P(novel) * prior(C | novel)``, with ``P(novel)`` the novelty rate of the
+  robot's own places (:func:`novelty_rate`, the rule of succession over the semantic layer's
+  novelty flags) and ``prior(C | novel)`` uniform over the ontology's room categories the
+  model does not know (:func:`~dashkb.planning.view.default_novel_answers`, the same prior a
+  person's answer has);
+* **asking at a seen place** ``q`` (``ask-person``) for such a category is priced by the DGSM's
+  evidence at ``q`` itself, not by the prior of unexplored space: ``P(C | q) = P(a room | q's
+  own grid) * P(C | a room)`` (:func:`answer_probabilities`), so a corridor the DGSM recognises
+  is a poor place to ask, and a room-like place a good one;
 * ``P(C | a room)`` (``PlanningView.room_prior``, :func:`room_prior_for_bets`): a room not yet
   seen is novel with ``P(novel)``, else of a known room category in the proportions the DGSM
   learned (its class priors without the connectors, :func:`learned_room_prior`);
@@ -28,9 +36,12 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
   extends ``r``, so a room recognised as another category makes the bet expensive through
   its posterior: ``g = 1 - sum of P(X | r)`` over the room categories ``X`` other than ``C``
   and the connectors (corridors and doorways lead on); a novel room is none of the known
-  categories (``g = 0`` for a known ``C``, 1 for an unknown one); a room a person named is a
-  fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`); no room: ``g = 1``. The
-  largest gate over the places the placeholder hangs from counts.
+  categories (``g = 0`` for a known ``C``, 1 for an unknown one); for an unknown ``C`` the
+  posterior over the DGSM's own categories is no evidence (``g = 1``); a room a person named is
+  a fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`), and so is every place
+  an answer covers (``PlanningView.named``): ``g = 0`` where a person named another room
+  category, 1 where they named ``C``; no room: ``g = 1``. The largest gate over the places the
+  placeholder hangs from counts.
 
 These are the bets of a view with a room prior (the loop's ``ExploreConfig.policy = "bets"``,
 :func:`goal_bets`); without one, the planner bets on the DGSM's expectation as it is. A bet on a
@@ -50,7 +61,7 @@ Examples:
     >>> {n: tuple(round(p, 3) for p in b) for n, b in placeholder_bets(v, "small_office").items()}
     {1: (0.1, 0.2), 2: (0.3, 0.0)}
     >>> {n: tuple(round(p, 3) for p in b) for n, b in placeholder_bets(v, "meeting_room").items()}
-    {1: (0.02, 0.01), 2: (0.02, 0.0)}
+    {1: (0.002, 0.01), 2: (0.006, 0.0)}
 """
 
 from __future__ import annotations
@@ -62,8 +73,8 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.planning.view import PlanningView, category_key, default_novel_answers
 
-__all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "known_to_dgsm", "room_gates", "learned_room_prior",
-           "novelty_rate", "room_prior_for_bets"]
+__all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "answer_probabilities", "goal_answers", "known_to_dgsm",
+           "room_gates", "named_gates", "room_mass", "learned_room_prior", "novelty_rate", "room_prior_for_bets"]
 
 #: Categories that connect rooms: their places' placeholders lead on to other rooms.
 CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
@@ -78,6 +89,40 @@ def known_to_dgsm(view: PlanningView, category: str) -> bool:
     return any(category in d for d in view.categories.values())
 
 
+def room_mass(dist: Mapping[str, float] | None) -> float:
+    """P(a room | the DGSM's distribution at a node): ``1 - P(corridor) - P(doorway)`` (the
+    connectors, :data:`CONNECTOR_CATEGORIES`); 1 for a node without a distribution.
+
+    Examples:
+        >>> round(room_mass({"corridor": 0.7, "doorway": 0.1, "small_office": 0.2}), 6), room_mass(None)
+        (0.2, 1.0)
+    """
+    if not dist:
+        return 1.0
+    return min(1.0, max(0.0, 1.0 - sum(float(dist.get(c, 0.0)) for c in CONNECTOR_CATEGORIES)))
+
+
+def _hanging_max(view: PlanningView, gate_of_place: Mapping[int, float]) -> dict[int, float]:
+    """Per placeholder, the largest gate of the places it hangs from (1 for a place without
+    one, and for a placeholder that hangs from no place)."""
+    out = {int(h): 0.0 for h in view.placeholders()}
+    hang = {h: False for h in out}
+    for a, b in view.edges.tolist():
+        for h, q in ((a, b), (b, a)):
+            if h in out and q not in out:
+                out[h] = max(out[h], gate_of_place.get(q, 1.0))
+                hang[h] = True
+    return {h: (g if hang[h] else 1.0) for h, g in out.items()}
+
+
+def named_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
+    """Per placeholder, 0 when every place it hangs from is one a person's answer covers as
+    another room category (``PlanningView.named``), else 1: no bet, at it or through a door, is
+    placed inside a room a person named."""
+    conn = set(connectors) | {category}
+    return _hanging_max(view, {int(q): 0.0 for q, a in view.named.items() if a not in conn})
+
+
 def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
     """The room gate ``g(n)`` of every placeholder (see the module docstring)."""
     known = known_to_dgsm(view, category)
@@ -86,32 +131,63 @@ def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CO
     for r in view.rooms:
         if r.novel:
             g = 0.0 if known else 1.0
-        else:
+        elif known or r.named:
             g = 1.0 - sum(p for c, p in r.categories.items() if c not in conn)
+        else:  # the DGSM's posterior over its own categories says nothing against one it does not know
+            g = 1.0
         for p in r.places:
             gate_of_room[int(p)] = min(1.0, max(0.0, g))
-    out = {int(h): 0.0 for h in view.placeholders()}
-    hang = {h: False for h in out}
-    for a, b in view.edges.tolist():
-        for h, q in ((a, b), (b, a)):
-            if h in out and q not in out:
-                out[h] = max(out[h], gate_of_room.get(q, 1.0))
-                hang[h] = True
-    return {h: (g if hang[h] else 1.0) for h, g in out.items()}
+    for q, a in view.named.items():  # a person's answer is a fact for the places it covers
+        if a == category:
+            gate_of_room[int(q)] = 1.0
+        elif a not in conn:
+            gate_of_room[int(q)] = 0.0
+    return _hanging_max(view, gate_of_room)
 
 
 def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float, float]]:
     """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring)."""
     known = known_to_dgsm(view, category)
     gates = room_gates(view, category)
+    named = named_gates(view, category)
     prior = float(view.room_prior.get(category, 0.0))
     out = {}
     for h in view.placeholders().tolist():
         d = view.expectations.get(h, {})
-        p_at = (float(d.get(category, 0.0)) if known else prior) * gates[h]
-        p_beyond = float(d.get("doorway", 0.0)) * prior if category not in CONNECTOR_CATEGORIES else 0.0
+        p_at = (float(d.get(category, 0.0)) if known else room_mass(d) * prior) * gates[h]
+        p_beyond = float(d.get("doorway", 0.0)) * prior * named[h] if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
     return out
+
+
+def answer_probabilities(view: PlanningView, category: str) -> dict[int, float]:
+    """Novel place -> P(a person asked there names ``category``).
+
+    Without a room prior (the ``"frontier"`` policy): ``novel_answers[category]`` at every novel
+    place. With one (``"bets"``), for a category the DGSM does not know, the DGSM's evidence at
+    the place: ``P(a room | its own grid) * P(C | a room)``, the room mass of the place's
+    category distribution (:func:`room_mass`) times :attr:`~dashkb.planning.view.PlanningView.room_prior`,
+    the price of a placeholder's bet on the same space seen from outside (a corridor the DGSM
+    recognises is a poor place to ask for a meeting room). A category the DGSM knows is not asked
+    for under the bets: its posterior at a seen place is the place's own recognition.
+
+    Examples:
+        >>> from dashkb.planning.view import planning_view
+        >>> v = planning_view(places={0: (0, 0), 1: (0.8, 0)}, paths=[(0, 1, 0.9)], robot=0, novel=[0, 1],
+        ...                   categories={0: {"corridor": 0.9, "small_office": 0.1},
+        ...                               1: {"corridor": 0.2, "small_office": 0.8}},
+        ...                   novel_answers={"meeting_room": 0.5, "kitchen": 0.5},
+        ...                   room_prior={"small_office": 0.9, "meeting_room": 0.05, "kitchen": 0.05})
+        >>> {n: round(p, 3) for n, p in answer_probabilities(v, "meeting_room").items()}
+        {0: 0.005, 1: 0.04}
+    """
+    if not view.room_prior:
+        p = float(view.novel_answers.get(category, 0.0))
+        return {int(v): p for v in sorted(view.novel)}
+    if known_to_dgsm(view, category):
+        return {}
+    prior = float(view.room_prior.get(category, 0.0))
+    return {int(v): min(1.0, room_mass(view.categories.get(v)) * prior) for v in sorted(view.novel)}
 
 
 def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, str, float, int]]:
@@ -120,8 +196,11 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
 
     A view with a :attr:`~dashkb.planning.view.PlanningView.room_prior` (the loop's
     ``policy="bets"``) gets both bets of the module docstring from the cost model's
-    ``min_bet_probability`` on; a view without one the DGSM's expectation of the category
-    as it is, ``expected-category`` from ``min_probability`` on (the ``"frontier"`` policy).
+    ``min_bet_probability`` on, and a placeholder whose bets are both below it (a room gate of
+    0: inside a room a person named, a novel room for a known category) the bet at it at
+    ``min_bet_probability``, the last resort (explored last, nearest first); a view without a
+    room prior the DGSM's expectation of the category as it is, ``expected-category`` from
+    ``min_probability`` on (the ``"frontier"`` policy).
     """
     if not view.room_prior:
         return [(int(h), "expected-category", "assume-cost", float(d[category]), 0)
@@ -131,11 +210,19 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
     lo = costs.min_bet_probability
     out = []
     for h, (p_at, p_beyond) in sorted(placeholder_bets(view, category).items()):
-        if p_at >= lo:
-            out.append((h, "expected-category", "assume-cost", p_at, extra))
+        if p_at >= lo or p_beyond < lo:  # the last resort: a placeholder's bet is at least ``lo``
+            out.append((h, "expected-category", "assume-cost", max(p_at, lo), extra))
         if p_beyond >= lo:
             out.append((h, "expected-beyond", "beyond-cost", p_beyond, extra))
     return out
+
+
+def goal_answers(view: PlanningView, category: str, costs) -> dict[int, float]:
+    """Novel place -> P(a person names ``category`` there) for the places where it gives a fact
+    (:func:`answer_probabilities`): from the cost model's ``min_bet_probability`` on for a view
+    with a room prior (the bets), from ``min_probability`` on without one."""
+    lo = costs.min_bet_probability if view.room_prior else costs.min_probability
+    return {v: p for v, p in answer_probabilities(view, category).items() if p >= lo}
 
 
 def learned_room_prior(model, classes) -> dict[str, float]:

@@ -21,7 +21,10 @@ from dashkb.perception.sensors import ROBOT_RADIUS_M
 from dashkb.planning.costs import CostModel
 from dashkb.planning.solve import DEFAULT_PLANNER
 
-__all__ = ["ExploreConfig", "loop_mapping_config"]
+__all__ = ["POLICIES", "ExploreConfig", "loop_mapping_config"]
+
+#: The loop's policies (:attr:`ExploreConfig.policy`).
+POLICIES = ("bets", "frontier")
 
 
 def loop_mapping_config() -> MappingConfig:
@@ -89,6 +92,12 @@ class ExploreConfig:
             default). Exploring every placeholder is a travelling-salesman problem: weighted
             A* timed out (60 s) on COLD floor 7 with 25 placeholders, and the loop replans
             after most steps anyway, so the default is greedy best-first search on FF.
+        bets_search: the Fast Downward search for the other goals under ``policy="bets"`` (None:
+            the planner's default): A* on LM-cut, the cheapest plan. The default weighted A*
+            (w = 2, FF) returns plans up to twice the cheapest, and the bets' costs differ by tens
+            of units among hundreds (a unit of travel is 4 cm): on a corridor with a room-like
+            placeholder two paths away it asked a person where the DGSM sees a corridor
+            (cost 1,123) instead of betting on the room (816).
         explore_commit: for an ``explore`` goal, execute the plan only to its first
             placeholder, then replan; new nodes on the way do not trigger a replan. Without
             it, each replan of the whole tour (the planner's tours differ from call to call)
@@ -124,9 +133,9 @@ class ExploreConfig:
             whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
             frontier is a fallback for planner errors and timeouts only. Not the default:
             on the demo floor (``find-room:meeting_room``, a category the shipped model does
-            not know) the bets took every one of 213 decisions but the robot had travelled
-            167 m without reaching the meeting room when stopped, against 47.3 m under the
-            frontier policy (``docs/decisions/0012-planner-bets.md``).
+            not know) the bets took every decision but the robot had travelled 110 m in 152
+            actions without reaching the meeting room when stopped, against 47.3 m under the
+            frontier policy (``docs/decisions/0014-16-ask-priced-by-evidence.md``).
     """
 
     planner: str = DEFAULT_PLANNER
@@ -145,6 +154,7 @@ class ExploreConfig:
     answer_hops: int = 2
     ask_unknown_goal: bool = True
     explore_search: str | None = "let(h,ff(),lazy_greedy([h],preferred=[h]))"
+    bets_search: str | None = "astar(lmcut())"
     min_expectation: float = 0.5
     explore_commit: bool = True
     explore_max_drops: int | None = 2
@@ -155,7 +165,7 @@ class ExploreConfig:
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):
             raise InvalidInputError(f"ExploreConfig.method must be 'auto', 'flat' or 'hierarchical', got {self.method!r}")
-        if self.policy not in ("bets", "frontier"):
+        if self.policy not in POLICIES:
             raise InvalidInputError(f"ExploreConfig.policy must be 'bets' or 'frontier', got {self.policy!r}")
         if int(self.max_steps) < 1:
             raise InvalidInputError(f"ExploreConfig.max_steps must be >= 1, got {self.max_steps!r}")
