@@ -59,9 +59,17 @@ import numpy as np
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception.diagnosis import OdometryMonitor
-from dashkb.perception.occupancy import GridMapConfig, LogOddsGrid, crop_log_odds_grid, empty_log_odds_grid, integrate_scan
+from dashkb.perception.occupancy import (
+    GridMapConfig,
+    LogOddsGrid,
+    crop_log_odds_grid,
+    empty_log_odds_grid,
+    integrate_scan,
+    njit,
+)
 from dashkb.perception.scan_matching import (
     KARTO_PENALTY,
+    CorrelativeTable,
     correlative_match,
     correlative_table,
     default_angular_step,
@@ -70,7 +78,7 @@ from dashkb.perception.scan_matching import (
 )
 from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, feed_message, wrap_angle
 
-__all__ = ["GraphSlamConfig", "GraphSlam"]
+__all__ = ["GraphSlamConfig", "GraphSlam", "match_covariance"]
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,9 @@ class GraphSlamConfig(GridMapConfig):
     loop_score: float = 0.7
     loop_sigma: tuple[float, float, float] = (0.1, 0.1, math.radians(2.0))
     loop_reject: float = 3.0
+    match_covariance: bool = True
+    response_beta: float = 1.0
+    override_edges: bool = True
 
     def __post_init__(self) -> None:
         need = self._need
@@ -166,6 +177,79 @@ def _transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]], axis=1)
 
 
+@njit(cache=True, nogil=True)
+def _response(values, ox, oy, res, px, py, cx, cy, cth, nt, tstep, na, dth):
+    """Sum of the table's values at the points for every pose of a grid around (cx, cy, cth):
+    headings ``cth + a dth`` (a = -na..na), translations ``(i tstep, j tstep)`` cells
+    (i, j = -nt..nt); returns (2na+1, 2nt+1, 2nt+1) [heading, y, x]."""
+    h, w = values.shape
+    n = px.shape[0]
+    out = np.zeros((2 * na + 1, 2 * nt + 1, 2 * nt + 1))
+    qx = np.empty(n, np.int64)
+    qy = np.empty(n, np.int64)
+    for a in range(2 * na + 1):
+        th = cth + (a - na) * dth
+        co = math.cos(th)
+        si = math.sin(th)
+        for k in range(n):
+            qx[k] = int(math.floor((cx + co * px[k] - si * py[k] - ox) / res))
+            qy[k] = int(math.floor((cy + si * px[k] + co * py[k] - oy) / res))
+        for i in range(2 * nt + 1):
+            dy = (i - nt) * tstep
+            for j in range(2 * nt + 1):
+                dx = (j - nt) * tstep
+                s = 0.0
+                for k in range(n):
+                    c = qx[k] + dx
+                    r = qy[k] + dy
+                    if 0 <= r < h and 0 <= c < w:
+                        s += values[r, c]
+                out[a, i, j] = s
+    return out
+
+
+def _moments(offsets: np.ndarray, log_w: np.ndarray) -> np.ndarray:
+    """Olson's covariance of the poses ``offsets`` (m, d) weighted by ``exp(log_w)``:
+    ``K / s - u u^T / s^2`` with ``s = sum w``, ``u = sum w x``, ``K = sum w x x^T``."""
+    w = np.exp(log_w - log_w.max())
+    s = w.sum()
+    u = offsets.T @ w
+    k = (offsets * w[:, None]).T @ offsets
+    return k / s - np.outer(u, u) / (s * s)
+
+
+def match_covariance(table: CorrelativeTable, points: np.ndarray, pose, linear_window: float,
+                     angular_window: float, *, angular_step: float, linear_step: float | None = None, beta: float = 1.0
+                     ) -> np.ndarray:
+    """The (3, 3) covariance [m^2, rad^2] of a match's pose (x, y, theta in the map frame) from
+    the correlative response over the search window around it (Olson 2009, section IV-C):
+    every pose of the window weighted by its likelihood, the table's values at the points
+    read as per-point likelihoods of independent end points, ``exp(sum_k (v_k - 1))`` (the
+    first-order expansion of ``prod_k v_k`` about a perfect match), and the covariance the
+    second moment of the weights about their mean. As Karto does, the translations are
+    weighed at the match's heading (a grid of ``linear_step`` [m], default 2 cells, over
+    ``+-linear_window``) and the headings at its position (``angular_step`` over
+    ``+-angular_window``); the cross terms are zero. A flat response (an aliased corridor:
+    every pose along it scores the same) gives a variance of the window's (a uniform
+    distribution's ``(2 w)^2 / 12``) along the flat direction."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    x, y, th = (float(v) for v in (pose.as_array() if hasattr(pose, "as_array") else pose))
+    res = table.resolution
+    step = max(1, int(round((2.0 * res if linear_step is None else linear_step) / res)))
+    nt = max(1, int(math.ceil(linear_window / (step * res) - 1e-9)))
+    na = max(1, int(math.ceil(angular_window / angular_step - 1e-9)))
+    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    ox, oy = table.origin
+    lin = beta * _response(table.values, ox, oy, res, px, py, x, y, th, nt, step, 0, angular_step)[0]
+    ang = beta * _response(table.values, ox, oy, res, px, py, x, y, th, 0, 1, na, angular_step)[:, 0, 0]
+    off = (np.arange(2 * nt + 1) - nt) * step * res
+    gx, gy = np.meshgrid(off, off)   # rows = y, columns = x, as the response
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = _moments(np.stack([gx.ravel(), gy.ravel()], axis=1), lin.ravel())
+    cov[2, 2] = _moments(((np.arange(2 * na + 1) - na) * angular_step)[:, None], ang)[0, 0]
+    return cov
+
+
 class GraphSlam:
     """The graph SLAM, fed one message at a time (module docstring).
 
@@ -190,10 +274,6 @@ class GraphSlam:
         self._isam = gtsam.ISAM2(params)
         self._noise_edge = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.edge_sigma, float))
         self._noise_weak = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.weak_sigma, float))
-        self._noise_loop = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Cauchy.Create(1.0),
-            gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.loop_sigma, float)))
-        self._loop_gauss = np.asarray(c.loop_sigma, float)
         gd, ga, md, ma = KARTO_PENALTY
         self._prior_penalty = (gd * (c.search_linear / c.wide_linear) ** 2,
                                ga * (c.search_angular / c.wide_angular) ** 2, md, ma)
@@ -221,6 +301,9 @@ class GraphSlam:
         self.wide_searches = 0
         self.poor_matches = 0
         self.scores: list[float] = []
+        self.edge_covariances: list[np.ndarray] = []
+        self._seq_edge: dict[int, tuple[int, float, np.ndarray]] = {}  # node -> (factor index, score, motion)
+        self.edges_overridden = 0
         self.warnings: list[dict] = []
         self.neff = float("nan")   # the RBPF's figure; a graph has none
         self.resamples = 0
@@ -281,13 +364,13 @@ class GraphSlam:
         # window (the prior is that much less certain). Standing still is searched too, but
         # judged from the prediction, so that along a featureless corridor (flat scores) the
         # prediction wins
-        cands: list[tuple[float, object]] = []
+        cands: list[tuple[float, object, float, float, float]] = []  # (merit, match, window, step)
         if good:
             centres.append(_compose(last, delta))
             m = correlative_match(table, pts, centres[0], c.search_linear, c.search_angular, angular_step=dth,
                                   penalty=KARTO_PENALTY)
             self.match_evals += m.evaluations
-            cands.append((m.score * deviation_penalty(m, centres[0]), m))
+            cands.append((m.score * deviation_penalty(m, centres[0]), m, c.search_linear, c.search_angular, dth))
             wide = m.score < c.retry_score
             pen = KARTO_PENALTY
         else:
@@ -304,8 +387,9 @@ class GraphSlam:
                 w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth,
                                       penalty=pen)
                 self.match_evals += w.evaluations
-                cands.append((w.score * deviation_penalty(w, centres[0], pen), w))
-        m = max(cands, key=lambda mw: mw[0])[1]
+                cands.append((w.score * deviation_penalty(w, centres[0], pen), w, c.wide_linear, c.wide_angular,
+                              2 * dth))
+        _, m, lin, ang, step = max(cands, key=lambda mw: mw[0])
         self.scores.append(m.score)
         if m.score < c.poor_score:
             self.poor_matches += 1
@@ -317,13 +401,33 @@ class GraphSlam:
         else:
             pose = m.as_array()
             rel = _between(last, pose)
-            noise = self._noise_edge
-        self._add_node(pose, pts, scan, odom if status != "none" else None, rel, noise)
+            noise = self._match_noise(table, pts, m, lin, ang, step, c.edge_sigma)
+        self._add_node(pose, pts, scan, odom if status != "none" else None, rel, noise,
+                       score=None if noise is self._noise_weak else m.score)
         self.monitor.consumed()
         self._maybe_close_loop(pts)
         return True
 
     # -- graph ---------------------------------------------------------------------------------
+    def _match_noise(self, table, pts, m, lin, ang, step, sigma, robust=False):
+        """The noise of a match edge: the match's own covariance over its search window
+        (:func:`match_covariance`, turned into the frame of the matched pose, where GTSAM's
+        between factor measures its error) plus the fixed ``sigma`` (the errors the response
+        does not see: the map's own, correlated beams)."""
+        g = self._gtsam
+        base = np.diag(np.asarray(sigma, float) ** 2)
+        if not self.config.match_covariance:
+            cov = base
+        else:
+            cw = match_covariance(table, pts, m, lin, ang, angular_step=step, beta=self.config.response_beta)
+            co, si = math.cos(m.theta), math.sin(m.theta)
+            rot = np.array([[co, -si, 0.0], [si, co, 0.0], [0.0, 0.0, 1.0]])
+            cov = rot.T @ cw @ rot + base
+            self.edge_covariances.append(cov)
+        noise = g.noiseModel.Gaussian.Covariance(cov)
+        if robust:
+            return g.noiseModel.Robust.Create(g.noiseModel.mEstimator.Cauchy.Create(1.0), noise), cov
+        return noise
     def _isam_update_prior(self, pose: np.ndarray) -> None:
         g = self._gtsam
         graph = g.NonlinearFactorGraph()
@@ -333,7 +437,7 @@ class GraphSlam:
         values.insert(0, g.Pose2(*pose))
         self._isam.update(graph, values)
 
-    def _add_node(self, pose, pts, scan, odom, rel, noise) -> None:
+    def _add_node(self, pose, pts, scan, odom, rel, noise, score=None) -> None:
         k = len(self._poses)
         if k:
             step = math.hypot(pose[0] - self._poses[-1][0], pose[1] - self._poses[-1][1])
@@ -352,7 +456,9 @@ class GraphSlam:
             values = g.Values()
             graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*rel), noise))
             values.insert(k, g.Pose2(*pose))
-            self._isam.update(graph, values)
+            out = self._isam.update(graph, values)
+            if score is not None:  # a match edge: a closure that explains the scan better may override it
+                self._seq_edge[k] = (int(out.getNewFactorsIndices()[0]), float(score), np.asarray(rel, float))
 
     def _local_table(self):
         c = self.config
@@ -370,6 +476,22 @@ class GraphSlam:
         pts = [_transform(self._poses[i], self._points[i]) for i in nodes if len(self._points[i])]
         allp = np.vstack(pts) if pts else np.zeros((0, 2))
         return correlative_table(allp, c.resolution, sigma=c.match_sigma)
+
+    def _optimise(self, graph, remove=()) -> None:
+        """Add factors (and remove others), relinearise until settled, take every node's pose."""
+        g = self._gtsam
+        self._isam.update(graph, g.Values(), list(remove))
+        for _ in range(3):
+            self._isam.update()
+        arr = g.utilities.extractPose2(self._isam.calculateEstimate())
+        for i in range(len(self._poses)):
+            self._poses[i] = np.array(arr[i], float)
+
+    def _residual(self, j, k, rel, cov) -> float:
+        """The whitened residual of a closure ``j -> k`` measuring ``rel`` at the current poses."""
+        res = _between(self._poses[j], self._poses[k])
+        err = np.array([*(_between(rel, res)[:2]), float(wrap_angle(res[2] - rel[2]))])
+        return float(np.sqrt(err @ np.linalg.solve(cov, err)))
 
     def _maybe_close_loop(self, pts: np.ndarray) -> None:
         c = self.config
@@ -399,22 +521,27 @@ class GraphSlam:
             return
         g = self._gtsam
         rel = _between(poses[j], m.as_array())
-        factor = g.BetweenFactorPose2(j, k, g.Pose2(*rel), self._noise_loop)
+        noise, cov = self._match_noise(table, pts, m, c.loop_linear, c.loop_angular,
+                                       default_angular_step(pts, c.resolution), c.loop_sigma, robust=True)
+        factor = g.BetweenFactorPose2(j, k, g.Pose2(*rel), noise)
         graph = g.NonlinearFactorGraph()
         graph.add(factor)
-        self._isam.update(graph, g.Values())
-        for _ in range(3):
-            self._isam.update()
-        est = self._isam.calculateEstimate()
-        arr = g.utilities.extractPose2(est)
-        for i in range(len(self._poses)):
-            self._poses[i] = np.array(arr[i], float)
+        self._optimise(graph)
         self.loop_closures += 1
         self._loops.append((j, k, factor))
-        # the whitened residual of the closure at the optimum
-        res = _between(self._poses[j], self._poses[k])
-        err = np.array([*(_between(rel, res)[:2]), float(wrap_angle(res[2] - rel[2]))]) / self._loop_gauss
-        r = float(np.sqrt(np.sum(err ** 2)))
+        r = self._residual(j, k, rel, cov)
+        seq = self._seq_edge.get(k)
+        if r > c.loop_reject and c.override_edges and seq is not None and m.score > seq[1]:
+            # the closure's map explains the scan better than the local map did: the
+            # sequential match is the suspect one. The node is re-placed at the closure's
+            # pose: its sequential edge is replaced by a weak one to that pose
+            idx, _, _ = self._seq_edge.pop(k)
+            motion = _between(self._poses[k - 1], _compose(self._poses[j], rel))
+            graph = g.NonlinearFactorGraph()
+            graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*motion), self._noise_weak))
+            self._optimise(graph, [idx])
+            self.edges_overridden += 1
+            r = self._residual(j, k, rel, cov)
         if r > c.loop_reject:
             self.loops_rejected += 1
             self._warn(f"loop closure to scan node {j} rejected by the robust kernel "
@@ -483,6 +610,7 @@ class GraphSlam:
             "loop_attempts": int(self.loop_attempts),
             "loop_closures": int(self.loop_closures),
             "loops_rejected": int(self.loops_rejected),
+            "edges_overridden": int(self.edges_overridden),
             "map_rebuilds": int(self.map_rebuilds),
             "median_match_score": float(np.median(self.scores)) if self.scores else float("nan"),
         }
