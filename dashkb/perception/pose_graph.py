@@ -26,7 +26,10 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    from the odometry), around the motion prior with variances grown as the window (the prior
    is that much less certain; along a featureless corridor, where scores are flat, the
    prediction wins over standing still). The loop-closure search has no penalty. The match
-   adds a between factor from the previous node (sigmas ``edge_sigma``).
+   adds a between factor from the previous node whose covariance is the match's own
+   (:func:`match_covariance`: Olson 2009's covariance of the correlative response over the
+   search window, so that a match along a featureless corridor is weak along it) plus the
+   fixed ``edge_sigma`` (the errors the response does not see).
    A match that stays poor keeps the prediction and the factor is the odometry's (or the
    motion prior's) with ``weak_sigma``; it is reported in ``warnings``.
 4. **Loop closure.** Every ``loop_every`` [m] of travel, the earlier nodes within
@@ -34,10 +37,15 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    behind are candidates; the nearest one's neighbourhood (nodes within ``loop_map_radius``
    of it) is a local map, and the scan is matched against it over ``loop_linear`` x
    ``loop_angular`` around the current estimate. A match scoring at least ``loop_score`` adds
-   a between factor with a Cauchy robust kernel (``loop_sigma``), so that a false closure
-   cannot bend the map. The graph is then optimised (iSAM2, relinearised until it settles)
-   and every node takes its corrected pose; a closure whose whitened residual after the
-   optimisation stays above ``loop_reject`` is reported as rejected in ``warnings``.
+   a between factor with a Cauchy robust kernel (the match's covariance plus ``loop_sigma``),
+   so that a false closure cannot bend the map. The graph is then optimised (iSAM2,
+   relinearised until it settles) and every node takes its corrected pose. A closure whose
+   whitened residual after the optimisation stays above ``loop_reject`` disagrees with the
+   chain; when it matched the scan better than the node's own sequential match did (the
+   older nodes' map explains the scan better than the local map: the sequential match was
+   aliased), the node is re-placed at the closure's pose (its match edge is replaced by a
+   ``weak_sigma`` edge to that pose), and kept so when the closure then holds. A closure
+   that still fails is reported as rejected in ``warnings``.
 5. **Map.** The map is rebuilt from the corrected poses (each node's scan ray cast into a
    log-odds grid at its pose) when it is asked for after a change.
 
@@ -109,6 +117,12 @@ class GraphSlamConfig(GridMapConfig):
         loop_score: smallest score of an accepted closure (0.7).
         loop_sigma: sigmas of a closure edge (0.1 m, 0.1 m, 2 deg), under a Cauchy kernel.
         loop_reject: whitened residual above which a closure counts as rejected (3).
+        match_covariance: match edges carry the match's own covariance (:func:`match_covariance`)
+            on top of their fixed sigmas (True); False: the fixed sigmas alone.
+        response_beta: the weight of a pose of the response, ``exp(response_beta * sum_k v_k)``
+            (1: the end points as independent measurements, Olson's likelihood).
+        override_edges: a rejected closure that matched better than the node's sequential
+            match re-places the node (True).
         log_odds_hit, log_odds_miss, log_odds_min, log_odds_max, no_return_free_range: the
             inverse sensor model of the rebuilt map (as the RBPF's, :class:`GridMapConfig`).
     """
@@ -145,7 +159,7 @@ class GraphSlamConfig(GridMapConfig):
         need = self._need
         for name in ("max_range", "search_linear", "search_angular", "wide_linear", "wide_angular",
                      "loop_linear", "loop_angular", "local_distance", "loop_radius", "loop_map_radius",
-                     "loop_every", "loop_reject"):
+                     "loop_every", "loop_reject", "response_beta"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("loop_min_chain", "retry_score", "poor_score", "loop_score"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
@@ -302,7 +316,7 @@ class GraphSlam:
         self.poor_matches = 0
         self.scores: list[float] = []
         self.edge_covariances: list[np.ndarray] = []
-        self._seq_edge: dict[int, tuple[int, float, np.ndarray]] = {}  # node -> (factor index, score, motion)
+        self._seq_edge: dict[int, tuple] = {}  # node -> (factor index, score, motion, noise) of its match edge
         self.edges_overridden = 0
         self.warnings: list[dict] = []
         self.neff = float("nan")   # the RBPF's figure; a graph has none
@@ -458,7 +472,7 @@ class GraphSlam:
             values.insert(k, g.Pose2(*pose))
             out = self._isam.update(graph, values)
             if score is not None:  # a match edge: a closure that explains the scan better may override it
-                self._seq_edge[k] = (int(out.getNewFactorsIndices()[0]), float(score), np.asarray(rel, float))
+                self._seq_edge[k] = (int(out.getNewFactorsIndices()[0]), float(score), np.asarray(rel, float), noise)
 
     def _local_table(self):
         c = self.config
@@ -477,15 +491,17 @@ class GraphSlam:
         allp = np.vstack(pts) if pts else np.zeros((0, 2))
         return correlative_table(allp, c.resolution, sigma=c.match_sigma)
 
-    def _optimise(self, graph, remove=()) -> None:
-        """Add factors (and remove others), relinearise until settled, take every node's pose."""
+    def _optimise(self, graph, remove=()) -> list[int]:
+        """Add factors (and remove others), relinearise until settled, take every node's pose;
+        returns the new factors' indices."""
         g = self._gtsam
-        self._isam.update(graph, g.Values(), list(remove))
+        out = self._isam.update(graph, g.Values(), list(remove))
         for _ in range(3):
             self._isam.update()
         arr = g.utilities.extractPose2(self._isam.calculateEstimate())
         for i in range(len(self._poses)):
             self._poses[i] = np.array(arr[i], float)
+        return [int(i) for i in out.getNewFactorsIndices()]
 
     def _residual(self, j, k, rel, cov) -> float:
         """The whitened residual of a closure ``j -> k`` measuring ``rel`` at the current poses."""
@@ -535,13 +551,19 @@ class GraphSlam:
             # the closure's map explains the scan better than the local map did: the
             # sequential match is the suspect one. The node is re-placed at the closure's
             # pose: its sequential edge is replaced by a weak one to that pose
-            idx, _, _ = self._seq_edge.pop(k)
+            idx, score, seq_rel, seq_noise = self._seq_edge.pop(k)
             motion = _between(self._poses[k - 1], _compose(self._poses[j], rel))
             graph = g.NonlinearFactorGraph()
             graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*motion), self._noise_weak))
-            self._optimise(graph, [idx])
-            self.edges_overridden += 1
+            weak = self._optimise(graph, [idx])
             r = self._residual(j, k, rel, cov)
+            if r > c.loop_reject:  # the closure is no better at the new pose: the match edge returns
+                graph = g.NonlinearFactorGraph()
+                graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*seq_rel), seq_noise))
+                self._optimise(graph, weak)
+                r = self._residual(j, k, rel, cov)
+            else:
+                self.edges_overridden += 1
         if r > c.loop_reject:
             self.loops_rejected += 1
             self._warn(f"loop closure to scan node {j} rejected by the robust kernel "

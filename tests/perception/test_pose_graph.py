@@ -100,9 +100,16 @@ def world():
     return _loop_world()
 
 
-def test_gtsam_closes_a_simulated_loop(world):
+@pytest.fixture(scope="module")
+def closed_loop(world):
+    """The drive of :func:`_drive` and the graph SLAM that ran it, with its result."""
     msgs = _drive(world)
-    closed = run_slam(SensorStream(list(msgs)), GraphSlamConfig(), progress=False)
+    slam = GraphSlam(GraphSlamConfig())
+    return msgs, slam, run_slam(SensorStream(list(msgs)), slam, progress=False)
+
+
+def test_gtsam_closes_a_simulated_loop(closed_loop):
+    msgs, _, closed = closed_loop
     assert closed.method == "graph"
     assert closed.stats["loop_closures"] >= 1
     assert closed.stats["loops_rejected"] == 0
@@ -160,3 +167,88 @@ def test_cli_map_graph_is_the_default(tmp_path, capsys):
     assert "graph SLAM" in capsys.readouterr().out
     assert main(["map", str(log), "--out", str(tmp_path / "x"), "--particles", "3"]) != 0
     assert "--particles apply to --slam rbpf only" in capsys.readouterr().err
+
+
+def _olson_by_hand(poses, log_w):
+    """Olson's K / s - u u^T / s^2 written out over the poses, one at a time."""
+    w = [math.exp(v - max(log_w)) for v in log_w]
+    s = sum(w)
+    u = [sum(wi * p[d] for wi, p in zip(w, poses)) for d in range(len(poses[0]))]
+    return np.array([[sum(wi * p[a] * p[b] for wi, p in zip(w, poses)) / s - u[a] * u[b] / (s * s)
+                      for b in range(len(u))] for a in range(len(u))])
+
+
+def test_match_covariance_of_a_known_response_by_hand():
+    from dashkb.perception.pose_graph import match_covariance
+    from dashkb.perception.scan_matching import CorrelativeTable
+
+    # one end point at the robot: the response at a translation is the table value of that
+    # cell. The table: 0.9 at the match's cell, 0.6 one step (2 cells) to the right, 0.3 one
+    # step up and to the left, 0 elsewhere
+    res = 0.05
+    values = np.zeros((40, 40), np.float32)
+    values[20, 20], values[20, 22], values[22, 18] = 0.9, 0.6, 0.3
+    table = CorrelativeTable(values, values, 8, res, (0.0, 0.0), 0.075)
+    pose = (20.5 * res, 20.5 * res, 0.0)
+    cov = match_covariance(table, np.zeros((1, 2)), pose, 0.2, math.radians(2.0),
+                           angular_step=math.radians(1.0), beta=3.0)
+    # the 5 x 5 grid of translations (-2..2 steps of 0.1 m), the heading at the match
+    grid = [(i * 0.1, j * 0.1) for j in range(-2, 3) for i in range(-2, 3)]
+    table_at = {(0.0, 0.0): 0.9, (0.1, 0.0): 0.6, (-0.1, 0.1): 0.3}
+    log_w = [3.0 * table_at.get((round(x, 1), round(y, 1)), 0.0) for x, y in grid]
+    np.testing.assert_allclose(cov[:2, :2], _olson_by_hand(grid, log_w), rtol=1e-6, atol=1e-12)
+    # the headings at the match's position: a single point at the robot scores the same at
+    # every heading, a uniform distribution over the 5 headings
+    np.testing.assert_allclose(cov[2, 2], math.radians(1.0) ** 2 * 2.0, rtol=1e-9)
+    assert cov[0, 2] == cov[1, 2] == 0.0
+
+
+def test_match_covariance_is_long_along_a_corridor():
+    from dashkb.perception.pose_graph import match_covariance
+    from dashkb.perception.scan_matching import correlative_match, correlative_table
+
+    # two walls along x, 2 m apart and 20 m long: the response is flat along the corridor
+    xs = np.arange(-10.0, 10.0, 0.05)
+    walls = np.concatenate([np.stack([xs, np.full_like(xs, 1.0)], 1), np.stack([xs, np.full_like(xs, -1.0)], 1)])
+    table = correlative_table(walls, 0.05)
+    scan = walls[np.abs(walls[:, 0]) < 4.0]
+    m = correlative_match(table, scan, (0.0, 0.0, 0.0), 0.5, math.radians(10.0))
+    cov = match_covariance(table, scan, m, 0.5, math.radians(10.0), angular_step=math.radians(0.5))
+    # along x: the 11 translations of the window equally likely, (11^2 - 1) / 12 steps^2
+    assert cov[0, 0] == pytest.approx(0.1 ** 2 * 120 / 12, rel=1e-3)
+    # across: a sharp peak, well under a cell; heading: sharp too (the walls are 8 m long)
+    assert cov[1, 1] < (0.05 / 3) ** 2 and cov[2, 2] < math.radians(0.5) ** 2
+
+
+def test_a_closure_that_matches_better_replaces_an_aliased_sequential_match(closed_loop, monkeypatch):
+    """One sequential match is made wrong by 0.6 m along the corridor with a poorer score
+    than the closure found at the same node (as an aliased corridor match is): the closure
+    re-places the node; without the override it is rejected and the error stays."""
+    import dashkb.perception.pose_graph as pg
+    from dashkb.perception.scan_matching import MatchResult
+
+    msgs, plain, _ = closed_loop
+    k = plain._loops[len(plain._loops) // 2][1]  # a node with a closure, well into the second lap
+    target = int(k)  # every scan moves on by 0.5 m or turns 30 deg: node k is scan k
+    real = pg.correlative_match
+
+    def aliased(table, pts, centre, *a, **kw):
+        m = real(table, pts, centre, *a, **kw)
+        if slam.scans - 1 == target and "penalty" in kw:  # the sequential search of that scan
+            th = m.theta
+            return MatchResult(m.x + 0.6 * math.cos(th), m.y + 0.6 * math.sin(th), th, 0.55, m.evaluations)
+        return m
+
+    monkeypatch.setattr(pg, "correlative_match", aliased)
+    out = {}
+    for override in (True, False):
+        slam = GraphSlam(GraphSlamConfig(override_edges=override))
+        res = run_slam(SensorStream(list(msgs)), slam, progress=False, max_scans=target + 3)
+        i = int(np.flatnonzero(res.scan_indices == target)[0])
+        err = [float(np.hypot(*(res.poses[j, :2] - res.reference[j, :2]))) for j in (i - 1, i)]
+        out[override] = (slam.stats(), err)
+    (on, err_on), (off, err_off) = out[True], out[False]
+    assert on["edges_overridden"] >= 1 and off["edges_overridden"] == 0
+    assert off["loops_rejected"] >= 1
+    # the step into the node: right with the override, 0.6 m wrong without
+    assert err_on[1] < 0.1 and err_off[1] > 0.3
