@@ -316,7 +316,9 @@ class GraphSlam:
         self.poor_matches = 0
         self.scores: list[float] = []
         self.edge_covariances: list[np.ndarray] = []
-        self._seq_edge: dict[int, tuple] = {}  # node -> (factor index, score, motion, noise) of its match edge
+        # the newest node's match edge (closures are searched at the newest node): node ->
+        # (factor index, score, motion, noise)
+        self._seq_edge: dict[int, tuple] = {}
         self.edges_overridden = 0
         self.warnings: list[dict] = []
         self.neff = float("nan")   # the RBPF's figure; a graph has none
@@ -472,7 +474,7 @@ class GraphSlam:
             values.insert(k, g.Pose2(*pose))
             out = self._isam.update(graph, values)
             if score is not None:  # a match edge: a closure that explains the scan better may override it
-                self._seq_edge[k] = (int(out.getNewFactorsIndices()[0]), float(score), np.asarray(rel, float), noise)
+                self._seq_edge = {k: (int(out.getNewFactorsIndices()[0]), float(score), np.asarray(rel, float), noise)}
 
     def _local_table(self):
         c = self.config
