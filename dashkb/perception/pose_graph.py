@@ -626,7 +626,8 @@ class GraphSlam:
         return crop_log_odds_grid(self.best_grid(), x_min, y_min, x_max, y_max)
 
     def stats(self) -> dict:
-        """Counts of the run: matcher evaluations, wide searches, poor matches, loop closures."""
+        """Counts of the run: matcher evaluations, wide searches, poor matches, loop closures
+        (attempted, accepted, rejected, and those that re-placed an aliased match), map rebuilds."""
         return {
             "match_evaluations": int(self.match_evals),
             "wide_searches": int(self.wide_searches),
