@@ -26,7 +26,10 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    from the odometry), around the motion prior with variances grown as the window (the prior
    is that much less certain; along a featureless corridor, where scores are flat, the
    prediction wins over standing still). The loop-closure search has no penalty. The match
-   adds a between factor from the previous node (sigmas ``edge_sigma``).
+   adds a between factor from the previous node whose covariance is the match's own
+   (:func:`match_covariance`: Olson 2009's covariance of the correlative response over the
+   search window, so that a match along a featureless corridor is weak along it) plus the
+   fixed ``edge_sigma`` (the errors the response does not see).
    A match that stays poor keeps the prediction and the factor is the odometry's (or the
    motion prior's) with ``weak_sigma``; it is reported in ``warnings``.
 4. **Loop closure.** Every ``loop_every`` [m] of travel, the earlier nodes within
@@ -34,10 +37,15 @@ and Kaess; the field's factor-graph library) as the optimiser. One step, at each
    behind are candidates; the nearest one's neighbourhood (nodes within ``loop_map_radius``
    of it) is a local map, and the scan is matched against it over ``loop_linear`` x
    ``loop_angular`` around the current estimate. A match scoring at least ``loop_score`` adds
-   a between factor with a Cauchy robust kernel (``loop_sigma``), so that a false closure
-   cannot bend the map. The graph is then optimised (iSAM2, relinearised until it settles)
-   and every node takes its corrected pose; a closure whose whitened residual after the
-   optimisation stays above ``loop_reject`` is reported as rejected in ``warnings``.
+   a between factor with a Cauchy robust kernel (the match's covariance plus ``loop_sigma``),
+   so that a false closure cannot bend the map. The graph is then optimised (iSAM2,
+   relinearised until it settles) and every node takes its corrected pose. A closure whose
+   whitened residual after the optimisation stays above ``loop_reject`` disagrees with the
+   chain; when it matched the scan better than the node's own sequential match did (the
+   older nodes' map explains the scan better than the local map: the sequential match was
+   aliased), the node is re-placed at the closure's pose (its match edge is replaced by a
+   ``weak_sigma`` edge to that pose), and kept so when the closure then holds. A closure
+   that still fails is reported as rejected in ``warnings``.
 5. **Map.** The map is rebuilt from the corrected poses (each node's scan ray cast into a
    log-odds grid at its pose) when it is asked for after a change.
 
@@ -59,9 +67,17 @@ import numpy as np
 
 from dashkb.errors import InvalidInputError
 from dashkb.perception.diagnosis import OdometryMonitor
-from dashkb.perception.occupancy import GridMapConfig, LogOddsGrid, crop_log_odds_grid, empty_log_odds_grid, integrate_scan
+from dashkb.perception.occupancy import (
+    GridMapConfig,
+    LogOddsGrid,
+    crop_log_odds_grid,
+    empty_log_odds_grid,
+    integrate_scan,
+    njit,
+)
 from dashkb.perception.scan_matching import (
     KARTO_PENALTY,
+    CorrelativeTable,
     correlative_match,
     correlative_table,
     default_angular_step,
@@ -70,7 +86,7 @@ from dashkb.perception.scan_matching import (
 )
 from dashkb.perception.sensors import LaserScan, Odometry, Pose2D, feed_message, wrap_angle
 
-__all__ = ["GraphSlamConfig", "GraphSlam"]
+__all__ = ["GraphSlamConfig", "GraphSlam", "match_covariance"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +117,12 @@ class GraphSlamConfig(GridMapConfig):
         loop_score: smallest score of an accepted closure (0.7).
         loop_sigma: sigmas of a closure edge (0.1 m, 0.1 m, 2 deg), under a Cauchy kernel.
         loop_reject: whitened residual above which a closure counts as rejected (3).
+        match_covariance: match edges carry the match's own covariance (:func:`match_covariance`)
+            on top of their fixed sigmas (True); False: the fixed sigmas alone.
+        response_beta: the weight of a pose of the response, ``exp(response_beta * sum_k v_k)``
+            (1: the end points as independent measurements, Olson's likelihood).
+        override_edges: a rejected closure that matched better than the node's sequential
+            match re-places the node (True).
         log_odds_hit, log_odds_miss, log_odds_min, log_odds_max, no_return_free_range: the
             inverse sensor model of the rebuilt map (as the RBPF's, :class:`GridMapConfig`).
     """
@@ -129,12 +151,15 @@ class GraphSlamConfig(GridMapConfig):
     loop_score: float = 0.7
     loop_sigma: tuple[float, float, float] = (0.1, 0.1, math.radians(2.0))
     loop_reject: float = 3.0
+    match_covariance: bool = True
+    response_beta: float = 1.0
+    override_edges: bool = True
 
     def __post_init__(self) -> None:
         need = self._need
         for name in ("max_range", "search_linear", "search_angular", "wide_linear", "wide_angular",
                      "loop_linear", "loop_angular", "local_distance", "loop_radius", "loop_map_radius",
-                     "loop_every", "loop_reject"):
+                     "loop_every", "loop_reject", "response_beta"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("loop_min_chain", "retry_score", "poor_score", "loop_score"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
@@ -166,6 +191,79 @@ def _transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]], axis=1)
 
 
+@njit(cache=True, nogil=True)
+def _response(values, ox, oy, res, px, py, cx, cy, cth, nt, tstep, na, dth):
+    """Sum of the table's values at the points for every pose of a grid around (cx, cy, cth):
+    headings ``cth + a dth`` (a = -na..na), translations ``(i tstep, j tstep)`` cells
+    (i, j = -nt..nt); returns (2na+1, 2nt+1, 2nt+1) [heading, y, x]."""
+    h, w = values.shape
+    n = px.shape[0]
+    out = np.zeros((2 * na + 1, 2 * nt + 1, 2 * nt + 1))
+    qx = np.empty(n, np.int64)
+    qy = np.empty(n, np.int64)
+    for a in range(2 * na + 1):
+        th = cth + (a - na) * dth
+        co = math.cos(th)
+        si = math.sin(th)
+        for k in range(n):
+            qx[k] = int(math.floor((cx + co * px[k] - si * py[k] - ox) / res))
+            qy[k] = int(math.floor((cy + si * px[k] + co * py[k] - oy) / res))
+        for i in range(2 * nt + 1):
+            dy = (i - nt) * tstep
+            for j in range(2 * nt + 1):
+                dx = (j - nt) * tstep
+                s = 0.0
+                for k in range(n):
+                    c = qx[k] + dx
+                    r = qy[k] + dy
+                    if 0 <= r < h and 0 <= c < w:
+                        s += values[r, c]
+                out[a, i, j] = s
+    return out
+
+
+def _moments(offsets: np.ndarray, log_w: np.ndarray) -> np.ndarray:
+    """Olson's covariance of the poses ``offsets`` (m, d) weighted by ``exp(log_w)``:
+    ``K / s - u u^T / s^2`` with ``s = sum w``, ``u = sum w x``, ``K = sum w x x^T``."""
+    w = np.exp(log_w - log_w.max())
+    s = w.sum()
+    u = offsets.T @ w
+    k = (offsets * w[:, None]).T @ offsets
+    return k / s - np.outer(u, u) / (s * s)
+
+
+def match_covariance(table: CorrelativeTable, points: np.ndarray, pose, linear_window: float,
+                     angular_window: float, *, angular_step: float, linear_step: float | None = None, beta: float = 1.0
+                     ) -> np.ndarray:
+    """The (3, 3) covariance [m^2, rad^2] of a match's pose (x, y, theta in the map frame) from
+    the correlative response over the search window around it (Olson 2009, section IV-C):
+    every pose of the window weighted by its likelihood, the table's values at the points
+    read as per-point likelihoods of independent end points, ``exp(sum_k (v_k - 1))`` (the
+    first-order expansion of ``prod_k v_k`` about a perfect match), and the covariance the
+    second moment of the weights about their mean. As Karto does, the translations are
+    weighed at the match's heading (a grid of ``linear_step`` [m], default 2 cells, over
+    ``+-linear_window``) and the headings at its position (``angular_step`` over
+    ``+-angular_window``); the cross terms are zero. A flat response (an aliased corridor:
+    every pose along it scores the same) gives a variance of the window's (a uniform
+    distribution's ``(2 w)^2 / 12``) along the flat direction."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    x, y, th = (float(v) for v in (pose.as_array() if hasattr(pose, "as_array") else pose))
+    res = table.resolution
+    step = max(1, int(round((2.0 * res if linear_step is None else linear_step) / res)))
+    nt = max(1, int(math.ceil(linear_window / (step * res) - 1e-9)))
+    na = max(1, int(math.ceil(angular_window / angular_step - 1e-9)))
+    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    ox, oy = table.origin
+    lin = beta * _response(table.values, ox, oy, res, px, py, x, y, th, nt, step, 0, angular_step)[0]
+    ang = beta * _response(table.values, ox, oy, res, px, py, x, y, th, 0, 1, na, angular_step)[:, 0, 0]
+    off = (np.arange(2 * nt + 1) - nt) * step * res
+    gx, gy = np.meshgrid(off, off)   # rows = y, columns = x, as the response
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = _moments(np.stack([gx.ravel(), gy.ravel()], axis=1), lin.ravel())
+    cov[2, 2] = _moments(((np.arange(2 * na + 1) - na) * angular_step)[:, None], ang)[0, 0]
+    return cov
+
+
 class GraphSlam:
     """The graph SLAM, fed one message at a time (module docstring).
 
@@ -190,10 +288,6 @@ class GraphSlam:
         self._isam = gtsam.ISAM2(params)
         self._noise_edge = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.edge_sigma, float))
         self._noise_weak = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.weak_sigma, float))
-        self._noise_loop = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Cauchy.Create(1.0),
-            gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.loop_sigma, float)))
-        self._loop_gauss = np.asarray(c.loop_sigma, float)
         gd, ga, md, ma = KARTO_PENALTY
         self._prior_penalty = (gd * (c.search_linear / c.wide_linear) ** 2,
                                ga * (c.search_angular / c.wide_angular) ** 2, md, ma)
@@ -221,6 +315,11 @@ class GraphSlam:
         self.wide_searches = 0
         self.poor_matches = 0
         self.scores: list[float] = []
+        self.edge_covariances: list[np.ndarray] = []
+        # the newest node's match edge (closures are searched at the newest node): node ->
+        # (factor index, score, motion, noise)
+        self._seq_edge: dict[int, tuple] = {}
+        self.edges_overridden = 0
         self.warnings: list[dict] = []
         self.neff = float("nan")   # the RBPF's figure; a graph has none
         self.resamples = 0
@@ -281,13 +380,13 @@ class GraphSlam:
         # window (the prior is that much less certain). Standing still is searched too, but
         # judged from the prediction, so that along a featureless corridor (flat scores) the
         # prediction wins
-        cands: list[tuple[float, object]] = []
+        cands: list[tuple[float, object, float, float, float]] = []  # (merit, match, window, step)
         if good:
             centres.append(_compose(last, delta))
             m = correlative_match(table, pts, centres[0], c.search_linear, c.search_angular, angular_step=dth,
                                   penalty=KARTO_PENALTY)
             self.match_evals += m.evaluations
-            cands.append((m.score * deviation_penalty(m, centres[0]), m))
+            cands.append((m.score * deviation_penalty(m, centres[0]), m, c.search_linear, c.search_angular, dth))
             wide = m.score < c.retry_score
             pen = KARTO_PENALTY
         else:
@@ -304,8 +403,9 @@ class GraphSlam:
                 w = correlative_match(table, pts, ctr, c.wide_linear, c.wide_angular, angular_step=2 * dth,
                                       penalty=pen)
                 self.match_evals += w.evaluations
-                cands.append((w.score * deviation_penalty(w, centres[0], pen), w))
-        m = max(cands, key=lambda mw: mw[0])[1]
+                cands.append((w.score * deviation_penalty(w, centres[0], pen), w, c.wide_linear, c.wide_angular,
+                              2 * dth))
+        _, m, lin, ang, step = max(cands, key=lambda mw: mw[0])
         self.scores.append(m.score)
         if m.score < c.poor_score:
             self.poor_matches += 1
@@ -317,13 +417,33 @@ class GraphSlam:
         else:
             pose = m.as_array()
             rel = _between(last, pose)
-            noise = self._noise_edge
-        self._add_node(pose, pts, scan, odom if status != "none" else None, rel, noise)
+            noise = self._match_noise(table, pts, m, lin, ang, step, c.edge_sigma)
+        self._add_node(pose, pts, scan, odom if status != "none" else None, rel, noise,
+                       score=None if noise is self._noise_weak else m.score)
         self.monitor.consumed()
         self._maybe_close_loop(pts)
         return True
 
     # -- graph ---------------------------------------------------------------------------------
+    def _match_noise(self, table, pts, m, lin, ang, step, sigma, robust=False):
+        """The noise of a match edge: the match's own covariance over its search window
+        (:func:`match_covariance`, turned into the frame of the matched pose, where GTSAM's
+        between factor measures its error) plus the fixed ``sigma`` (the errors the response
+        does not see: the map's own, correlated beams)."""
+        g = self._gtsam
+        base = np.diag(np.asarray(sigma, float) ** 2)
+        if not self.config.match_covariance:
+            cov = base
+        else:
+            cw = match_covariance(table, pts, m, lin, ang, angular_step=step, beta=self.config.response_beta)
+            co, si = math.cos(m.theta), math.sin(m.theta)
+            rot = np.array([[co, -si, 0.0], [si, co, 0.0], [0.0, 0.0, 1.0]])
+            cov = rot.T @ cw @ rot + base
+            self.edge_covariances.append(cov)
+        noise = g.noiseModel.Gaussian.Covariance(cov)
+        if robust:
+            return g.noiseModel.Robust.Create(g.noiseModel.mEstimator.Cauchy.Create(1.0), noise), cov
+        return noise
     def _isam_update_prior(self, pose: np.ndarray) -> None:
         g = self._gtsam
         graph = g.NonlinearFactorGraph()
@@ -333,7 +453,7 @@ class GraphSlam:
         values.insert(0, g.Pose2(*pose))
         self._isam.update(graph, values)
 
-    def _add_node(self, pose, pts, scan, odom, rel, noise) -> None:
+    def _add_node(self, pose, pts, scan, odom, rel, noise, score=None) -> None:
         k = len(self._poses)
         if k:
             step = math.hypot(pose[0] - self._poses[-1][0], pose[1] - self._poses[-1][1])
@@ -352,7 +472,9 @@ class GraphSlam:
             values = g.Values()
             graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*rel), noise))
             values.insert(k, g.Pose2(*pose))
-            self._isam.update(graph, values)
+            out = self._isam.update(graph, values)
+            if score is not None:  # a match edge: a closure that explains the scan better may override it
+                self._seq_edge = {k: (int(out.getNewFactorsIndices()[0]), float(score), np.asarray(rel, float), noise)}
 
     def _local_table(self):
         c = self.config
@@ -370,6 +492,24 @@ class GraphSlam:
         pts = [_transform(self._poses[i], self._points[i]) for i in nodes if len(self._points[i])]
         allp = np.vstack(pts) if pts else np.zeros((0, 2))
         return correlative_table(allp, c.resolution, sigma=c.match_sigma)
+
+    def _optimise(self, graph, remove=()) -> list[int]:
+        """Add factors (and remove others), relinearise until settled, take every node's pose;
+        returns the new factors' indices."""
+        g = self._gtsam
+        out = self._isam.update(graph, g.Values(), list(remove))
+        for _ in range(3):
+            self._isam.update()
+        arr = g.utilities.extractPose2(self._isam.calculateEstimate())
+        for i in range(len(self._poses)):
+            self._poses[i] = np.array(arr[i], float)
+        return [int(i) for i in out.getNewFactorsIndices()]
+
+    def _residual(self, j, k, rel, cov) -> float:
+        """The whitened residual of a closure ``j -> k`` measuring ``rel`` at the current poses."""
+        res = _between(self._poses[j], self._poses[k])
+        err = np.array([*(_between(rel, res)[:2]), float(wrap_angle(res[2] - rel[2]))])
+        return float(np.sqrt(err @ np.linalg.solve(cov, err)))
 
     def _maybe_close_loop(self, pts: np.ndarray) -> None:
         c = self.config
@@ -399,22 +539,33 @@ class GraphSlam:
             return
         g = self._gtsam
         rel = _between(poses[j], m.as_array())
-        factor = g.BetweenFactorPose2(j, k, g.Pose2(*rel), self._noise_loop)
+        noise, cov = self._match_noise(table, pts, m, c.loop_linear, c.loop_angular,
+                                       default_angular_step(pts, c.resolution), c.loop_sigma, robust=True)
+        factor = g.BetweenFactorPose2(j, k, g.Pose2(*rel), noise)
         graph = g.NonlinearFactorGraph()
         graph.add(factor)
-        self._isam.update(graph, g.Values())
-        for _ in range(3):
-            self._isam.update()
-        est = self._isam.calculateEstimate()
-        arr = g.utilities.extractPose2(est)
-        for i in range(len(self._poses)):
-            self._poses[i] = np.array(arr[i], float)
+        self._optimise(graph)
         self.loop_closures += 1
         self._loops.append((j, k, factor))
-        # the whitened residual of the closure at the optimum
-        res = _between(self._poses[j], self._poses[k])
-        err = np.array([*(_between(rel, res)[:2]), float(wrap_angle(res[2] - rel[2]))]) / self._loop_gauss
-        r = float(np.sqrt(np.sum(err ** 2)))
+        r = self._residual(j, k, rel, cov)
+        seq = self._seq_edge.get(k)
+        if r > c.loop_reject and c.override_edges and seq is not None and m.score > seq[1]:
+            # the closure's map explains the scan better than the local map did: the
+            # sequential match is the suspect one. The node is re-placed at the closure's
+            # pose: its sequential edge is replaced by a weak one to that pose
+            idx, score, seq_rel, seq_noise = self._seq_edge.pop(k)
+            motion = _between(self._poses[k - 1], _compose(self._poses[j], rel))
+            graph = g.NonlinearFactorGraph()
+            graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*motion), self._noise_weak))
+            weak = self._optimise(graph, [idx])
+            r = self._residual(j, k, rel, cov)
+            if r > c.loop_reject:  # the closure is no better at the new pose: the match edge returns
+                graph = g.NonlinearFactorGraph()
+                graph.add(g.BetweenFactorPose2(k - 1, k, g.Pose2(*seq_rel), seq_noise))
+                self._optimise(graph, weak)
+                r = self._residual(j, k, rel, cov)
+            else:
+                self.edges_overridden += 1
         if r > c.loop_reject:
             self.loops_rejected += 1
             self._warn(f"loop closure to scan node {j} rejected by the robust kernel "
@@ -475,7 +626,8 @@ class GraphSlam:
         return crop_log_odds_grid(self.best_grid(), x_min, y_min, x_max, y_max)
 
     def stats(self) -> dict:
-        """Counts of the run: matcher evaluations, wide searches, poor matches, loop closures."""
+        """Counts of the run: matcher evaluations, wide searches, poor matches, loop closures
+        (attempted, accepted, rejected, and those that re-placed an aliased match), map rebuilds."""
         return {
             "match_evaluations": int(self.match_evals),
             "wide_searches": int(self.wide_searches),
@@ -483,6 +635,7 @@ class GraphSlam:
             "loop_attempts": int(self.loop_attempts),
             "loop_closures": int(self.loop_closures),
             "loops_rejected": int(self.loops_rejected),
+            "edges_overridden": int(self.edges_overridden),
             "map_rebuilds": int(self.map_rebuilds),
             "median_match_score": float(np.median(self.scores)) if self.scores else float("nan"),
         }
