@@ -20,7 +20,8 @@ def _cmd_dataset_cold(args: argparse.Namespace) -> int:
     if getattr(args, "grids", "map") == "drive":
         from dashkb.tbox.map_dataset import build_cold_drive_dataset
 
-        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, progress=True)
+        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, slam=args.slam,
+                                      progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
     return _report_dataset(args, ds, time.perf_counter() - t0)
@@ -34,7 +35,7 @@ def _cmd_dataset_map(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     ds = build_map_place_dataset(args.map, args.labels, grids=args.grids, name=args.name,
                                  ontology=tuple(args.ontology or ()), spacing=args.spacing, rng=args.seed,
-                                 progress=True)
+                                 slam=args.slam, progress=True)
     return _report_dataset(args, ds, time.perf_counter() - t0)
 
 
@@ -63,7 +64,7 @@ def _report_dataset(args: argparse.Namespace, ds, seconds: float) -> int:
     total_row = "".join(f"{sum(counts['by_floor'][f].values()):>9}" for f in floors)
     print(f"{'':<5} {'all':<22} {'':<13}{total_row}{counts['places']:>8}")
     write_json(args.json, {**counts, "building": ds.building, "grids": ds.params.get("grids", "map"),
-                            "build_seconds": round(seconds, 3), "out": str(out)})
+                            "slam": ds.params.get("slam"), "build_seconds": round(seconds, 3), "out": str(out)})
     return 0
 
 
@@ -106,7 +107,8 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
     elif args.grids == "drive":
         from dashkb.tbox.map_dataset import build_cold_drive_dataset
 
-        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, progress=True)
+        ds = build_cold_drive_dataset(root, args.building, jobs=args.jobs, cache_dir=args.drive_cache, slam=args.slam,
+                                      progress=True)
     else:
         ds = build_cold_place_dataset(root, args.building, progress=True)
     if args.classes:
@@ -128,7 +130,8 @@ def _cmd_evaluate_cold(args: argparse.Namespace) -> int:
                            novel_codes=novel, svm_grid=svm_grid, ocsvm_grid=oc_grid,
                            completion_rng=args.seed, figures_dir=args.figures, progress=True)
     result["dataset"] = {"path": args.dataset, "building": ds.building, "places": len(ds),
-                         "grids": ds.params.get("grids", "map"), "classes": list(ds.class_names)}
+                         "grids": ds.params.get("grids", "map"), "slam": ds.params.get("slam"),
+                         "classes": list(ds.class_names)}
     print(format_table(result))
     print(f"(SVM and one-class SVM parameters chosen on each test split, as in the paper; "
           f"wall time {result['wall_s']:.1f} s)")
@@ -253,6 +256,7 @@ def add_dataset(sub) -> None:
     p.add_argument("--grids", choices=("map", "drive"), default="map",
                    help="places on the free-space lattice with grids from the map (default), or along a simulated "
                         "drive with grids from the robot's own map")
+    add_slam(p)
     p.add_argument("--ontology", nargs="+", metavar="EXTRA.ttl", help="Turtle files with your own categories")
     p.add_argument("--name", help="the building/floor name in the dataset (default: the map folder's name)")
     p.add_argument("--spacing", type=float, default=0.8, help="lattice spacing in m (default 0.8)")
@@ -267,6 +271,13 @@ def add_drive_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=1, help="with --grids drive: sequences driven at once (processes)")
     p.add_argument("--drive-cache", metavar="DIR", help="with --grids drive: keep each sequence's grids here, so "
                    "that a build resumes")
+    add_slam(p)
+
+
+def add_slam(p: argparse.ArgumentParser) -> None:
+    """The drive's SLAM (``--grids drive``), the graph by default as for ``dashkb map``."""
+    p.add_argument("--slam", choices=("graph", "rbpf"), default="graph",
+                   help="with --grids drive: the SLAM the robot maps with (default graph; rbpf: the particle filter)")
 
 
 def add_dgsm(p: argparse.ArgumentParser) -> None:

@@ -28,7 +28,8 @@ one is an error naming the file and the room.
   :func:`~dashkb.tbox.dataset.build_cold_place_dataset`);
 * ``"drive"``: the simulated robot drives through every room
   (:func:`~dashkb.perception.simulator.route_through_rooms`, the project's laser and odometry
-  simulator), maps as it goes (the RBPF, :func:`~dashkb.perception.slam.run_slam`), and a
+  simulator), maps as it goes (:func:`~dashkb.perception.slam.run_slam`: the graph SLAM by
+  default, as ``dashkb map`` and ``build --log``; the RBPF with ``slam="rbpf"``), and a
   place is each lattice point the robot passed within half a lattice step of; its grid is the
   polar grid of the robot's own final map at the place (see :func:`drive_place_grids`).
 """
@@ -65,12 +66,53 @@ __all__ = [
     "drive_place_grids",
     "route_along_points",
     "build_cold_drive_dataset",
+    "DRIVE_SLAMS",
+    "drive_slam_config",
 ]
 
 #: Room id given to places that lie in no room polygon (the COLD convention).
 UNLABELLED_ROOM_ID: str = "0-UN-0"
 #: Where a place's grid comes from: the map itself, or the robot's own map along a drive.
 GRIDS: tuple[str, ...] = ("map", "drive")
+#: The SLAMs a drive maps with (``--slam``); the first, the graph SLAM, is the default, as for
+#: ``dashkb map`` and ``dashkb build --log``.
+DRIVE_SLAMS: tuple[str, ...] = ("graph", "rbpf")
+
+
+def drive_slam_config(slam=None):
+    """The SLAM configuration of a drive: ``None`` or ``"graph"`` the graph SLAM's defaults
+    (:class:`~dashkb.perception.pose_graph.GraphSlamConfig`, as ``dashkb map``), ``"rbpf"`` the
+    mapping loop's RBPF (GMapping's :class:`~dashkb.perception.slam.SlamConfig` with 0.25 m /
+    0.25 rad update thresholds); a ``SlamConfig`` or ``GraphSlamConfig`` is returned as it is.
+
+    Raises:
+        InvalidInputError: another name or type.
+    """
+    from dashkb.perception.pose_graph import GraphSlamConfig
+    from dashkb.perception.slam import SlamConfig
+
+    if slam is None or slam == "graph":
+        return GraphSlamConfig()
+    if slam == "rbpf":
+        return SlamConfig(linear_update=0.25, angular_update=0.25)
+    if isinstance(slam, (SlamConfig, GraphSlamConfig)):
+        return slam
+    raise InvalidInputError(f"slam must be one of {DRIVE_SLAMS}, a SlamConfig or a GraphSlamConfig, got {slam!r}")
+
+
+def _slam_method(config) -> str:
+    from dashkb.perception.slam import SlamConfig
+
+    return "rbpf" if isinstance(config, SlamConfig) else "graph"
+
+
+def _slam_params(config) -> dict:
+    """What a drive dataset records of its SLAM."""
+    out = {"method": _slam_method(config), "linear_update": float(config.linear_update),
+           "angular_update": float(config.angular_update)}
+    if out["method"] == "rbpf":
+        out["particles"] = int(config.particles)
+    return out
 
 
 # -- labels -----------------------------------------------------------------------------------
@@ -255,8 +297,8 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
 
     The robot drives ``route`` (default :func:`~dashkb.perception.simulator.route_through_rooms`
     from a start drawn with ``rng``) in the world's map with the project's laser and odometry
-    simulator (default noise), and the RBPF (:func:`~dashkb.perception.slam.run_slam`, the mapping
-    loop's update thresholds, 0.25 m / 0.25 rad) maps it. The places are ``points`` (true
+    simulator (default noise), and a SLAM (:func:`~dashkb.perception.slam.run_slam`;
+    :func:`drive_slam_config`: the graph SLAM by default) maps it. The places are ``points`` (true
     positions [m]), or by default the points of the ``spacing`` lattice (through the world
     origin) that the true trajectory passed within ``spacing / 2`` of. A place's grid is the
     polar grid (visibility first) of the robot's final map at the place as the robot's map
@@ -269,21 +311,21 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
         points: the places' true positions (default: the lattice points along the drive).
         route: the waypoints to drive (e.g. :func:`route_along_points`).
         spacing: the default places' lattice [m].
-        rng: the drive's randomness (start, laser and odometry noise, the filter).
+        rng: the drive's randomness (start, laser and odometry noise, the SLAM).
         visibility, edges: the polar recipe's.
-        slam: the filter's :class:`~dashkb.perception.slam.SlamConfig` (default the mapping
-            loop's: GMapping's with 0.25 m / 0.25 rad update thresholds).
+        slam: ``"graph"`` (default), ``"rbpf"`` or a configuration (:func:`drive_slam_config`).
         progress: tqdm bars.
 
     Returns:
         ``(points, cells, info)``: (K, 2) true positions, (K, 56, 21) uint8 grids, and
-        ``info`` (``route_length_m``, ``scans``, ``processed``, ``slam_s``, ``pose_error_m``
+        ``info`` (``slam`` (the method), ``route_length_m``, ``scans``, ``processed``,
+        ``slam_s``, ``pose_error_m``
         mean and max at the places, ``trajectory_distance_m`` mean and max (place to the
         nearest processed scan), ``map_resolution``).
     """
     from dashkb.perception.occupancy import occupancy_map_from_log_odds
     from dashkb.perception.simulator import LaserConfig, route_through_rooms, simulate_drive
-    from dashkb.perception.slam import SlamConfig, run_slam
+    from dashkb.perception.slam import run_slam
 
     vis = DEFAULT_VISIBILITY if visibility is None else visibility
     e = ring_edges() if edges is None else edges
@@ -292,7 +334,7 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
     else:
         route = np.asarray(route, dtype=float)
     stream = simulate_drive(world, route, laser=LaserConfig(), rng=rng)
-    config = SlamConfig(linear_update=0.25, angular_update=0.25) if slam is None else slam
+    config = drive_slam_config(slam)
     res = run_slam(stream, config, rng=rng, progress=progress)
     ref = np.asarray(res.reference, dtype=float)
     est = np.asarray(res.poses, dtype=float)
@@ -327,8 +369,9 @@ def drive_place_grids(world, points: np.ndarray | None = None, *, route: np.ndar
         errs[k] = math.hypot(pm[0] - xy[0], pm[1] - xy[1])
         cells[k] = polar_grid_from_occupancy_map(robot_map, pm, heading=dth, visibility=vis, edges=e).cells
     length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) if len(route) > 1 else 0.0
-    info = {"route_length_m": round(length, 2), "scans": int(res.scans), "processed": int(res.processed),
-            "particles": int(config.particles), "linear_update": float(config.linear_update),
+    info = {"slam": res.method, "route_length_m": round(length, 2), "scans": int(res.scans),
+            "processed": int(res.processed), "linear_update": float(config.linear_update),
+            **({"particles": int(config.particles)} if res.method == "rbpf" else {}),
             "slam_s": round(float(res.slam_s), 2), "map_resolution": float(robot_map.resolution),
             "pose_error_m": {"mean": float(errs.mean()) if len(errs) else None,
                              "max": float(errs.max()) if len(errs) else None},
@@ -345,6 +388,7 @@ def build_world_place_dataset(
     rng: np.random.Generator | int | None = None,
     visibility: VisibilityParams | None = None,
     grids: str = "map",
+    slam=None,
     ontology=(),
     progress: bool = False,
 ) -> PlaceDataset:
@@ -381,10 +425,12 @@ def build_world_place_dataset(
         rng: with ``grids="map"``, None (the default) puts the lattice through the world origin
             (points at integer multiples of ``spacing``); an int seed or a Generator shifts each
             world's lattice by an offset drawn uniformly from ``[0, spacing)^2``. With
-            ``grids="drive"``: the seed of the drive (start, noise, filter).
+            ``grids="drive"``: the seed of the drive (start, noise, SLAM).
         visibility: the visibility parameters (default
             :data:`~dashkb.perception.visibility.DEFAULT_VISIBILITY`).
         grids: ``"map"`` or ``"drive"`` (see above).
+        slam: with ``grids="drive"``, the drive's SLAM (:func:`drive_slam_config`; default the
+            graph SLAM).
         ontology: the user's Turtle files of categories (see :mod:`dashkb.tbox.ontology`).
         progress: show a tqdm bar on stderr.
 
@@ -429,6 +475,7 @@ def build_world_place_dataset(
         raise InvalidInputError(f"visibility must be VisibilityParams, got {type(vis).__name__}")
     if grids not in GRIDS:
         raise InvalidInputError(f"grids must be one of {GRIDS}, got {grids!r}")
+    slam_config = drive_slam_config(slam) if grids == "drive" else None
     edges = ring_edges()
     label = labeller(ontology)
     out: dict[str, list] = {name: [] for name in PLACE_FIELDS if name != "cells"}
@@ -456,7 +503,7 @@ def build_world_place_dataset(
         gen = np.random.default_rng(0 if rng is None else rng)
         for w in worlds:
             pts, block, info = drive_place_grids(w, spacing=spacing, rng=gen, visibility=vis, edges=edges,
-                                                 progress=progress)
+                                                 slam=slam_config, progress=progress)
             blocks.append((w, pts, block))
             per_world[w.name] = {**info, "drive_places": int(len(pts))}
     for w, pts, _ in blocks:
@@ -476,6 +523,7 @@ def build_world_place_dataset(
     params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
               "source": "worlds", "grids": grids, "spacing": spacing, "clearance": clearance, "heading": 0.0,
               "worlds": per_world,
+              **({"slam": _slam_params(slam_config)} if slam_config is not None else {}),
               "source_resolution": sorted({float(w.map.resolution) for w in worlds}),
               "origin": "the centre of the map pixel holding the place"}
     if ontology:
@@ -486,13 +534,14 @@ def build_world_place_dataset(
 
 def build_map_place_dataset(map_yaml: str | os.PathLike, labels: str | os.PathLike, *, grids: str = "map",
                             name: str | None = None, ontology=(), spacing: float = 0.8, clearance: float = 0.25,
-                            rng: np.random.Generator | int | None = None, progress: bool = False) -> PlaceDataset:
+                            rng: np.random.Generator | int | None = None, slam=None,
+                            progress: bool = False) -> PlaceDataset:
     """The place dataset of one labelled map (``dashkb dataset map``): the map and labels as a
     world (:func:`world_from_labelled_map`), then :func:`build_world_place_dataset`. The
     dataset's ``building`` and ``floors`` are ``name`` (default the map folder's name)."""
     world = world_from_labelled_map(map_yaml, labels, name=name, ontology=ontology)
     ds = build_world_place_dataset([world], spacing=spacing, clearance=clearance, rng=rng, grids=grids,
-                                   ontology=ontology, progress=progress)
+                                   slam=slam, ontology=ontology, progress=progress)
     params = {**ds.params, "source": "map", "map_yaml": str(map_yaml), "labels": str(labels)}
     kw = {f: getattr(ds, f) for f in PLACE_FIELDS}
     return PlaceDataset(ring_edges=ds.ring_edges, heading=ds.heading, class_names=ds.class_names,
@@ -542,19 +591,19 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
 
     Per topological map sequence, the simulated robot drives through the sequence's places in
     file order (the order the real robot met them; :func:`route_along_points`) on the floor's
-    map, maps with the RBPF, and each place's grid is the polar grid of the robot's final map
+    map, maps with ``slam`` (:func:`drive_slam_config`: the graph SLAM by default, ``"rbpf"``
+    the mapping loop's RBPF), and each place's grid is the polar grid of the robot's final map
     at the place (:func:`drive_place_grids`; drive seed ``rng`` + the sequence's index). The
     places and labels are those of :func:`~dashkb.tbox.dataset.build_cold_place_dataset` (every
     non-placeholder node), so the two datasets differ in their grids only. ``cache_dir`` keeps
-    each sequence's grids (``<sequence>-drive-r<rng>-<slam digest>.npz``) so that a long build
-    can resume; ``slam`` is the filter's configuration (default the mapping loop's). ``jobs`` > 1
+    each sequence's grids (``<sequence>-drive-<method>-r<rng>-<SLAM configuration digest>.npz``)
+    so that a long build can resume (the key holds the configuration, not the code: clear the
+    folder when the SLAM's code changes). ``jobs`` > 1
     drives that many sequences at once in worker processes (the same grids: each sequence has
     its own seed).
 
-    Cost: about 100 s of CPU for a sequence of 150 m with the default filter (30 particles,
-    0.25 m updates), about 20 s with 10 particles and 0.5 m; 85 % of it is the RBPF's scan
-    matching and map updates (:mod:`dashkb.perception.slam`), the laser simulation and the
-    polar grids a few per cent.
+    Cost, per sequence of 150-240 m: the RBPF (30 particles, 0.25 m updates) spends 65-135 s
+    of CPU in the filter, 85-95 % of the build; the graph SLAM 28-32 s on the 150-170 m ones.
     """
     from dashkb.perception.cold import list_topomaps
     from dashkb.perception.io import progress_bar
@@ -577,12 +626,10 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     import dataclasses
     import hashlib
 
-    from dashkb.perception.slam import SlamConfig
-
     cache = None if cache_dir is None else Path(cache_dir)
-    slam = SlamConfig(linear_update=0.25, angular_update=0.25) if slam is None else slam
-    slam_tag = hashlib.sha256(json.dumps(dataclasses.asdict(slam), sort_keys=True, default=str).encode()
-                              ).hexdigest()[:8]
+    slam = drive_slam_config(slam)
+    slam_tag = _slam_method(slam) + "-r" + str(int(rng)) + "-" + hashlib.sha256(
+        json.dumps(dataclasses.asdict(slam), sort_keys=True, default=str).encode()).hexdigest()[:8]
     label = labeller()
     edges = ring_edges()
     blocks = {}
@@ -590,7 +637,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     bar = progress_bar(len(plan), desc=f"drives {bdir.name}", unit="sequence", enabled=progress)
     todo = []
     for seq, f, topo, rows in sorted(plan, key=lambda p_: (floor_key(p_[1]), p_[0])):
-        tag = f"{seq}-drive-r{rng}-{slam_tag}" + ("" if max_places_per_sequence is None
+        tag = f"{seq}-drive-{slam_tag}" + ("" if max_places_per_sequence is None
                                                    else f"-n{max_places_per_sequence}")
         hit = None if cache is None else cache / f"{tag}.npz"
         if hit is not None and hit.is_file():
@@ -626,8 +673,7 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     cells = np.concatenate([blocks[seq] for seq, *_ in plan]) if plan else np.zeros((0, N_ANGLES, N_RINGS), np.uint8)
     params = {"visibility": {k_: getattr(vis, k_) for k_ in vis.__dataclass_fields__},
               "heading": 0.0, "source": "cold-graphspn", "grids": "drive", "drive_seed": int(rng),
-              "slam": {"particles": int(slam.particles), "linear_update": float(slam.linear_update),
-                       "angular_update": float(slam.angular_update)},
+              "slam": _slam_params(slam),
               "sequences": per_seq,
               "origin": "the node pose moved by the robot's pose error at the nearest processed scan"}
     return dataset_from_rows(cells, edges, out, building=bdir.name, params=params)

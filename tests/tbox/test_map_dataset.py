@@ -159,6 +159,8 @@ def test_drive_grids_come_from_the_robots_own_map():
     ds = build_world_place_dataset([world], grids="drive", rng=0)
     info = ds.params["worlds"][world.name]
     assert ds.params["grids"] == "drive" and info["drive_places"] == len(ds) > 5
+    # the graph SLAM unless asked otherwise (the RBPF: test_cli_dataset_cold_drive_takes_the_slam)
+    assert info["slam"] == ds.params["slam"]["method"] == "graph" and "particles" not in ds.params["slam"]
     assert info["processed"] > 10 and info["pose_error_m"]["mean"] < 0.3
     for i in range(len(ds)):
         assert ds.codes[i] == _brute_code(world, ds.poses[i])
@@ -207,3 +209,49 @@ def test_cold_drive_dataset_grids_depend_on_the_sequence_only(cold_root, tmp_pat
     np.testing.assert_array_equal(both.cells[second], alone.cells)
     np.testing.assert_array_equal(cached.cells, both.cells)
     assert len(list(tmp_path.glob("*.npz"))) == 2
+
+
+def test_drive_slam_config_names_and_errors():
+    from dashkb.perception.pose_graph import GraphSlamConfig
+    from dashkb.perception.slam import SlamConfig
+    from dashkb.tbox.map_dataset import DRIVE_SLAMS, drive_slam_config
+
+    assert DRIVE_SLAMS[0] == "graph"
+    assert drive_slam_config() == drive_slam_config("graph") == GraphSlamConfig()
+    rbpf = drive_slam_config("rbpf")
+    assert isinstance(rbpf, SlamConfig) and (rbpf.linear_update, rbpf.angular_update) == (0.25, 0.25)
+    mine = SlamConfig(particles=4)
+    assert drive_slam_config(mine) is mine
+    with pytest.raises(InvalidInputError, match="graph.*rbpf"):
+        drive_slam_config("gmapping")
+    with pytest.raises(InvalidInputError, match="grids must be"):
+        build_world_place_dataset([world_from_name("tiny:office_corridor")], grids="robot")
+
+
+def test_cli_dataset_cold_drive_takes_the_slam(tmp_path):
+    """``dataset cold --grids drive --slam graph|rbpf`` on a COLD-style building: the same
+    places, grids from each SLAM's own map, the SLAM named in the JSON and in the cache key."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_dataset import _mini_building
+
+    from tests.cli_docs import assert_json_documented
+
+    root, _ = _mini_building(tmp_path)
+    cache = tmp_path / "cache"
+    got = {}
+    for slam in ("graph", "rbpf"):
+        out, js = tmp_path / f"{slam}.npz", tmp_path / f"{slam}.json"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert main(["dataset", "cold", "--data", str(root), "--building", "Mini", "--grids", "drive",
+                         "--slam", slam, "--drive-cache", str(cache), "--out", str(out), "--json", str(js)]) == 0
+        payload = json.loads(js.read_text())
+        assert_json_documented("dataset cold", payload)
+        assert payload["grids"] == "drive" and payload["slam"]["method"] == slam and payload["places"] == 3
+        got[slam] = load_dataset(out)
+        assert got[slam].params["sequences"]["floor1_test"]["slam"] == slam
+    np.testing.assert_array_equal(got["graph"].poses, got["rbpf"].poses)
+    assert sorted(p.name.split("-")[2] for p in cache.glob("*.npz")) == ["graph", "rbpf"]
