@@ -29,6 +29,8 @@ from pathlib import Path
 TITLES = {
     "cold": "COLD leave-one-floor-out: DGSM and SVM classification, novelty, completion "
             "(`dashkb evaluate cold --json`)",
+    "cold_drive": "COLD leave-one-floor-out with each place's grid from the robot's own map along a simulated "
+                  "drive of its sequence (`dashkb evaluate cold --grids drive --json`)",
     "demo": "The demo: plan and explore on a generated floor (`dashkb demo --json`)",
     "explore": "Plan and explore (`dashkb explore --json`)",
     "spn": "The SPN engine (`benchmarks/spn.py --json`)",

@@ -8,6 +8,12 @@ model. :func:`fit_class_offsets` fits one log-offset per class, added to the log
 (the root sum's weights), by maximising the class-balanced conditional log-likelihood of the
 labelled places under the temperature-scaled posterior, with a Gaussian prior on the offsets
 in units of the temperature (a MAP fit towards the trained weights: zero offsets).
+
+:func:`fit_root_weights` goes one layer down: the weights of each class sub-SPN's root sum
+(its mixture over the place-level products, 2,500 children with the default recipe), fitted
+discriminatively on the same objective, the children's values held fixed, with a Dirichlet
+prior centred on the trained weights (as MAP adaptation of a mixture's weights): the classes
+keep their components and learn which of them this building's places look like.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.tbox.model_entries import copy_model
 
-__all__ = ["CLASS_OFFSET_PRIOR_STD", "adapt_model", "fit_class_offsets"]
+__all__ = ["CLASS_OFFSET_PRIOR_STD", "adapt_model", "fit_class_offsets", "fit_root_weights", "root_children_values",
+           "ADAPT_METHODS"]
 
 #: The Gaussian prior's standard deviation of a class offset, in temperature units (calibrated
 #: logits): ``docs/decisions/0011-adaptation.md``.
@@ -67,8 +74,7 @@ def fit_class_offsets(joint_log, labels, *, temperature: float = 1.0,
     k = j.shape[1]
     if y.size == 0:
         return np.zeros(k)
-    n_per = np.bincount(y, minlength=k).astype(np.float64)
-    w = 1.0 / (n_per[y] * np.count_nonzero(n_per))  # each present class weighs 1 / (classes present)
+    w = _balanced_weights(y, k)
     rows = np.arange(y.size)
     t = float(temperature)
     lam = 1.0 / (2.0 * float(prior_std) ** 2)
@@ -84,6 +90,145 @@ def fit_class_offsets(joint_log, labels, *, temperature: float = 1.0,
     return t * res.x
 
 
+def _balanced_weights(y: np.ndarray, k: int) -> np.ndarray:
+    """Per-place weights: each class present weighs 1 / (classes present), shared by its places."""
+    n_per = np.bincount(y, minlength=k).astype(np.float64)
+    return 1.0 / (n_per[y] * np.count_nonzero(n_per))
+
+
+def root_children_values(model, grids) -> list[np.ndarray]:
+    """Per class (in ``model.classes_`` order), the (N, J) log-values of the J children of its
+    sub-SPN's root at ``grids`` (products: the sum of their children's values), so that
+    ``logsumexp(root log-weights + values, axis=1)`` is ``model.class_log_likelihood(grids)``."""
+    import torch
+
+    cells, shape = model._cells(grids)
+    x, m = model._evidence(cells, model._mask(None, shape, cells.shape[0]))
+    out = []
+    with torch.no_grad():
+        for spn in model.spns_:
+            s = spn.structure
+            kids = s.children(s.root)
+            if (s.kind[kids] == s.kind[s.root]).any() or len({s.children(p).size for p in kids}) != 1:
+                raise InvalidInputError("root_children_values wants a root sum over products of equal arity "
+                                        "(the DGSM's place region)")
+            grand = np.stack([s.children(p) for p in kids])                      # (J, A)
+            vals = []
+            for i in range(0, cells.shape[0], max(1, int(model.batch_size))):
+                up = spn.upward(x[i:i + model.batch_size], m[i:i + model.batch_size], mode="sum",
+                                validate=False, full=True)
+                vals.append(spn.node_values(up, grand).double().sum(dim=2).numpy())
+            out.append(np.concatenate(vals) if vals else np.zeros((0, kids.size)))
+    return out
+
+
+def fit_root_weights(values, log_weights, log_prior, labels, *, temperature: float = 1.0,
+                     prior_strength=None) -> list[np.ndarray]:
+    """The classes' root log-weights ``theta_k`` (normalised) maximising
+
+    ``sum_c mean_{i in c} log softmax_k((logsumexp_j(theta_kj + v_ikj) + log pi_k) / T)[c]
+    - sum_k (a_k / N) KL(w0_k || softmax(theta_k))``
+
+    (the class-balanced conditional log-likelihood of :func:`fit_class_offsets`, the root's
+    children values ``v`` fixed; the penalty is the log-density of a Dirichlet prior with mean
+    ``w0_k``, the trained weights, worth ``a_k`` places, up to a constant), by L-BFGS from the
+    trained weights.
+
+    Args:
+        values: per class, the (N, J_k) children values (:func:`root_children_values`).
+        log_weights: per class, the (J_k,) trained root log-weights.
+        log_prior: (K,) log class priors.
+        labels: (N,) column index of each place's class.
+        temperature: T > 0 (the model's calibration temperature).
+        prior_strength: the prior's worth in places, one number for every class or (K,);
+            default each class's number of labelled places (the trained weights and the new
+            places weigh the same, as ``map_em``'s default).
+
+    Returns:
+        Per class, the (J_k,) adapted root log-weights.
+
+    Examples:
+        >>> v = [np.array([[0.0, -4.0], [0.0, -4.0]]), np.array([[-4.0, 0.0], [-1.0, -1.0]])]
+        >>> lw = [np.log([0.5, 0.5]), np.log([0.5, 0.5])]
+        >>> new = fit_root_weights(v, lw, np.log([0.5, 0.5]), np.array([1, 1]))
+        >>> bool(new[1][1] > new[1][0])    # class 1 moves to the child its places favour
+        True
+    """
+    from scipy.optimize import minimize
+    from scipy.special import log_softmax, logsumexp, softmax
+
+    y = np.asarray(labels).reshape(-1)
+    k = len(values)
+    v = [np.asarray(a, dtype=np.float64) for a in values]
+    w0 = [np.exp(log_softmax(np.asarray(a, dtype=np.float64))) for a in log_weights]
+    lp = np.asarray(log_prior, dtype=np.float64).reshape(-1)
+    if k == 0 or len(w0) != k or lp.size != k or any(a.shape != (y.size, b.size) for a, b in zip(v, w0)):
+        raise InvalidInputError(f"fit_root_weights wants per class (N, J) values and (J,) weights for {y.size} "
+                                f"labels and {lp.size} class priors")
+    if y.size == 0 or not (np.issubdtype(y.dtype, np.integer) and y.min() >= 0 and y.max() < k):
+        raise InvalidInputError(f"labels must be at least one column index in [0, {k})")
+    if not (np.isfinite(temperature) and temperature > 0):
+        raise InvalidInputError(f"temperature must be finite and > 0, got {temperature!r}")
+    n_per = np.bincount(y, minlength=k).astype(np.float64)
+    a = n_per if prior_strength is None else np.broadcast_to(np.asarray(prior_strength, dtype=np.float64), (k,))
+    if not (np.isfinite(a).all() and (a >= 0).all()):
+        raise InvalidInputError(f"prior_strength must be finite and >= 0, got {prior_strength!r}")
+    lam = a / y.size
+    w = _balanced_weights(y, k)
+    rows = np.arange(y.size)
+    t = float(temperature)
+    sizes = [b.size for b in w0]
+    cuts = np.cumsum([0] + sizes)
+
+    def objective(theta):
+        lw = [log_softmax(theta[cuts[c]:cuts[c + 1]]) for c in range(k)]
+        sc = [lw[c][None] + v[c] for c in range(k)]                          # (N, J_c)
+        ll = np.stack([logsumexp(s_, axis=1) for s_ in sc], axis=1)          # (N, K)
+        z = log_softmax((ll + lp) / t, axis=1)
+        g = np.exp(z)
+        g[rows, y] -= 1.0
+        g *= w[:, None] / t                                                  # d loss / d ll
+        loss = -(w * z[rows, y]).sum()
+        grad = np.empty_like(theta)
+        for c in range(k):
+            wc = np.exp(lw[c])
+            r = softmax(sc[c], axis=1)                                       # responsibilities
+            gl = (g[:, c:c + 1] * r).sum(axis=0)                             # d loss / d lw_c
+            # through the log-softmax: d lw_j / d theta_i = [i = j] - w_i
+            gt = gl - wc * gl.sum()
+            loss -= lam[c] * (w0[c] * lw[c]).sum()                          # KL(w0 || w) up to a constant
+            gt += lam[c] * (wc - w0[c])
+            grad[cuts[c]:cuts[c + 1]] = gt
+        return loss, grad
+
+    theta0 = np.concatenate([np.log(np.maximum(b, 1e-300)) for b in w0])
+    res = minimize(objective, theta0, jac=True, method="L-BFGS-B")
+    return [log_softmax(res.x[cuts[c]:cuts[c + 1]]) for c in range(k)]
+
+
+def _adapt_root_weights(model, grids, labels, *, temperature: float, prior_strength) -> dict:
+    """:func:`fit_root_weights` on ``model`` (in place): its class roots' weights. Returns the
+    mean KL(w0 || w) per class [nats], by class index."""
+    import torch
+
+    y = np.searchsorted(model.classes_, labels)
+    values = root_children_values(model, grids)
+    starts = []
+    for spn in model.spns_:
+        s = spn.structure
+        off = s.weight_offsets()
+        starts.append((int(off[s.root]), int(off[s.root + 1])))
+    lw0 = [spn.log_weights.detach().double().numpy()[a:b].copy() for spn, (a, b) in zip(model.spns_, starts)]
+    new = fit_root_weights(values, lw0, np.log(np.asarray(model.class_prior_, dtype=np.float64)), y,
+                           temperature=temperature, prior_strength=prior_strength)
+    kl = {}
+    with torch.no_grad():
+        for c, (spn, (a, b)) in enumerate(zip(model.spns_, starts)):
+            spn.log_weights[a:b] = torch.as_tensor(new[c], dtype=spn.log_weights.dtype)
+            kl[c] = float(np.sum(np.exp(lw0[c]) * (lw0[c] - new[c])))
+    return kl
+
+
 def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, epochs: int | None = None,
                 learning_rate: float | None = None, prior_strength: float | None = None,
                 offset_prior_std: float | None = None):
@@ -97,8 +242,10 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     Methods: :meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`'s (the class sub-SPNs' weights;
     ``map_em`` the default), or ``"class_prior"``: only the root's class weights, each log class
     prior shifted by the offset :func:`~dashkb.tbox.adaptation.fit_class_offsets` fits on the
-    places (temperature ``info["temperature"]``), or ``"M+class_prior"``: method M, then the
-    offsets on the adapted model. Measured choice: ``docs/decisions/0011-adaptation.md``.
+    places (temperature ``info["temperature"]``), or ``"root_weights"``: only the weights of
+    each class sub-SPN's root (:func:`fit_root_weights`, the Dirichlet prior worth
+    ``prior_strength`` places), or ``"M+class_prior"``: method M, then the offsets on the
+    adapted model. Measured choice: ``docs/decisions/0011-adaptation.md``.
 
     Args:
         model, info: the trained model and its info.
@@ -106,7 +253,8 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         rows: the adaptation places (each of one of the model's classes).
         method: see above (default ``"map_em"``).
         epochs, learning_rate, prior_strength: :meth:`DGSM.adapt`'s (defaults 10 epochs,
-            0.002, each class's number of adaptation places).
+            0.002, each class's number of adaptation places); ``prior_strength`` is also
+            ``root_weights``' prior worth (same default).
         offset_prior_std: ``class_prior``: the offsets' prior standard deviation in
             temperature units (default :data:`~dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD`).
 
@@ -114,7 +262,8 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         ``(adapted model, info)``: info as the trained model's with ``n_train``, ``per_class``,
         ``fit_s`` of the adaptation and ``adaptation`` (``init``, ``method``, ``epochs``,
         ``learning_rate``, ``prior_strength``, ``n_places``, ``rooms``, and for ``class_prior``
-        ``class_offsets``: the fitted offsets in nats, by class name).
+        ``class_offsets``: the fitted offsets in nats, by class name; for ``root_weights``
+        ``root_kl_nats``: KL(trained || adapted) of each class root's weights).
     """
     from dashkb.tbox.dataset import with_classes
 
@@ -129,8 +278,9 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     method = method or "map_em"
     inner = method[: -len("+class_prior")] if method.endswith("+class_prior") else (
         None if method == "class_prior" else method)
-    if inner is not None and inner not in getattr(model, "ADAPTATIONS", ()):
-        raise InvalidInputError(f"adaptation method must be class_prior, one of {getattr(model, 'ADAPTATIONS', ())} "
+    inner_methods = tuple(getattr(model, "ADAPTATIONS", ())) + ("root_weights",)
+    if inner is not None and inner not in inner_methods:
+        raise InvalidInputError(f"adaptation method must be class_prior, one of {inner_methods} "
                                 f"or one of them +class_prior, got {method!r}")
     epochs = 10 if epochs is None else int(epochs)
     lr = 0.002 if learning_rate is None else float(learning_rate)
@@ -138,7 +288,11 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     std = CLASS_OFFSET_PRIOR_STD if offset_prior_std is None else float(offset_prior_std)
     adapted = copy_model(model)
     t0 = time.perf_counter()
-    if inner is not None:
+    root_kl = None
+    if inner == "root_weights":
+        root_kl = _adapt_root_weights(adapted, dataset.cells[rows], labels,
+                                      temperature=float(info.get("temperature", 1.0)), prior_strength=strength)
+    elif inner is not None:
         adapted.adapt(dataset.cells[rows], labels, method=inner, epochs=epochs, learning_rate=lr,
                       prior_strength=strength)
     offsets = None
@@ -165,4 +319,6 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
                            "n_places": int(rows.size), "rooms": sorted(set(dataset.room_ids[rows].tolist()))})
     if offsets is not None:
         out["adaptation"].update(class_offsets=offsets, offset_prior_std=std)
+    if root_kl is not None:
+        out["adaptation"]["root_kl_nats"] = {names[int(adapted.classes_[c])]: round(v, 4) for c, v in root_kl.items()}
     return adapted, out

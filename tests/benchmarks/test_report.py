@@ -113,3 +113,18 @@ def test_the_committed_results_page_is_the_report_of_its_json(monkeypatch):
     monkeypatch.chdir(ROOT)
     assert report.report(Path("docs/results"), m.group(1)) == page, "regenerate docs/results.md"
     assert _numbers_not_from_json(report, page, m.group(1), ROOT / "docs" / "results") == set()
+
+
+def test_the_drive_grid_table_renders_under_its_own_title(folder):
+    """``evaluate cold --grids drive --json`` saved as ``cold_drive.json`` beside ``cold.json``:
+    its own titled section, its splits as a table, every number from the JSON."""
+    report = _report_module()
+    drive = {"dgsm": {"accuracy": {"mean": 0.8123, "std": 0.0567}, "novelty_auc": 0.8321},
+             "splits": [{"test_floor": "4", "dgsm_accuracy": 0.7712}, {"test_floor": "5", "dgsm_accuracy": 0.9021}],
+             "dataset": {"grids": "drive", "slam": {"method": "graph", "linear_update": 0.25}}}
+    (folder / "cold_drive.json").write_text(json.dumps(drive))
+    page = report.report(folder, "abc1234")
+    assert "## " + report.TITLES["cold_drive"] in page and "--grids drive" in report.TITLES["cold_drive"]
+    assert page.index("cold.json") < page.index("cold_drive.json")
+    assert "| 4 | 0.7712 |" in page and "| dataset.slam.method | graph |" in page
+    assert _numbers_not_from_json(report, page, "abc1234", folder) == set()

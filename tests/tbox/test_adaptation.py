@@ -55,3 +55,105 @@ def test_bad_input_is_refused():
         fit_class_offsets(j, np.array([0, 1, 1]), prior_std=0.0)
     with pytest.raises(InvalidInputError, match="temperature"):
         fit_class_offsets(j, np.array([0, 1, 1]), temperature=float("nan"))
+
+
+# -- root weights -----------------------------------------------------------------------------
+
+def _root_objective(u, s, v, lw0, lp, y, t, a):
+    """fit_root_weights' objective for two classes of two children, written out by hand (the
+    test's own copy), at every (u, s) of two grids: the logit of child 1 against child 0 in
+    class 0 (u) and class 1 (s). Returns (len(u), len(s))."""
+    from scipy.special import logsumexp
+
+    lw = [np.log(np.stack([1.0 / (1.0 + np.exp(g)), 1.0 / (1.0 + np.exp(-g))], axis=1)) for g in (u, s)]  # (G, 2)
+    ll = [logsumexp(lw[c][:, None, :] + v[c][None], axis=2) for c in range(2)]     # (G, N)
+    z0 = ll[0][:, None, :] + lp[0]
+    z1 = ll[1][None, :, :] + lp[1]
+    z = np.stack(np.broadcast_arrays(z0, z1), axis=-1) / t                          # (G, G, N, 2)
+    logp = z - logsumexp(z, axis=-1, keepdims=True)
+    n = np.bincount(y, minlength=2).astype(float)
+    wi = 1.0 / (n[y] * np.count_nonzero(n))
+    cll = (wi * logp[:, :, np.arange(y.size), y]).sum(axis=-1)
+    kl = [(np.exp(lw0[c])[None] * (lw0[c][None] - lw[c])).sum(axis=1) for c in range(2)]   # (G,)
+    return -(cll - a[0] / y.size * kl[0][:, None] - a[1] / y.size * kl[1][None, :])
+
+
+def test_root_weights_are_the_map_optimum_found_by_brute_force():
+    from dashkb.tbox.adaptation import fit_root_weights
+
+    rng = np.random.default_rng(3)
+    # two classes, two children each: one free logit per class, searched on a grid
+    v = [rng.normal(0.0, 3.0, size=(10, 2)), rng.normal(0.0, 3.0, size=(10, 2))]
+    y = np.r_[np.zeros(5, int), np.ones(5, int)]
+    v[1][y == 1, 0] += 4.0   # class 1's places favour its child 0 ...
+    v[0][y == 1, 1] += 6.0   # ... and class 0's child 1 explains them too: class 0 should drop it
+    lw0 = [np.log([0.5, 0.5]), np.log([0.3, 0.7])]
+    lp, t, a = np.log([0.5, 0.5]), 2.0, np.array([1.0, 1.0])
+    new = fit_root_weights(v, lw0, lp, y, temperature=t, prior_strength=a)
+    for w in new:
+        assert abs(np.exp(w).sum() - 1.0) < 1e-9
+    grid = np.linspace(-8, 8, 321)
+    vals = _root_objective(grid, grid, v, lw0, lp, y, t, a)
+    u, s = np.unravel_index(vals.argmin(), vals.shape)
+    got = _root_objective(np.array([new[0][1] - new[0][0]]), np.array([new[1][1] - new[1][0]]), v, lw0, lp, y, t, a)
+    assert got[0, 0] <= vals.min() + 1e-9
+    assert 0 < u < grid.size - 1 and 0 < s < grid.size - 1     # an inner optimum
+    np.testing.assert_allclose([new[0][1] - new[0][0], new[1][1] - new[1][0]], [grid[u], grid[s]], atol=0.15)
+    assert new[0][1] - new[0][0] < lw0[0][1] - lw0[0][0]      # class 0 gives up the child that explains class 1
+    assert new[1][0] - new[1][1] > lw0[1][0] - lw0[1][1]      # class 1 moves to the child its places favour
+    # a prior worth very many places keeps the trained weights
+    stiff = fit_root_weights(v, lw0, lp, y, temperature=t, prior_strength=1e7)
+    for w, w0 in zip(stiff, lw0):
+        np.testing.assert_allclose(w, w0, atol=1e-4)
+
+
+def test_root_children_values_give_the_class_likelihoods(one_thread):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_dgsm_estimator import TINY, small_grids
+
+    from dashkb.tbox.adaptation import fit_root_weights, root_children_values
+    from dashkb.tbox.dgsm import DGSM
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(0)
+    x, y = small_grids(10, rng)
+    model = DGSM(**TINY).fit(x, y)
+    vals = root_children_values(model, x[:20])
+    ll = model.class_log_likelihood(x[:20])
+    for k, spn in enumerate(model.spns_):
+        s = spn.structure
+        off = s.weight_offsets()
+        lw = spn.log_weights.detach().double().numpy()[off[s.root]:off[s.root + 1]]
+        assert vals[k].shape == (20, s.children(s.root).size)
+        np.testing.assert_allclose(logsumexp(lw[None] + vals[k], axis=1), ll[:, k], rtol=1e-5, atol=1e-3)
+    # adapting in place: only the roots' weights move, they stay normalised, and the labelled
+    # places' class-balanced conditional log-likelihood (the objective, prior aside) rises
+    from dashkb.tbox.adaptation import _adapt_root_weights
+    from dashkb.tbox.models import copy_model
+
+    xb, yb = small_grids(4, np.random.default_rng(5))
+    t = 5.0
+
+    def balanced_cll(m):
+        lp = m.predict_log_proba(xb, temperature=t)[np.arange(yb.size), np.searchsorted(m.classes_, yb)]
+        return np.mean([lp[yb == c].mean() for c in np.unique(yb)])
+
+    adapted = copy_model(model)
+    kl = _adapt_root_weights(adapted, xb, yb, temperature=t, prior_strength=0.1)
+    assert balanced_cll(adapted) > balanced_cll(model) and max(kl.values()) > 1e-3
+    for a, b in zip(adapted.spns_, model.spns_):
+        s = b.structure
+        off = s.weight_offsets()
+        root = np.zeros(s.n_weights, bool)
+        root[off[s.root]:off[s.root + 1]] = True
+        wa, wb = a.log_weights.detach().double().numpy(), b.log_weights.detach().double().numpy()
+        np.testing.assert_array_equal(wa[~root], wb[~root])
+        assert abs(np.exp(wa[root]).sum() - 1.0) < 1e-5
+    with pytest.raises(InvalidInputError, match="labels"):
+        fit_root_weights(vals, [np.zeros(v_.shape[1]) for v_ in vals], np.log(model.class_prior_), np.full(20, 9))
+    with pytest.raises(InvalidInputError, match="prior_strength"):
+        fit_root_weights(vals, [np.zeros(v_.shape[1]) for v_ in vals], np.log(model.class_prior_),
+                         np.zeros(20, int), prior_strength=-1.0)

@@ -336,5 +336,24 @@ def test_cli_train_more_classes_then_adapt_to_a_few_rooms(synthetic, tmp_path, c
         return np.mean([lp[y == c].mean() for c in np.unique(y)])
 
     assert balanced_cll(adapted_c) >= balanced_cll(trained) - 1e-9
+    # root_weights: only the class roots' weights may move (the rest of each sub-SPN and the class
+    # weights stay; this small recipe's roots have one child each, so they stay too: the roots
+    # that move are tested in test_adaptation), the file round-trips, the rooms' CLL is no worse
+    mr = tmp_path / "mr.dgsm"
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--floors", "3", "--rooms", *rooms,
+                 "--adapt", "root_weights", "--out", str(mr)]) == 0
+    rm = json.loads((tmp_path / "mr.dgsm.meta.json").read_text())
+    assert rm["adaptation"]["method"] == "root_weights" and sorted(rm["adaptation"]["root_kl_nats"]) == sorted(five)
+    adapted_r = DGSM.load(mr)
+    np.testing.assert_array_equal(adapted_r.class_prior_, trained.class_prior_)
+    for a, b in zip(adapted_r.spns_, trained.spns_):
+        s = b.structure
+        off = s.weight_offsets()
+        root = np.zeros(s.n_weights, bool)
+        root[off[s.root]:off[s.root + 1]] = True
+        wa, wb = a.log_weights.detach().numpy(), b.log_weights.detach().numpy()
+        np.testing.assert_array_equal(wa[~root], wb[~root])
+        assert abs(np.exp(wa[root].astype(np.float64)).sum() - 1.0) < 1e-4
+    assert balanced_cll(adapted_r) >= balanced_cll(trained) - 1e-6
     assert main(["train", "--dataset", str(path), "--init", str(m5), "--rooms", "9-XX-1", "--out", str(ma)]) == 2
     assert "9-XX-1" in capsys.readouterr().err
