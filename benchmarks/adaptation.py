@@ -13,6 +13,12 @@ Three experiments, each per test floor, before and after adaptation (``dashkb tr
   room per class of a generated floor the models never saw (``--generated-seeds``, default the
   demo's 0..4), tested on the rest of that floor.
 
+and, with ``--experiments headroom``, why a fit of only the class roots' weights
+(``--method root_weights``) cannot move the decisions: per test floor, the split model's
+misclassified known places, the margin ``log p(x, wrong) - log p(x, true)`` and the true
+class's headroom ``max_j v_j - log p(x | true)`` (the most any reweighting of its root's
+children ``v`` can raise it), and how many errors have a headroom above their margin.
+
 Figures: class accuracy (mean of per-class recall, the paper's), per-class recall, novelty ROC
 AUC (known test places vs the novel ones: the authors' novel codes on COLD, every labelled
 non-class place on generated floors), before and after; means over the test floors and the room
@@ -71,6 +77,26 @@ def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
             "after": {k: after[k] for k in keep}}
 
 
+def headroom(model, ds, floor_mask) -> dict:
+    """The ``headroom`` experiment on one split (see the module docstring)."""
+    from dashkb.tbox.adaptation import root_children_values
+
+    sel = np.flatnonzero(floor_mask & ds.is_known)
+    ll = model.class_log_likelihood(ds.cells[sel])
+    joint = ll + np.log(model.class_prior_)
+    y = np.searchsorted(model.classes_, ds.labels[sel])
+    pred = joint.argmax(axis=1)
+    wrong = np.flatnonzero(pred != y)
+    vals = root_children_values(model, ds.cells[sel[wrong]])
+    margin = joint[wrong, pred[wrong]] - joint[wrong, y[wrong]]
+    head = np.array([vals[y[i]][k].max() for k, i in enumerate(wrong)]) - ll[wrong, y[wrong]]
+    return {"known": int(sel.size), "wrong": int(wrong.size),
+            "margin_nats_median": round(float(np.median(margin)), 2) if wrong.size else None,
+            "headroom_nats_median": round(float(np.median(head)), 2) if wrong.size else None,
+            "headroom_nats_max": round(float(head.max()), 2) if wrong.size else None,
+            "headroom_above_margin": int((head > margin).sum())}
+
+
 def summarise(rows: list[dict]) -> dict:
     def mean(key, when):
         v = [r[when][key] for r in rows if r[when][key] is not None]
@@ -92,7 +118,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--cold-dataset", help="the COLD place dataset (built and written here if absent)")
     p.add_argument("--data", default=None, help="the shared data folder")
-    p.add_argument("--experiments", nargs="+", default=["cold", "generated-to-cold", "cold-to-generated"])
+    p.add_argument("--experiments", nargs="+", default=["cold", "generated-to-cold", "cold-to-generated"],
+                   help="also: headroom (the root-weight adaptation's reach, no adaptation run)")
     p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"])
     p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
@@ -113,7 +140,7 @@ def main(argv=None) -> int:
                     "prior_strength": args.prior_strength, "offset_prior_std": args.offset_prior_std,
                     "draws": args.draws, "experiments": {}}
     ds = None
-    if {"cold", "generated-to-cold"} & set(args.experiments):
+    if {"cold", "generated-to-cold", "headroom"} & set(args.experiments):
         path = Path(args.cold_dataset) if args.cold_dataset else None
         if path is not None and path.is_file():
             ds = load_dataset(path)
@@ -138,6 +165,14 @@ def main(argv=None) -> int:
                     print(f"{exp} floor {floor} draw {d}: {100 * r['before']['accuracy']:.1f} -> "
                           f"{100 * r['after']['accuracy']:.1f} %  AUC {r['before']['novelty_auc']} -> "
                           f"{r['after']['novelty_auc']}  rooms {r['rooms']}", flush=True)
+        elif exp == "headroom":
+            for floor in args.floors:
+                model, info = models.default_model(f"cold:stockholm-{floor}", data_dir=data, progress=True)
+                r = {"test_floor": floor, "model": info.get("name"), **headroom(model, ds, ds.floors == floor)}
+                rows_out.append(r)
+                print(f"{exp} floor {floor}: {r}", flush=True)
+            result["experiments"][exp] = {"splits": rows_out}
+            continue
         elif exp == "cold-to-generated":
             from dashkb.perception.generated import generated_office_floor
             from dashkb.tbox.map_dataset import build_world_place_dataset
