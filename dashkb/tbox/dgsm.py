@@ -123,7 +123,7 @@ class DGSM(DGSMExplanations, DGSMFile, ClassifierMixin, BaseEstimator):
     (Paper: 92.7 +- 6.2 %, AUC 0.81, completion 77.1 %. The shortfall in accuracy is in small
     offices taken for large ones on floor 4, large for small on floors 6 and 7.)
 
-    What else was tried, and the grids from the robot's own map: docs/decisions/0007.
+    What else was tried: docs/decisions/0007; the grids from the robot's own map: 0015.
 
     Args (hyper-parameters, stored as given):
         n_view_components: sums at the top of each view (the view descriptor's values).
