@@ -574,7 +574,12 @@ def default_model(world_name: str | None = None, *, training: str = "auto", data
             model, info = load_entry(model_path, key)
             return finish(model, info, "cache", model_path)
         except (FileFormatError, OSError) as exc:
-            warnings.warn(f"the cached default model {model_path} is corrupt ({exc}); retraining it", stacklevel=2)
+            # a damaged entry, or one written in an older format: it is a cache, so it goes (the
+            # warning is given once), and the shipped model or a new training replaces it
+            warnings.warn(f"the cached default model {model_path} is corrupt or of an older format ({exc}); "
+                          "removed, to be replaced", stacklevel=2)
+            for stale in entry_paths(folder / "models", key):
+                stale.unlink(missing_ok=True)
     shipped = shipped_model_path(spec.kind)
     if use_shipped and shipped.is_file() and (spec.kind == "generated" or spec.trained_on["held_out"] is None):
         try:

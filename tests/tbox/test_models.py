@@ -281,6 +281,23 @@ def test_corrupt_entry_is_retrained(trained, tmp_path, world_ds):
         assert _get(tmp_path)[1]["source"] == "cache"
 
 
+def test_corrupt_entry_is_removed_before_it_is_replaced(trained, tmp_path, monkeypatch):
+    # whatever replaces it (the shipped model, a new training), the bad entry warns only once
+    src_cache, _, info = trained
+    path = _damaged_copy(src_cache, tmp_path, info["key"], "flip")
+
+    class Stop(Exception):
+        pass
+
+    def stop(*args, **kwargs):
+        raise Stop
+
+    monkeypatch.setattr(models, "training_dataset", stop)
+    with pytest.warns(UserWarning, match="corrupt or of an older format"), pytest.raises(Stop):
+        _get(tmp_path)
+    assert not path.exists() and not path.with_suffix(".json").exists()
+
+
 def test_cache_dir_default(monkeypatch, tmp_path):
     monkeypatch.setenv("DASHKB_CACHE", str(tmp_path / "a"))
     assert models.default_cache_dir() == tmp_path / "a"
