@@ -65,15 +65,17 @@ def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
     test = ds.subset(floor_mask & ~in_rooms)
     names = info["class_names"]
     before = evaluate_model(model, test, model_classes=names, novel_codes=novel_codes)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     adapted, meta = adapt_model(model, info, ds, adapt_rows, method=args.method, epochs=args.epochs,
                                 learning_rate=args.learning_rate, prior_strength=args.prior_strength,
                                 offset_prior_std=args.offset_prior_std)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     after = evaluate_model(adapted, test, model_classes=names, novel_codes=novel_codes)
     keep = ("accuracy", "per_class_recall", "novelty_auc", "counts")
+    fit = {k: meta["adaptation"][k] for k in ("epochs", "objective_start", "objective_end", "iterations", "kl_nats",
+                                              "root_kl_nats", "class_offsets") if k in meta["adaptation"]}
     return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "adapt_per_class": meta["per_class"],
-            "adapt_s": round(seconds, 2), "before": {k: before[k] for k in keep},
+            "adapt_s": round(seconds, 2), "adapt_cpu_s": round(cpu, 2), "fit": fit, "before": {k: before[k] for k in keep},
             "after": {k: after[k] for k in keep}}
 
 
@@ -124,13 +126,14 @@ def main(argv=None) -> int:
     p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
     p.add_argument("--method", default="map_em", help="a DGSM.adapt method (map_em, the default, soft_em, "
-                   "gd_cll, gd_ll), class_prior, or one of the first four +class_prior")
+                   "gd_cll, gd_ll), class_prior, root_weights, all_weights, or one of them +class_prior")
     p.add_argument("--offset-prior-std", type=float, default=None, help="class_prior: the offsets' prior std in "
                    "temperature units (default dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD)")
-    p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--learning-rate", type=float, default=0.002)
-    p.add_argument("--prior-strength", type=float, default=None, help="map_em (default: per class, its "
-                   "number of adaptation places)")
+    p.add_argument("--epochs", type=int, default=None, help="EM epochs or gradient steps (default 10), or "
+                   "all_weights' L-BFGS iterations (default dashkb.tbox.adaptation.ALL_WEIGHTS_MAX_ITER)")
+    p.add_argument("--learning-rate", type=float, default=None, help="the gd_* methods' Adam step (default 0.002)")
+    p.add_argument("--prior-strength", type=float, default=None, help="map_em, root_weights, all_weights "
+                   "(default: per class, its number of adaptation places)")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
 

@@ -14,6 +14,12 @@ in units of the temperature (a MAP fit towards the trained weights: zero offsets
 discriminatively on the same objective, the children's values held fixed, with a Dirichlet
 prior centred on the trained weights (as MAP adaptation of a mixture's weights): the classes
 keep their components and learn which of them this building's places look like.
+
+:func:`fit_all_weights` fits every sum of every class sub-SPN (the place level, the views and
+the sums over the cells' indicators) on the same objective through the whole network, each sum
+under a Dirichlet prior centred on its trained weights (a KL penalty per sum), by L-BFGS from
+the trained weights: the only method here that changes the sub-SPNs below the class roots by
+the places' labels.
 """
 
 from __future__ import annotations
@@ -25,8 +31,8 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.tbox.model_entries import copy_model
 
-__all__ = ["CLASS_OFFSET_PRIOR_STD", "adapt_model", "fit_class_offsets", "fit_root_weights", "root_children_values",
-           "ADAPT_METHODS"]
+__all__ = ["CLASS_OFFSET_PRIOR_STD", "ALL_WEIGHTS_MAX_ITER", "adapt_model",
+           "all_weights_objective", "fit_all_weights", "fit_class_offsets", "fit_root_weights", "root_children_values"]
 
 #: The Gaussian prior's standard deviation of a class offset, in temperature units (calibrated
 #: logits): ``docs/decisions/0011-adaptation.md``.
@@ -206,6 +212,145 @@ def fit_root_weights(values, log_weights, log_prior, labels, *, temperature: flo
     return [log_softmax(res.x[cuts[c]:cuts[c + 1]]) for c in range(k)]
 
 
+#: ``all_weights``: the L-BFGS iteration limit (each iteration one or a few passes over the places).
+ALL_WEIGHTS_MAX_ITER: int = 30
+
+
+class _AllWeightsObjective:
+    """The objective of :func:`fit_all_weights` and its gradient at flat (unnormalised) log-weights
+    ``theta`` (the classes' weights end to end), by one pass of the joint network per batch."""
+
+    def __init__(self, model, grids, labels, *, temperature: float, prior_strength=None, mask=None):
+        import torch
+
+        model._check_fitted()
+        cells, shape = model._cells(grids)
+        y = np.asarray(labels).reshape(-1)
+        if y.size != cells.shape[0] or y.size == 0:
+            raise InvalidInputError(f"fit_all_weights wants one label per grid (N >= 1), got {y.size} labels for "
+                                    f"{cells.shape[0]} grids")
+        missing = sorted(set(y.tolist()) - set(np.asarray(model.classes_).tolist()))
+        if missing:
+            raise InvalidInputError(f"labels {missing[:5]} are not classes of the model "
+                                    f"({np.asarray(model.classes_).tolist()})")
+        if not (np.isfinite(temperature) and temperature > 0):
+            raise InvalidInputError(f"temperature must be finite and > 0, got {temperature!r}")
+        x, m = model._evidence(cells, model._mask(mask, shape, cells.shape[0]))
+        self.model = model
+        self.net = model.joint_spn()
+        self.rows = model._joint_cache["rows"]
+        self.xj, self.mj = model._joint_evidence(x, m)
+        k = len(model.spns_)
+        self.y = torch.as_tensor(np.searchsorted(model.classes_, y))
+        self.w = torch.as_tensor(_balanced_weights(self.y.numpy(), k), dtype=torch.float64)
+        self.t = float(temperature)
+        n_per = np.bincount(self.y.numpy(), minlength=k).astype(np.float64)
+        a = n_per if prior_strength is None else np.broadcast_to(np.asarray(prior_strength, dtype=np.float64), (k,))
+        if not (np.isfinite(a).all() and (a >= 0).all()):
+            raise InvalidInputError(f"prior_strength must be finite and >= 0, got {prior_strength!r}")
+        self.lam = a / y.size
+        self.log_prior = torch.as_tensor(np.log(np.asarray(model.class_prior_, dtype=np.float64)),
+                                         dtype=model.spns_[0].log_weights.dtype)
+        self.lw0 = [s.log_weights.detach().double().clone() for s in model.spns_]
+        self.w0 = [torch.exp(a) for a in self.lw0]
+        self.sizes = [int(s.log_weights.numel()) for s in model.spns_]
+        self.cuts = np.cumsum([0] + self.sizes)
+        self.batch = max(1, int(model.batch_size))
+
+    def start(self) -> np.ndarray:
+        return np.concatenate([s.log_weights.detach().double().numpy() for s in self.model.spns_])
+
+    def split(self, theta):
+        import torch
+
+        dtype = self.model.spns_[0].log_weights.dtype
+        return [torch.as_tensor(theta[self.cuts[c]:self.cuts[c + 1]], dtype=dtype).clone().requires_grad_(True)
+                for c in range(len(self.sizes))]
+
+    def __call__(self, theta) -> tuple[float, np.ndarray]:
+        import torch
+
+        spns = self.model.spns_
+        params = self.split(theta)
+        loss = 0.0
+        with torch.enable_grad():
+            lws = [s.normalize(p) for s, p in zip(spns, params)]
+            prior = sum(-float(a) * (w0 * lw.double()).sum() for a, w0, lw in zip(self.lam, self.w0, lws))
+            prior.backward(retain_graph=True)
+            loss += float(prior.detach())
+            n = self.y.numel()
+            for i in range(0, n, self.batch):
+                sl = slice(i, min(i + self.batch, n))
+                lw = torch.cat(lws + [self.log_prior])
+                up = self.net.upward(self.xj[sl], self.mj[sl], mode="sum", log_weights=lw, validate=False,
+                                     full=False)
+                joint = (up.values[self.rows].T + self.log_prior).double() / self.t
+                z = joint.gather(1, self.y[sl].unsqueeze(1)).squeeze(1) - torch.logsumexp(joint, 1)
+                part = -(self.w[sl] * z).sum()
+                part.backward(retain_graph=i + self.batch < n)
+                loss += float(part.detach())
+        grad = np.concatenate([p.grad.double().numpy() for p in params])
+        return loss, grad
+
+
+def all_weights_objective(model, grids, labels, theta=None, *, temperature: float = 1.0,
+                          prior_strength=None) -> tuple[float, np.ndarray]:
+    """The objective :func:`fit_all_weights` minimises, and its gradient, at the classes'
+    log-weights ``theta`` (flat, the classes' ``log_weights`` end to end, normalised per sum by a
+    log-softmax; default the model's own): the negated class-balanced conditional log-likelihood
+    of the labelled grids at temperature T plus ``sum_k (a_k / N) sum_{s in k} KL(w0_s || w_s)``
+    without the constant entropy of ``w0`` (so the value is the cross-entropy form)."""
+    f = _AllWeightsObjective(model, grids, labels, temperature=temperature, prior_strength=prior_strength)
+    return f(f.start() if theta is None else np.asarray(theta, dtype=np.float64))
+
+
+def fit_all_weights(model, grids, labels, *, temperature: float = 1.0, prior_strength=None,
+                    max_iter: int = ALL_WEIGHTS_MAX_ITER, mask=None) -> dict:
+    """Fit every sum weight of every class sub-SPN of ``model`` (in place) to labelled grids, by
+
+    ``max_w sum_c mean_{i in c} log softmax_k((log S_k(x_i; w_k) + log pi_k) / T)[c]
+    - sum_k (a_k / N) sum_{s in k} KL(w0_s || w_s)``
+
+    (the class-balanced conditional log-likelihood of :func:`fit_class_offsets`, now through the
+    whole network; each sum ``s`` of class ``k`` under a Dirichlet prior with mean ``w0_s``, its
+    trained weights, worth ``a_k`` places, up to a constant), by L-BFGS from the trained weights
+    for at most ``max_iter`` iterations. Class priors, structure and temperature stay.
+
+    Args:
+        model: a fitted :class:`~dashkb.tbox.dgsm.DGSM`.
+        grids, mask: the labelled grids (as for :meth:`DGSM.fit <dashkb.tbox.dgsm.DGSM.fit>`).
+        labels: (N,) labels, each one of ``model.classes_``.
+        temperature: T > 0 (the model's calibration temperature).
+        prior_strength: ``a`` >= 0, one number or one per class; default each class's number of
+            labelled grids (the trained weights and the new places weigh the same, as ``map_em``'s
+            and ``root_weights``' defaults).
+        max_iter: L-BFGS iterations (>= 1).
+
+    Returns:
+        ``{"objective_start", "objective_end", "iterations", "evaluations", "kl_nats"}``:
+        the objective before and after, the optimiser's counts, and per class index the sum
+        over its sums of KL(trained || adapted) [nats].
+    """
+    import torch
+    from scipy.optimize import minimize
+
+    if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise InvalidInputError(f"max_iter must be a positive integer, got {max_iter!r}")
+    f = _AllWeightsObjective(model, grids, labels, temperature=temperature, prior_strength=prior_strength,
+                             mask=mask)
+    theta0 = f.start()
+    f0, _ = f(theta0)
+    res = minimize(f, theta0, jac=True, method="L-BFGS-B", options={"maxiter": int(max_iter)})
+    kl = {}
+    with torch.no_grad():
+        for c, (spn, p) in enumerate(zip(model.spns_, f.split(res.x))):
+            lw = spn.normalize(p.detach())
+            kl[c] = float((f.w0[c] * (f.lw0[c] - lw.double())).sum())
+            spn.set_log_weights(lw)
+    return {"objective_start": float(f0), "objective_end": float(res.fun), "iterations": int(res.nit),
+            "evaluations": int(res.nfev), "kl_nats": kl}
+
+
 def _adapt_root_weights(model, grids, labels, *, temperature: float, prior_strength) -> dict:
     """:func:`fit_root_weights` on ``model`` (in place): its class roots' weights. Returns the
     mean KL(w0 || w) per class [nats], by class index."""
@@ -278,18 +423,22 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     method = method or "map_em"
     inner = method[: -len("+class_prior")] if method.endswith("+class_prior") else (
         None if method == "class_prior" else method)
-    inner_methods = tuple(getattr(model, "ADAPTATIONS", ())) + ("root_weights",)
+    inner_methods = tuple(getattr(model, "ADAPTATIONS", ())) + ("root_weights", "all_weights")
     if inner is not None and inner not in inner_methods:
         raise InvalidInputError(f"adaptation method must be class_prior, one of {inner_methods} "
                                 f"or one of them +class_prior, got {method!r}")
-    epochs = 10 if epochs is None else int(epochs)
+    epochs_given = epochs
+    epochs = (ALL_WEIGHTS_MAX_ITER if inner == "all_weights" else 10) if epochs is None else int(epochs)
     lr = 0.002 if learning_rate is None else float(learning_rate)
     strength = None if prior_strength is None else float(prior_strength)
     std = CLASS_OFFSET_PRIOR_STD if offset_prior_std is None else float(offset_prior_std)
     adapted = copy_model(model)
     t0 = time.perf_counter()
-    root_kl = None
-    if inner == "root_weights":
+    root_kl = all_fit = None
+    if inner == "all_weights":
+        all_fit = fit_all_weights(adapted, dataset.cells[rows], labels, temperature=float(info.get("temperature", 1.0)),
+                                  prior_strength=strength, max_iter=ALL_WEIGHTS_MAX_ITER if epochs_given is None else epochs)
+    elif inner == "root_weights":
         root_kl = _adapt_root_weights(adapted, dataset.cells[rows], labels,
                                       temperature=float(info.get("temperature", 1.0)), prior_strength=strength)
     elif inner is not None:
@@ -319,6 +468,11 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
                            "n_places": int(rows.size), "rooms": sorted(set(dataset.room_ids[rows].tolist()))})
     if offsets is not None:
         out["adaptation"].update(class_offsets=offsets, offset_prior_std=std)
+    if all_fit is not None:
+        out["adaptation"].update(
+            objective_start=round(all_fit["objective_start"], 4), objective_end=round(all_fit["objective_end"], 4),
+            iterations=all_fit["iterations"],
+            kl_nats={names[int(adapted.classes_[c])]: round(v, 4) for c, v in all_fit["kl_nats"].items()})
     if root_kl is not None:
         out["adaptation"]["root_kl_nats"] = {names[int(adapted.classes_[c])]: round(v, 4) for c, v in root_kl.items()}
     return adapted, out
