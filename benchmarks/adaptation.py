@@ -79,6 +79,27 @@ def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
             "after": {k: after[k] for k in keep}}
 
 
+def tune_strengths(model, info, ds, floor_mask, rng, strengths, args) -> dict:
+    """The ``tune-generated`` experiment on one split: ``all_weights`` at each prior strength,
+    the same adaptation rooms and test places (the generated floors' labelled non-class places
+    as the novel ones)."""
+    from dashkb.tbox.adaptation import adapt_model
+    from dashkb.tbox.evaluation import evaluate_model
+
+    rooms = one_room_per_class(ds, floor_mask, rng)
+    in_rooms = np.isin(ds.room_ids, rooms)
+    adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
+    test = ds.subset(floor_mask & ~in_rooms)
+    names = info["class_names"]
+    before = evaluate_model(model, test, model_classes=names)["accuracy"]
+    after = {}
+    for a in strengths:
+        adapted, _ = adapt_model(model, info, ds, adapt_rows, method="all_weights", epochs=args.epochs,
+                                 prior_strength=a)
+        after[str(a)] = evaluate_model(adapted, test, model_classes=names)["accuracy"]
+    return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "before": before, "after": after}
+
+
 def headroom(model, ds, floor_mask) -> dict:
     """The ``headroom`` experiment on one split (see the module docstring)."""
     from dashkb.tbox.adaptation import root_children_values
@@ -121,9 +142,14 @@ def main(argv=None) -> int:
     p.add_argument("--cold-dataset", help="the COLD place dataset (built and written here if absent)")
     p.add_argument("--data", default=None, help="the shared data folder")
     p.add_argument("--experiments", nargs="+", default=["cold", "generated-to-cold", "cold-to-generated"],
-                   help="also: headroom (the root-weight adaptation's reach, no adaptation run)")
+                   help="also: headroom (the root-weight adaptation's reach, no adaptation run), "
+                        "tune-generated (all_weights' prior strength on generated floors no other experiment uses)")
     p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"])
     p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--tune-seeds", type=int, nargs="+", default=[5, 6, 7, 8, 9],
+                   help="tune-generated: the generated floors (none of --generated-seeds)")
+    p.add_argument("--strengths", type=float, nargs="+", default=[0.03, 0.1, 0.3, 1.0],
+                   help="tune-generated: all_weights' prior strengths to compare")
     p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
     p.add_argument("--method", default="map_em", help="a DGSM.adapt method (map_em, the default, soft_em, "
                    "gd_cll, gd_ll), class_prior, root_weights, all_weights, or one of them +class_prior")
@@ -175,6 +201,29 @@ def main(argv=None) -> int:
                 rows_out.append(r)
                 print(f"{exp} floor {floor}: {r}", flush=True)
             result["experiments"][exp] = {"splits": rows_out}
+            continue
+        elif exp == "tune-generated":
+            from dashkb.perception.generated import generated_office_floor
+            from dashkb.tbox.map_dataset import build_world_place_dataset
+
+            if set(args.tune_seeds) & set(args.generated_seeds):
+                p.error("--tune-seeds must be none of --generated-seeds")
+            model, info = models.default_model(None, data_dir=data, progress=True)
+            tune_ds = build_world_place_dataset([generated_office_floor(s_) for s_ in args.tune_seeds], progress=True)
+            for floor in sorted(set(tune_ds.floors.tolist())):
+                for d in range(args.draws):
+                    r = tune_strengths(model, info, tune_ds, tune_ds.floors == floor, np.random.default_rng(d),
+                                       args.strengths, args)
+                    r.update(test_floor=floor, draw=d, model=info.get("name"))
+                    rows_out.append(r)
+                    print(f"{exp} {floor} draw {d}: {100 * r['before']:.1f} -> "
+                          + ", ".join(f"a={k}: {100 * v:.1f}" for k, v in r["after"].items()), flush=True)
+            mean = {k: float(np.mean([r["after"][k] for r in rows_out])) for k in rows_out[0]["after"]}
+            before = float(np.mean([r["before"] for r in rows_out]))
+            best = max(mean, key=lambda k: (round(mean[k], 6), float(k)))      # ties: the stiffer prior
+            result["experiments"][exp] = {"splits": rows_out, "before": before, "after": mean, "chosen": float(best)}
+            print(f"== {exp}: {100 * before:.1f} % before; " + ", ".join(f"a={k}: {100 * v:.1f} %" for k, v in mean.items())
+                  + f"; chosen a={best}", flush=True)
             continue
         elif exp == "cold-to-generated":
             from dashkb.perception.generated import generated_office_floor

@@ -43,7 +43,6 @@ worse than the undegraded odometry.
 from __future__ import annotations
 
 import argparse
-import ast
 import hashlib
 import inspect
 import json
@@ -55,6 +54,9 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from dashkb.perception.code_digest import code_of, perception_code_digest  # noqa: E402
 
 LOGS = {
     "intel": "intel-corrected.log.gz",
@@ -162,36 +164,17 @@ def _run_indexed(item: tuple) -> tuple[int, dict]:
     return item[0], _run(item[1])
 
 
-def _code_of(source: str) -> str:
-    """The code of a Python source without its docstrings and comments (``ast.dump``)."""
-    tree = ast.parse(source)
-    for node in ast.walk(tree):
-        body = getattr(node, "body", None)
-        if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
-                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
-            node.body = body[1:] or [ast.Pass()]
-    return ast.dump(tree)
-
-
 #: what :func:`code_digest` takes from this file (read once, at import)
-_SUITE_SOURCE = (_code_of(inspect.getsource(degrade)) + _code_of(inspect.getsource(_run))
+_SUITE_SOURCE = (code_of(inspect.getsource(degrade)) + code_of(inspect.getsource(_run))
                  + repr((GAP_S, GAP_TURN, GAPS, SYNTHETIC_RATE)))
 
 
 def code_digest(method: str = "graph") -> str:
-    """SHA-256 over the code a run of ``method`` depends on: ``dashkb/perception/*.py`` (for
-    the RBPF without ``pose_graph.py``, which it never runs), and this file's :func:`degrade`
-    and :func:`_run` with the suite's constants; docstrings and comments left out (editing
-    them, or the table's printing, re-runs nothing)."""
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for f in sorted((root / "dashkb" / "perception").glob("*.py")):
-        if method == "rbpf" and f.name == "pose_graph.py":
-            continue
-        h.update(f.name.encode())
-        h.update(_code_of(f.read_text()).encode())
-    h.update(_SUITE_SOURCE.encode())
-    return h.hexdigest()
+    """The SLAM's code digest (:func:`dashkb.perception.code_digest.perception_code_digest`:
+    ``dashkb/perception/*.py``, for the RBPF without ``pose_graph.py``) with this file's
+    :func:`degrade` and :func:`_run` and the suite's constants; docstrings and comments left out
+    (editing them, or the table's printing, re-runs nothing)."""
+    return perception_code_digest(method, extra=_SUITE_SOURCE)
 
 
 def _cache_file(folder: Path, job: tuple, digest: str) -> Path:

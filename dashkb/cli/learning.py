@@ -270,7 +270,7 @@ def add_drive_options(p: argparse.ArgumentParser) -> None:
     """The drive-dataset options of ``dataset cold`` and ``evaluate cold`` (``--grids drive``)."""
     p.add_argument("--jobs", type=int, default=1, help="with --grids drive: sequences driven at once (processes)")
     p.add_argument("--drive-cache", metavar="DIR", help="with --grids drive: keep each sequence's grids here, so "
-                   "that a build resumes")
+                   "that a build resumes (keyed on the SLAM's configuration and code)")
     add_slam(p)
 
 
@@ -334,16 +334,19 @@ def add_train(sub) -> None:
     p.add_argument("--init", metavar="MODEL", help="fine-tune this trained model (a `dashkb train` model or a "
                    "shipped/cached default model) from its weights instead of training anew")
     p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em", "class_prior", "map_em+class_prior",
-                                       "root_weights"),
+                                       "root_weights", "all_weights"),
                    default="map_em",
                    help="with --init: the fine-tuning (default map_em: hard EM with the trained weights as a "
                         "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood; class_prior: only the "
                         "class weights, a MAP fit of one log-offset per class; root_weights: only each class "
-                        "root's weights, a MAP fit of the conditional log-likelihood)")
-    p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10)")
+                        "root's weights, a MAP fit of the conditional log-likelihood; all_weights: every sum's "
+                        "weights, that MAP fit through the whole network)")
+    p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10; "
+                   "all_weights: L-BFGS iterations, default 30)")
     p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None,
-                   help="with --init and map_em or root_weights: the trained weights' worth in samples per sum "
+                   help="with --init and map_em, root_weights or all_weights: the trained weights' worth in samples "
+                        "per sum "
                         "(default: each class's number of adaptation places)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (and MODEL.meta.json)")
     add_dgsm(p)

@@ -64,6 +64,7 @@ __all__ = [
     "build_world_place_dataset",
     "build_map_place_dataset",
     "drive_place_grids",
+    "drive_code_digest",
     "route_along_points",
     "build_cold_drive_dataset",
     "DRIVE_SLAMS",
@@ -581,6 +582,15 @@ def _drive_sequence(root: str, building: str, floor_dir: str, pts: np.ndarray, s
     return cells, info
 
 
+def drive_code_digest(method: str = "graph") -> str:
+    """SHA-256 (hex) of the code a drive's grids depend on: the SLAM's and the simulator's
+    (:func:`~dashkb.perception.code_digest.perception_code_digest` of ``method``, ``"graph"`` or
+    ``"rbpf"``) and this module's, docstrings and comments left out."""
+    from dashkb.perception.code_digest import code_of, perception_code_digest
+
+    return perception_code_digest(method, extra=code_of(Path(__file__).read_text()))
+
+
 def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stockholm", *, sequences=None,
                              max_places_per_sequence: int | None = None, rng: int = 0,
                              visibility: VisibilityParams | None = None, cache_dir: str | os.PathLike | None = None,
@@ -596,9 +606,9 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
     at the place (:func:`drive_place_grids`; drive seed ``rng`` + the sequence's index). The
     places and labels are those of :func:`~dashkb.tbox.dataset.build_cold_place_dataset` (every
     non-placeholder node), so the two datasets differ in their grids only. ``cache_dir`` keeps
-    each sequence's grids (``<sequence>-drive-<method>-r<rng>-<SLAM configuration digest>.npz``)
-    so that a long build can resume (the key holds the configuration, not the code: clear the
-    folder when the SLAM's code changes). ``jobs`` > 1
+    each sequence's grids (``<sequence>-drive-<method>-r<rng>-<SLAM configuration digest>-<code
+    digest>.npz``, :func:`drive_code_digest`) so that a long build can resume and a change of
+    the code that makes the grids builds them anew. ``jobs`` > 1
     drives that many sequences at once in worker processes (the same grids: each sequence has
     its own seed).
 
@@ -628,8 +638,9 @@ def build_cold_drive_dataset(cold_root: str | os.PathLike, building: str = "Stoc
 
     cache = None if cache_dir is None else Path(cache_dir)
     slam = drive_slam_config(slam)
-    slam_tag = _slam_method(slam) + "-r" + str(int(rng)) + "-" + hashlib.sha256(
+    slam_tag = (_slam_method(slam) + "-r" + str(int(rng)) + "-" + hashlib.sha256(
         json.dumps(dataclasses.asdict(slam), sort_keys=True, default=str).encode()).hexdigest()[:8]
+        + "-" + drive_code_digest(_slam_method(slam))[:8])
     label = labeller()
     edges = ring_edges()
     blocks = {}

@@ -157,3 +157,103 @@ def test_root_children_values_give_the_class_likelihoods(one_thread):
     with pytest.raises(InvalidInputError, match="prior_strength"):
         fit_root_weights(vals, [np.zeros(v_.shape[1]) for v_ in vals], np.log(model.class_prior_),
                          np.zeros(20, int), prior_strength=-1.0)
+
+
+def _tiny_model():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_dgsm_estimator import TINY, small_grids
+
+    from dashkb.tbox.dgsm import DGSM
+
+    x, y = small_grids(10, np.random.default_rng(0))
+    return DGSM(**TINY).fit(x, y), small_grids
+
+
+def _brute_all_weights_objective(model, theta, xb, yb, t, a):
+    """The all_weights objective by hand: the weights set on a copy (per-sum log-softmax in numpy),
+    the class likelihoods from the model's own inference, the balanced CLL and the Dirichlet
+    cross-entropy of each sum."""
+    import torch
+    from scipy.special import logsumexp
+
+    from dashkb.tbox.models import copy_model
+
+    m = copy_model(model)
+    cuts = np.cumsum([0] + [s.log_weights.numel() for s in model.spns_])
+    prior = 0.0
+    for c, spn in enumerate(m.spns_):
+        th = theta[cuts[c]:cuts[c + 1]]
+        seg = spn.structure.weight_sum_ids()
+        lw = th.copy()
+        for s_ in np.unique(seg):
+            lw[seg == s_] = th[seg == s_] - logsumexp(th[seg == s_])
+        w0 = np.exp(model.spns_[c].log_weights.detach().double().numpy())
+        prior -= a[c] / yb.size * (w0 * lw).sum()
+        with torch.no_grad():
+            spn.set_log_weights(torch.as_tensor(lw))
+    lp = m.predict_log_proba(xb, temperature=t)[np.arange(yb.size), np.searchsorted(m.classes_, yb)]
+    return -np.mean([lp[yb == c].mean() for c in np.unique(yb)]) + prior
+
+
+def test_all_weights_objective_and_gradient_against_brute_force(one_thread):
+    from dashkb.tbox.adaptation import all_weights_objective
+
+    model, small_grids = _tiny_model()
+    xb, yb = small_grids(3, np.random.default_rng(7))
+    t = 4.0
+    rng = np.random.default_rng(1)
+    theta = np.concatenate([s.log_weights.detach().double().numpy() for s in model.spns_])
+    theta = theta + rng.normal(0, 0.3, theta.size)
+    a = np.bincount(np.searchsorted(model.classes_, yb), minlength=len(model.classes_)).astype(float)
+    f, g = all_weights_objective(model, xb, yb, theta, temperature=t)        # default a: places per class
+    assert f == pytest.approx(_brute_all_weights_objective(model, theta, xb, yb, t, a), rel=1e-4)
+    # the gradient against central differences along random directions (float32 network)
+    for _ in range(3):
+        d = rng.normal(0, 1, theta.size)
+        d /= np.linalg.norm(d)
+        eps = 1e-2
+        fp = all_weights_objective(model, xb, yb, theta + eps * d, temperature=t)[0]
+        fm = all_weights_objective(model, xb, yb, theta - eps * d, temperature=t)[0]
+        assert g @ d == pytest.approx((fp - fm) / (2 * eps), rel=2e-2, abs=1e-4)
+    # without a prior the value is the balanced conditional log-likelihood alone
+    f0, _ = all_weights_objective(model, xb, yb, theta, temperature=t, prior_strength=0.0)
+    assert f0 == pytest.approx(_brute_all_weights_objective(model, theta, xb, yb, t, 0 * a), rel=1e-4)
+
+
+def test_fit_all_weights_raises_the_labelled_cll_and_a_stiff_prior_keeps_the_model(one_thread):
+    from dashkb.tbox.adaptation import fit_all_weights
+    from dashkb.tbox.models import copy_model
+
+    model, small_grids = _tiny_model()
+    xb, yb = small_grids(3, np.random.default_rng(7))
+    t = 4.0
+
+    def balanced_cll(m):
+        lp = m.predict_log_proba(xb, temperature=t)[np.arange(yb.size), np.searchsorted(m.classes_, yb)]
+        return np.mean([lp[yb == c].mean() for c in np.unique(yb)])
+
+    free = copy_model(model)
+    r = fit_all_weights(free, xb, yb, temperature=t, prior_strength=0.0, max_iter=20)
+    assert r["objective_end"] < r["objective_start"] and r["iterations"] >= 1
+    assert balanced_cll(free) > balanced_cll(model) + 0.05
+    assert min(r["kl_nats"].values()) >= 0 and max(r["kl_nats"].values()) > 1e-3
+    for spn in free.spns_:                 # every sum stays normalised
+        w = np.exp(spn.log_weights.detach().double().numpy())
+        seg = spn.structure.weight_sum_ids()
+        np.testing.assert_allclose(np.bincount(np.searchsorted(np.unique(seg), seg), weights=w), 1.0, atol=1e-5)
+    np.testing.assert_array_equal(free.class_prior_, model.class_prior_)
+    # a prior worth very many places keeps the trained weights
+    stiff = copy_model(model)
+    fit_all_weights(stiff, xb, yb, temperature=t, prior_strength=1e7, max_iter=20)
+    for a_, b_ in zip(stiff.spns_, model.spns_):
+        np.testing.assert_allclose(np.exp(a_.log_weights.detach().numpy()), np.exp(b_.log_weights.detach().numpy()),
+                                   atol=1e-4)
+    with pytest.raises(InvalidInputError, match="labels"):
+        fit_all_weights(copy_model(model), xb, np.full(yb.size, 99))
+    with pytest.raises(InvalidInputError, match="prior_strength"):
+        fit_all_weights(copy_model(model), xb, yb, prior_strength=-1.0)
+    with pytest.raises(InvalidInputError, match="max_iter"):
+        fit_all_weights(copy_model(model), xb, yb, max_iter=0)

@@ -355,5 +355,15 @@ def test_cli_train_more_classes_then_adapt_to_a_few_rooms(synthetic, tmp_path, c
         np.testing.assert_array_equal(wa[~root], wb[~root])
         assert abs(np.exp(wa[root].astype(np.float64)).sum() - 1.0) < 1e-4
     assert balanced_cll(adapted_r) >= balanced_cll(trained) - 1e-6
+    # all_weights: every sum may move, the rooms' CLL rises (a weak prior), the fit is recorded
+    mw = tmp_path / "mw.dgsm"
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--floors", "3", "--rooms", *rooms,
+                 "--adapt", "all_weights", "--prior-strength", "0.1", "--epochs", "5", "--out", str(mw)]) == 0
+    wm = json.loads((tmp_path / "mw.dgsm.meta.json").read_text())["adaptation"]
+    assert wm["method"] == "all_weights" and wm["epochs"] == 5 and 1 <= wm["iterations"] <= 5
+    assert wm["objective_end"] < wm["objective_start"] and sorted(wm["kl_nats"]) == sorted(five)
+    adapted_w = DGSM.load(mw)
+    np.testing.assert_array_equal(adapted_w.class_prior_, trained.class_prior_)
+    assert balanced_cll(adapted_w) > balanced_cll(trained)
     assert main(["train", "--dataset", str(path), "--init", str(m5), "--rooms", "9-XX-1", "--out", str(ma)]) == 2
     assert "9-XX-1" in capsys.readouterr().err

@@ -255,3 +255,8 @@ def test_cli_dataset_cold_drive_takes_the_slam(tmp_path):
         assert got[slam].params["sequences"]["floor1_test"]["slam"] == slam
     np.testing.assert_array_equal(got["graph"].poses, got["rbpf"].poses)
     assert sorted(p.name.split("-")[2] for p in cache.glob("*.npz")) == ["graph", "rbpf"]
+    # the key ends in the digest of the code that made the grids
+    from dashkb.tbox.map_dataset import drive_code_digest
+
+    assert sorted(p.stem.split("-")[-1] for p in cache.glob("*.npz")) == sorted(
+        drive_code_digest(s)[:8] for s in ("graph", "rbpf"))
