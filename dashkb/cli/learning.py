@@ -346,8 +346,7 @@ def add_train(sub) -> None:
     p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None,
                    help="with --init and map_em, root_weights or all_weights: the trained weights' worth in samples "
-                        "per sum "
-                        "(default: each class's number of adaptation places)")
+                        "per sum (default: each class's number of adaptation places; all_weights 0.1)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (and MODEL.meta.json)")
     add_dgsm(p)
     add_json(p)

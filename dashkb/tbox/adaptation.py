@@ -31,7 +31,7 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.tbox.model_entries import copy_model
 
-__all__ = ["CLASS_OFFSET_PRIOR_STD", "ALL_WEIGHTS_MAX_ITER", "adapt_model",
+__all__ = ["CLASS_OFFSET_PRIOR_STD", "ALL_WEIGHTS_MAX_ITER", "ALL_WEIGHTS_PRIOR_STRENGTH", "adapt_model",
            "all_weights_objective", "fit_all_weights", "fit_class_offsets", "fit_root_weights", "root_children_values"]
 
 #: The Gaussian prior's standard deviation of a class offset, in temperature units (calibrated
@@ -214,6 +214,9 @@ def fit_root_weights(values, log_weights, log_prior, labels, *, temperature: flo
 
 #: ``all_weights``: the L-BFGS iteration limit (each iteration one or a few passes over the places).
 ALL_WEIGHTS_MAX_ITER: int = 30
+#: ``all_weights``: the Dirichlet prior's worth of each sum's trained weights, in places; chosen
+#: on generated floors no experiment tests (``docs/decisions/0018-19-adaptation-below-the-roots.md``).
+ALL_WEIGHTS_PRIOR_STRENGTH: float = 0.1
 
 
 class _AllWeightsObjective:
@@ -294,7 +297,7 @@ class _AllWeightsObjective:
 
 
 def all_weights_objective(model, grids, labels, theta=None, *, temperature: float = 1.0,
-                          prior_strength=None) -> tuple[float, np.ndarray]:
+                          prior_strength=ALL_WEIGHTS_PRIOR_STRENGTH) -> tuple[float, np.ndarray]:
     """The objective :func:`fit_all_weights` minimises, and its gradient, at the classes'
     log-weights ``theta`` (flat, the classes' ``log_weights`` end to end, normalised per sum by a
     log-softmax; default the model's own): the negated class-balanced conditional log-likelihood
@@ -304,7 +307,7 @@ def all_weights_objective(model, grids, labels, theta=None, *, temperature: floa
     return f(f.start() if theta is None else np.asarray(theta, dtype=np.float64))
 
 
-def fit_all_weights(model, grids, labels, *, temperature: float = 1.0, prior_strength=None,
+def fit_all_weights(model, grids, labels, *, temperature: float = 1.0, prior_strength=ALL_WEIGHTS_PRIOR_STRENGTH,
                     max_iter: int = ALL_WEIGHTS_MAX_ITER, mask=None) -> dict:
     """Fit every sum weight of every class sub-SPN of ``model`` (in place) to labelled grids, by
 
@@ -321,9 +324,9 @@ def fit_all_weights(model, grids, labels, *, temperature: float = 1.0, prior_str
         grids, mask: the labelled grids (as for :meth:`DGSM.fit <dashkb.tbox.dgsm.DGSM.fit>`).
         labels: (N,) labels, each one of ``model.classes_``.
         temperature: T > 0 (the model's calibration temperature).
-        prior_strength: ``a`` >= 0, one number or one per class; default each class's number of
-            labelled grids (the trained weights and the new places weigh the same, as ``map_em``'s
-            and ``root_weights``' defaults).
+        prior_strength: ``a`` >= 0, one number or one per class (default
+            :data:`ALL_WEIGHTS_PRIOR_STRENGTH`); None: each class's number of labelled grids (the
+            trained weights and the new places weigh the same, as ``map_em``'s default).
         max_iter: L-BFGS iterations (>= 1).
 
     Returns:
@@ -389,8 +392,11 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     prior shifted by the offset :func:`~dashkb.tbox.adaptation.fit_class_offsets` fits on the
     places (temperature ``info["temperature"]``), or ``"root_weights"``: only the weights of
     each class sub-SPN's root (:func:`fit_root_weights`, the Dirichlet prior worth
-    ``prior_strength`` places), or ``"M+class_prior"``: method M, then the offsets on the
-    adapted model. Measured choice: ``docs/decisions/0011-adaptation.md``.
+    ``prior_strength`` places), or ``"all_weights"``: every sum weight of the class sub-SPNs
+    (:func:`fit_all_weights`, the same prior per sum, ``epochs`` L-BFGS iterations, default
+    :data:`ALL_WEIGHTS_MAX_ITER`), or ``"M+class_prior"``: method M, then the offsets on the
+    adapted model. Measured choices: ``docs/decisions/0011-adaptation.md``,
+    ``docs/decisions/0018-19-adaptation-below-the-roots.md``.
 
     Args:
         model, info: the trained model and its info.
@@ -399,7 +405,8 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         method: see above (default ``"map_em"``).
         epochs, learning_rate, prior_strength: :meth:`DGSM.adapt`'s (defaults 10 epochs,
             0.002, each class's number of adaptation places); ``prior_strength`` is also
-            ``root_weights``' prior worth (same default).
+            ``root_weights``' prior worth (same default) and ``all_weights``' (default
+            :data:`ALL_WEIGHTS_PRIOR_STRENGTH`).
         offset_prior_std: ``class_prior``: the offsets' prior standard deviation in
             temperature units (default :data:`~dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD`).
 
@@ -408,7 +415,9 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         ``fit_s`` of the adaptation and ``adaptation`` (``init``, ``method``, ``epochs``,
         ``learning_rate``, ``prior_strength``, ``n_places``, ``rooms``, and for ``class_prior``
         ``class_offsets``: the fitted offsets in nats, by class name; for ``root_weights``
-        ``root_kl_nats``: KL(trained || adapted) of each class root's weights).
+        ``root_kl_nats``: KL(trained || adapted) of each class root's weights; for
+        ``all_weights`` ``objective_start``, ``objective_end``, ``iterations`` and ``kl_nats``,
+        the sum over each class's sums of KL(trained || adapted)).
     """
     from dashkb.tbox.dataset import with_classes
 
@@ -427,7 +436,6 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     if inner is not None and inner not in inner_methods:
         raise InvalidInputError(f"adaptation method must be class_prior, one of {inner_methods} "
                                 f"or one of them +class_prior, got {method!r}")
-    epochs_given = epochs
     epochs = (ALL_WEIGHTS_MAX_ITER if inner == "all_weights" else 10) if epochs is None else int(epochs)
     lr = 0.002 if learning_rate is None else float(learning_rate)
     strength = None if prior_strength is None else float(prior_strength)
@@ -437,7 +445,8 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     root_kl = all_fit = None
     if inner == "all_weights":
         all_fit = fit_all_weights(adapted, dataset.cells[rows], labels, temperature=float(info.get("temperature", 1.0)),
-                                  prior_strength=strength, max_iter=ALL_WEIGHTS_MAX_ITER if epochs_given is None else epochs)
+                                  prior_strength=ALL_WEIGHTS_PRIOR_STRENGTH if strength is None else strength,
+                                  max_iter=epochs)
     elif inner == "root_weights":
         root_kl = _adapt_root_weights(adapted, dataset.cells[rows], labels,
                                       temperature=float(info.get("temperature", 1.0)), prior_strength=strength)
@@ -470,6 +479,7 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         out["adaptation"].update(class_offsets=offsets, offset_prior_std=std)
     if all_fit is not None:
         out["adaptation"].update(
+            prior_strength=ALL_WEIGHTS_PRIOR_STRENGTH if strength is None else strength,
             objective_start=round(all_fit["objective_start"], 4), objective_end=round(all_fit["objective_end"], 4),
             iterations=all_fit["iterations"],
             kl_nats={names[int(adapted.classes_[c])]: round(v, 4) for c, v in all_fit["kl_nats"].items()})

@@ -91,6 +91,11 @@ def test_a_finished_run_is_read_back_from_the_cache(carmen_dir, tmp_path, monkey
 def test_the_cache_key_ignores_docstrings_and_comments_not_code():
     bench = _bench()
     code = 'def f(x):\n    """Twice x."""\n    # doubled\n    return 2 * x\n'
-    assert bench._code_of(code) == bench._code_of('def f(x):\n    """Other words."""\n    return 2 * x\n')
-    assert bench._code_of(code) != bench._code_of('def f(x):\n    return 3 * x\n')
+    assert bench.code_of(code) == bench.code_of('def f(x):\n    """Other words."""\n    return 2 * x\n')
+    assert bench.code_of(code) != bench.code_of('def f(x):\n    return 3 * x\n')
     assert bench.code_digest("graph") != bench.code_digest("rbpf")
+    # the library's SLAM digest with the suite's own code (dashkb.perception.code_digest)
+    from dashkb.perception.code_digest import perception_code_digest
+
+    for m in ("graph", "rbpf"):
+        assert bench.code_digest(m) == perception_code_digest(m, extra=bench._SUITE_SOURCE) != perception_code_digest(m)

@@ -208,15 +208,15 @@ def test_all_weights_objective_and_gradient_against_brute_force(one_thread):
     theta = np.concatenate([s.log_weights.detach().double().numpy() for s in model.spns_])
     theta = theta + rng.normal(0, 0.3, theta.size)
     a = np.bincount(np.searchsorted(model.classes_, yb), minlength=len(model.classes_)).astype(float)
-    f, g = all_weights_objective(model, xb, yb, theta, temperature=t)        # default a: places per class
+    f, g = all_weights_objective(model, xb, yb, theta, temperature=t, prior_strength=None)   # a: places per class
     assert f == pytest.approx(_brute_all_weights_objective(model, theta, xb, yb, t, a), rel=1e-4)
     # the gradient against central differences along random directions (float32 network)
     for _ in range(3):
         d = rng.normal(0, 1, theta.size)
         d /= np.linalg.norm(d)
         eps = 1e-2
-        fp = all_weights_objective(model, xb, yb, theta + eps * d, temperature=t)[0]
-        fm = all_weights_objective(model, xb, yb, theta - eps * d, temperature=t)[0]
+        fp = all_weights_objective(model, xb, yb, theta + eps * d, temperature=t, prior_strength=None)[0]
+        fm = all_weights_objective(model, xb, yb, theta - eps * d, temperature=t, prior_strength=None)[0]
         assert g @ d == pytest.approx((fp - fm) / (2 * eps), rel=2e-2, abs=1e-4)
     # without a prior the value is the balanced conditional log-likelihood alone
     f0, _ = all_weights_objective(model, xb, yb, theta, temperature=t, prior_strength=0.0)
