@@ -19,6 +19,11 @@ misclassified known places, the margin ``log p(x, wrong) - log p(x, true)`` and 
 class's headroom ``max_j v_j - log p(x | true)`` (the most any reweighting of its root's
 children ``v`` can raise it), and how many errors have a headroom above their margin.
 
+With ``--experiments tune-generated``: the prior strength of ``--method all_weights``
+(:func:`dashkb.tbox.adaptation.fit_all_weights`) by the same protocol on generated floors that
+no other experiment tests (``--tune-seeds``, default 5..9; the shipped COLD model adapted to
+each, every ``--strengths`` value on the same rooms), the best mean chosen (ties: the stiffer).
+
 Figures: class accuracy (mean of per-class recall, the paper's), per-class recall, novelty ROC
 AUC (known test places vs the novel ones: the authors' novel codes on COLD, every labelled
 non-class place on generated floors), before and after; means over the test floors and the room
@@ -27,9 +32,9 @@ draws (``--draws``, seeds 0..D-1).
 Usage::
 
     .venv/bin/python benchmarks/adaptation.py --cold-dataset /tmp/cold.npz [--draws 3] \\
-        [--method map_em] [--offset-prior-std 2] [--prior-strength S] [--epochs 10] \\
+        [--method map_em|all_weights|...] [--offset-prior-std 2] [--prior-strength S] [--epochs N] \\
         [--learning-rate 0.002] \\
-        [--experiments cold generated-to-cold cold-to-generated] [--json FILE]
+        [--experiments cold generated-to-cold cold-to-generated headroom tune-generated] [--json FILE]
 """
 
 from __future__ import annotations
