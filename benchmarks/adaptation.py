@@ -19,6 +19,11 @@ misclassified known places, the margin ``log p(x, wrong) - log p(x, true)`` and 
 class's headroom ``max_j v_j - log p(x | true)`` (the most any reweighting of its root's
 children ``v`` can raise it), and how many errors have a headroom above their margin.
 
+With ``--experiments tune-generated``: the prior strength of ``--method all_weights``
+(:func:`dashkb.tbox.adaptation.fit_all_weights`) by the same protocol on generated floors that
+no other experiment tests (``--tune-seeds``, default 5..9; the shipped COLD model adapted to
+each, every ``--strengths`` value on the same rooms), the best mean chosen (ties: the stiffer).
+
 Figures: class accuracy (mean of per-class recall, the paper's), per-class recall, novelty ROC
 AUC (known test places vs the novel ones: the authors' novel codes on COLD, every labelled
 non-class place on generated floors), before and after; means over the test floors and the room
@@ -27,9 +32,9 @@ draws (``--draws``, seeds 0..D-1).
 Usage::
 
     .venv/bin/python benchmarks/adaptation.py --cold-dataset /tmp/cold.npz [--draws 3] \\
-        [--method map_em] [--offset-prior-std 2] [--prior-strength S] [--epochs 10] \\
+        [--method map_em|all_weights|...] [--offset-prior-std 2] [--prior-strength S] [--epochs N] \\
         [--learning-rate 0.002] \\
-        [--experiments cold generated-to-cold cold-to-generated] [--json FILE]
+        [--experiments cold generated-to-cold cold-to-generated headroom tune-generated] [--json FILE]
 """
 
 from __future__ import annotations
@@ -65,16 +70,39 @@ def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
     test = ds.subset(floor_mask & ~in_rooms)
     names = info["class_names"]
     before = evaluate_model(model, test, model_classes=names, novel_codes=novel_codes)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     adapted, meta = adapt_model(model, info, ds, adapt_rows, method=args.method, epochs=args.epochs,
                                 learning_rate=args.learning_rate, prior_strength=args.prior_strength,
                                 offset_prior_std=args.offset_prior_std)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     after = evaluate_model(adapted, test, model_classes=names, novel_codes=novel_codes)
     keep = ("accuracy", "per_class_recall", "novelty_auc", "counts")
+    fit = {k: meta["adaptation"][k] for k in ("epochs", "objective_start", "objective_end", "iterations", "kl_nats",
+                                              "root_kl_nats", "class_offsets") if k in meta["adaptation"]}
     return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "adapt_per_class": meta["per_class"],
-            "adapt_s": round(seconds, 2), "before": {k: before[k] for k in keep},
+            "adapt_s": round(seconds, 2), "adapt_cpu_s": round(cpu, 2), "fit": fit, "before": {k: before[k] for k in keep},
             "after": {k: after[k] for k in keep}}
+
+
+def tune_strengths(model, info, ds, floor_mask, rng, strengths, args) -> dict:
+    """The ``tune-generated`` experiment on one split: ``all_weights`` at each prior strength,
+    the same adaptation rooms and test places (the generated floors' labelled non-class places
+    as the novel ones)."""
+    from dashkb.tbox.adaptation import adapt_model
+    from dashkb.tbox.evaluation import evaluate_model
+
+    rooms = one_room_per_class(ds, floor_mask, rng)
+    in_rooms = np.isin(ds.room_ids, rooms)
+    adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
+    test = ds.subset(floor_mask & ~in_rooms)
+    names = info["class_names"]
+    before = evaluate_model(model, test, model_classes=names)["accuracy"]
+    after = {}
+    for a in strengths:
+        adapted, _ = adapt_model(model, info, ds, adapt_rows, method="all_weights", epochs=args.epochs,
+                                 prior_strength=a)
+        after[str(a)] = evaluate_model(adapted, test, model_classes=names)["accuracy"]
+    return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "before": before, "after": after}
 
 
 def headroom(model, ds, floor_mask) -> dict:
@@ -119,18 +147,24 @@ def main(argv=None) -> int:
     p.add_argument("--cold-dataset", help="the COLD place dataset (built and written here if absent)")
     p.add_argument("--data", default=None, help="the shared data folder")
     p.add_argument("--experiments", nargs="+", default=["cold", "generated-to-cold", "cold-to-generated"],
-                   help="also: headroom (the root-weight adaptation's reach, no adaptation run)")
+                   help="also: headroom (the root-weight adaptation's reach, no adaptation run), "
+                        "tune-generated (all_weights' prior strength on generated floors no other experiment uses)")
     p.add_argument("--floors", nargs="+", default=["4", "5", "6", "7"])
     p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--tune-seeds", type=int, nargs="+", default=[5, 6, 7, 8, 9],
+                   help="tune-generated: the generated floors (none of --generated-seeds)")
+    p.add_argument("--strengths", type=float, nargs="+", default=[0.03, 0.1, 0.3, 1.0],
+                   help="tune-generated: all_weights' prior strengths to compare")
     p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
     p.add_argument("--method", default="map_em", help="a DGSM.adapt method (map_em, the default, soft_em, "
-                   "gd_cll, gd_ll), class_prior, or one of the first four +class_prior")
+                   "gd_cll, gd_ll), class_prior, root_weights, all_weights, or one of them +class_prior")
     p.add_argument("--offset-prior-std", type=float, default=None, help="class_prior: the offsets' prior std in "
                    "temperature units (default dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD)")
-    p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--learning-rate", type=float, default=0.002)
-    p.add_argument("--prior-strength", type=float, default=None, help="map_em (default: per class, its "
-                   "number of adaptation places)")
+    p.add_argument("--epochs", type=int, default=None, help="EM epochs or gradient steps (default 10), or "
+                   "all_weights' L-BFGS iterations (default dashkb.tbox.adaptation.ALL_WEIGHTS_MAX_ITER)")
+    p.add_argument("--learning-rate", type=float, default=None, help="the gd_* methods' Adam step (default 0.002)")
+    p.add_argument("--prior-strength", type=float, default=None, help="map_em, root_weights, all_weights "
+                   "(default: per class, its number of adaptation places)")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
 
@@ -172,6 +206,29 @@ def main(argv=None) -> int:
                 rows_out.append(r)
                 print(f"{exp} floor {floor}: {r}", flush=True)
             result["experiments"][exp] = {"splits": rows_out}
+            continue
+        elif exp == "tune-generated":
+            from dashkb.perception.generated import generated_office_floor
+            from dashkb.tbox.map_dataset import build_world_place_dataset
+
+            if set(args.tune_seeds) & set(args.generated_seeds):
+                p.error("--tune-seeds must be none of --generated-seeds")
+            model, info = models.default_model(None, data_dir=data, progress=True)
+            tune_ds = build_world_place_dataset([generated_office_floor(s_) for s_ in args.tune_seeds], progress=True)
+            for floor in sorted(set(tune_ds.floors.tolist())):
+                for d in range(args.draws):
+                    r = tune_strengths(model, info, tune_ds, tune_ds.floors == floor, np.random.default_rng(d),
+                                       args.strengths, args)
+                    r.update(test_floor=floor, draw=d, model=info.get("name"))
+                    rows_out.append(r)
+                    print(f"{exp} {floor} draw {d}: {100 * r['before']:.1f} -> "
+                          + ", ".join(f"a={k}: {100 * v:.1f}" for k, v in r["after"].items()), flush=True)
+            mean = {k: float(np.mean([r["after"][k] for r in rows_out])) for k in rows_out[0]["after"]}
+            before = float(np.mean([r["before"] for r in rows_out]))
+            best = max(mean, key=lambda k: (round(mean[k], 6), float(k)))      # ties: the stiffer prior
+            result["experiments"][exp] = {"splits": rows_out, "before": before, "after": mean, "chosen": float(best)}
+            print(f"== {exp}: {100 * before:.1f} % before; " + ", ".join(f"a={k}: {100 * v:.1f} %" for k, v in mean.items())
+                  + f"; chosen a={best}", flush=True)
             continue
         elif exp == "cold-to-generated":
             from dashkb.perception.generated import generated_office_floor
