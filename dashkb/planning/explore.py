@@ -33,7 +33,13 @@ same ``step``. One run:
    (:func:`~dashkb.planning.goal_tests.goal_holds`) or nothing is left to explore. When the
    robot goes back and forth (its last 8 places are at most 3 distinct ones), new nodes stop
    triggering replans until the plan runs out. For an ``explore`` goal the robot commits to the
-   plan's first placeholder (``ExploreConfig.explore_commit``).
+   plan's first placeholder (``ExploreConfig.explore_commit``). Under the bets, a find goal's
+   plan is kept while it stays within ``ExploreConfig.commit_margin_nats`` of the cheapest plan
+   in the new view (:func:`~dashkb.planning.changes.plan_cost`,
+   :func:`~dashkb.planning.changes.best_plan_cost`; a ``commit`` event per check) instead of
+   replanning on new nodes. Every executed move, exploration or question counts as a decision
+   of its plan's source (``decisions``): the plan's first by the planning call, each later one
+   when the loop checked the plan and kept it.
 
 Statuses (:class:`ExploreResult`): ``"succeeded"``, ``"explored_all"`` (nothing left to
 explore, the goal does not hold), ``"failed"`` with a reason (a limit, the planner, a goal
@@ -59,7 +65,7 @@ from dashkb.abox.mapping import Mapper, MappingConfig, draw_knowledge
 from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default, progress_bar
 from dashkb.perception.sensors import Pose2D
-from dashkb.planning.changes import kb_changes, kb_snapshot
+from dashkb.planning.changes import best_plan_cost, kb_changes, kb_snapshot, plan_cost
 from dashkb.planning.bets import novelty_rate, room_prior_for_bets
 from dashkb.planning.frontier import expectations_from_window
 from dashkb.planning.goal_tests import goal_holds, loop_view
@@ -69,6 +75,7 @@ from dashkb.planning.motion import path_in_own_map
 from dashkb.planning.person import question_about
 from dashkb.planning.loop_result import STATUSES, ExploreResult, Travel, novel_places_and_affordances
 from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, known_find_goal
+from dashkb.planning.problems import place_facts
 from dashkb.planning.protocols import (Answer, AskPerson, Command, FollowPath, Observations, Person, Question, Robot,
                                        Turn, execute)
 from dashkb.planning.solve import PlanResult, PlanStep
@@ -161,6 +168,8 @@ class ExploreLoop:
         self.failed_actions = 0
         self.plan_steps: list[PlanStep] = []
         self.plan_source = ""
+        self._plan_tail = 0.0
+        self._fresh = False
         self.result: ExploreResult | None = None
         self.travel = Travel(start)
         self._t0 = time.perf_counter()
@@ -347,6 +356,34 @@ class ExploreLoop:
         """Whether plans are cut after their first placeholder (an explore goal)."""
         return self.config.explore_commit and self.goal.kind == "explore"
 
+    def _monitored(self) -> bool:
+        """Whether the loop commits to the current plan (the bets, a find goal, a planner's plan;
+        ``ExploreConfig.commit_margin_nats``): priced after each move while a move is left, its
+        bet checked where it ends."""
+        c = self.config
+        return (c.policy == "bets" and c.commit_margin_nats is not None and self.plan_source == "planner"
+                and self.goal.kind in ("find-place", "find-room"))
+
+    def _plan_outpriced(self) -> list[str]:
+        """The remaining plan priced in the new view against the cheapest plan there; a reason to
+        replan when it costs more by over the margin (a ``commit`` event either way)."""
+        c = self.config
+        self._update_expectations()
+        facts = place_facts(self._view(), self.goal, c.costs, assume=c.expectations)
+        left = plan_cost(facts, self.plan_steps) + self._plan_tail
+        best = best_plan_cost(facts)
+        if best is None:
+            return []
+        margin = c.costs.scale * c.commit_margin_nats
+        replan = not (left <= best + margin)
+        self._event({"event": "commit", "step": self.steps, "remaining_cost": None if math.isinf(left) else left,
+                     "best_cost": None if math.isinf(best) else best, "replan": replan})
+        if not replan:
+            return []
+        if math.isinf(left):
+            return ["the plan's next bet or path no longer stands in the new view"]
+        return [f"a plan cheaper by {left - best:.0f} than the remaining {left:.0f} (margin {margin:.0f})"]
+
     def _limits(self) -> str | None:
         c = self.config
         if self.steps >= c.max_steps:
@@ -380,6 +417,8 @@ class ExploreLoop:
         if choice.failure is None:
             self.plan_steps = choice.steps
             self.plan_source = choice.source
+            self._plan_tail = choice.tail_cost
+            self._fresh = True
         if choice.decision is not None:
             self.decisions[choice.decision] += 1
             ev["decision"] = choice.decision
@@ -560,6 +599,10 @@ class ExploreLoop:
                                             f"does not hold")
                     return self._finish("failed", "no plan and no frontier step although placeholders remain")
             step = self.plan_steps.pop(0)
+            if not self._fresh and step.action in ("move", "explore", "ask-person"):
+                # a kept plan's next step: a decision of the plan's source
+                self.decisions["planner" if self.plan_source == "planner" else "fallback"] += 1
+            self._fresh = False
             before = kb_snapshot(self.kb)
             if step.action in ("move", "explore"):
                 outcome = yield from self._execute_move(step)
@@ -584,9 +627,13 @@ class ExploreLoop:
                 # going back and forth (the last 8 places are at most 3): new nodes no longer
                 # trigger a replan until the plan runs out; a failure or a gone node still does
                 dithering = len(self._recent) == 8 and len(set(self._recent)) <= 3
+                monitored = self._monitored()
                 changes = kb_changes(before, self.kb, self.plan_steps, target=step.target,
                                      probability_change=c.replan_probability_change,
-                                     new_nodes=c.replan_on_new_nodes and not dithering and not self._committing())
+                                     new_nodes=(c.replan_on_new_nodes and not dithering and not self._committing()
+                                                and not monitored), semantics=not monitored)
+                if monitored and not changes and any(s.action in ("move", "explore") for s in self.plan_steps):
+                    changes = self._plan_outpriced()
                 if dithering and not changes:
                     self._recent.clear()
                 if changes:

@@ -125,6 +125,15 @@ class ExploreConfig:
             Rooms are entered through doors; along a corridor the nearest placeholder is as
             often the next corridor cell, which leads on past the doors. 5 m is half the
             perceptual window, chosen before measuring.
+        commit_margin_nats: (``policy="bets"``, find goals) the loop commits to the planner's
+            plan: new nodes and changed semantics do not trigger a replan; after each move the
+            remaining plan is priced in the new view (:func:`~dashkb.planning.changes.plan_cost`)
+            and the loop replans only when it costs more than the cheapest plan there
+            (:func:`~dashkb.planning.changes.best_plan_cost`) by more than this many nats
+            (times ``costs.scale``), or when a bet, a path or a person's answer contradicts it.
+            ln 2: another plan must be twice as likely to hold, or about 2.8 m shorter, before
+            the robot turns from its plan (chosen before measuring). Replanning after every new
+            node flipped between bets of nearly equal cost (None: that old behaviour).
         policy: how the loop decides where to explore. ``"frontier"`` (the default):
             expectations from ``min_expectation`` on, for a category the DGSM knows only;
             without a plan, the room-aware, doors-first frontier. ``"bets"``: the planner
@@ -160,6 +169,7 @@ class ExploreConfig:
     explore_max_drops: int | None = 2
     confirm_look_around: float = 2 * math.pi
     door_margin_m: float = 5.0
+    commit_margin_nats: float | None = math.log(2)
     policy: str = "frontier"
 
     def __post_init__(self) -> None:
@@ -194,6 +204,11 @@ class ExploreConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"ExploreConfig.{name} must be finite and >= 0, got {v!r}")
+        if self.commit_margin_nats is not None and not (isinstance(self.commit_margin_nats, (int, float))
+                                                        and math.isfinite(self.commit_margin_nats)
+                                                        and self.commit_margin_nats >= 0):
+            raise InvalidInputError(f"ExploreConfig.commit_margin_nats must be finite and >= 0 or None, got "
+                                    f"{self.commit_margin_nats!r}")
         if not (0 < self.replan_probability_change <= 1):
             raise InvalidInputError(f"ExploreConfig.replan_probability_change must be in (0, 1], got "
                                     f"{self.replan_probability_change!r}")

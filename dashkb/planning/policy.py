@@ -45,13 +45,15 @@ class PlanChoice:
 time [s] (this process's and the planner processes', :func:`cpu_seconds`: comparable under load).
 
     :attr:`decision` names the choice for the loop's count: ``planner``, ``fallback`` (frontier
-    steps) or None (no steps were chosen by the frontier, or the run ends)."""
+    steps) or None (no steps were chosen by the frontier, or the run ends). ``tail_cost`` is the
+    cost of a hierarchical plan's room-level steps not refined yet (0 for a flat plan)."""
 
     steps: list[PlanStep]
     source: str
     failure: str | None
     planning_s: float
     planning_cpu_s: float = 0.0
+    tail_cost: float = 0.0
 
     @property
     def decision(self) -> str | None:
@@ -158,7 +160,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
             if res.unrefined:
                 ev["unrefined"] = [str(s) for s in res.unrefined]
             ev["source"] = "planner"
-            return PlanChoice(steps, "planner", None, dt, dc)
+            return PlanChoice(steps, "planner", None, dt, dc, tail_cost=float(sum(s.cost for s in res.unrefined)))
     else:
         ev.update(status="unsolvable", reason="no action reachable achieves the goal (relaxed test)",
                   source="relaxed")
