@@ -74,7 +74,7 @@ from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
 from dashkb.planning.motion import path_in_own_map
 from dashkb.planning.person import question_about
 from dashkb.planning.loop_result import STATUSES, ExploreResult, Travel, novel_places_and_affordances
-from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, known_find_goal
+from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, cpu_seconds, known_find_goal, unknown_find_goal
 from dashkb.planning.problems import place_facts
 from dashkb.planning.protocols import (Answer, AskPerson, Command, FollowPath, Observations, Person, Question, Robot,
                                        Turn, execute)
@@ -160,6 +160,7 @@ class ExploreLoop:
         self.events: list[dict] = []
         self.planning_s: list[float] = []
         self.planning_cpu_s: list[float] = []
+        self.commit_cpu_s: list[float] = []
         self.planner_calls = 0
         self.decisions = {"planner": 0, "fallback": 0}
         self.fallback_for: dict[str, int] = {}
@@ -368,6 +369,7 @@ class ExploreLoop:
         """The remaining plan priced in the new view against the cheapest plan there; a reason to
         replan when it costs more by over the margin (a ``commit`` event either way)."""
         c = self.config
+        c0 = cpu_seconds()
         self._update_expectations()
         facts = place_facts(self._view(), self.goal, c.costs, assume=c.expectations)
         left = plan_cost(facts, self.plan_steps) + self._plan_tail
@@ -376,13 +378,23 @@ class ExploreLoop:
             return []
         margin = c.costs.scale * c.commit_margin_nats
         replan = not (left <= best + margin)
+        self.commit_cpu_s.append(cpu_seconds() - c0)
         self._event({"event": "commit", "step": self.steps, "remaining_cost": None if math.isinf(left) else left,
-                     "best_cost": None if math.isinf(best) else best, "replan": replan})
+                     "best_cost": None if math.isinf(best) else best, "replan": replan,
+                     "cpu_s": round(self.commit_cpu_s[-1], 4)})
         if not replan:
             return []
         if math.isinf(left):
             return ["the plan's next bet or path no longer stands in the new view"]
         return [f"a plan cheaper by {left - best:.0f} than the remaining {left:.0f} (margin {margin:.0f})"]
+
+    def _settled_by_asking(self, step: PlanStep) -> bool:
+        """Whether an ``assume-category`` bet is settled by asking where the robot stands: the
+        goal's category is one the DGSM does not know (its bet's cost holds ``ask_cost``), a
+        person may be asked, and nobody has been asked here."""
+        here = self.kb.topology.current_place
+        return (step.action == "assume-category" and self.config.ask_person and here is not None
+                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes()))
 
     def _limits(self) -> str | None:
         c = self.config
@@ -547,7 +559,8 @@ class ExploreLoop:
         return ExploreResult(
             status=status, reason=reason, goal=self.goal, distance_m=float(self.distance_m), steps=self.steps,
             replans=max(0, self.plans - 1), planning_s=tuple(self.planning_s),
-            planning_cpu_s=tuple(self.planning_cpu_s), planner_calls=self.planner_calls,
+            planning_cpu_s=tuple(self.planning_cpu_s), commit_cpu_s=tuple(self.commit_cpu_s),
+            planner_calls=self.planner_calls,
             decisions=dict(self.decisions), fallback_for=dict(self.fallback_for), places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
             novel_places=tuple(novel), ask_affordances=affordances, asked=tuple(self.asked.items()),
             failed_actions=self.failed_actions, trajectory=traj,
@@ -649,6 +662,11 @@ class ExploreLoop:
                                         f"not {step.category!r}"]
                 continue
             # recognise-place, recognise-room, assume-category, assume-beyond: the goal is checked at the top
+            if self._settled_by_asking(step):  # the question the bet's cost holds: the plan's decision
+                self.decisions["planner" if self.plan_source == "planner" else "fallback"] += 1
+                answer = yield from self._ask(step)
+                if answer == self.goal.category:
+                    continue  # the goal holds (checked at the top)
             rooms = self.kb.rooms()
             if not goal_holds(self.kb, self.goal, self._view(rooms), asked=self.asked, rooms=rooms):
                 what = "assumption" if step.action in ("assume-category", "assume-beyond") else "recognition"

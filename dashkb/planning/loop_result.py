@@ -47,6 +47,8 @@ class ExploreResult:
             by :func:`goal_achievable`).
         decisions: ``{"planner": n, "fallback": n}``: the choices of steps made from a
             planner's plan and from the frontier fallback (``decision`` of the ``plan`` events).
+        commit_cpu_s: [s] CPU time of each check of a committed plan (the bets' execution
+            monitoring, :func:`~dashkb.planning.changes.best_plan_cost`), in order.
         fallback_for: why the fallback was taken, counted: ``relaxed`` (the relaxed test found
             the goal unreachable under the model, no planner ran) or the planner's status
             (``unsolvable``, ``timeout``).
@@ -93,6 +95,7 @@ class ExploreResult:
     decisions: Mapping = field(default_factory=lambda: {"planner": 0, "fallback": 0})
     fallback_for: Mapping = field(default_factory=dict)
     planning_cpu_s: tuple[float, ...] = ()
+    commit_cpu_s: tuple[float, ...] = ()
 
     @property
     def succeeded(self) -> bool:
@@ -112,6 +115,8 @@ class ExploreResult:
                            "n": len(ps), "total": float(np.sum(ps)) if ps else 0.0},
             "planning_cpu_s": {"mean": float(np.mean(cs)) if cs else None, "max": float(np.max(cs)) if cs else None,
                                "n": len(cs), "total": float(np.sum(cs)) if cs else 0.0},
+            "commit_cpu_s": {"n": len(self.commit_cpu_s), "total": float(np.sum(self.commit_cpu_s))
+                             if self.commit_cpu_s else 0.0},
             "planner_calls": int(self.planner_calls),
             "decisions": {"planner": int(self.decisions.get("planner", 0)),
                           "fallback": int(self.decisions.get("fallback", 0))},

@@ -192,3 +192,31 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
     with pytest.raises(InvalidInputError, match="named"):
         corridor_view(named={11: "kitchen"})                     # a placeholder is named by no one
+
+
+def test_the_committed_plans_price_and_the_cheapest_plan_agree_with_the_planner():
+    """``changes.plan_cost`` of Fast Downward's (A*) plan under the problem's facts is the
+    planner's cost, and ``best_plan_cost`` equals it (the optimum), on a known place, a bet and
+    an unknown category's ask; a step whose fact is gone prices the plan at infinity."""
+    from dashkb.planning.changes import best_plan_cost, plan_cost
+
+    search = ExploreConfig().bets_search
+    rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
+    cases = [(corridor_view(), "find-room:small_office"),
+             (corridor_view(rooms=rooms), "find-room:small_office"),
+             (corridor_view(categories={2: {"small_office": 0.9, "corridor": 0.1}}), "find-place:small_office"),
+             (corridor_view(novel=[3], categories={3: {"small_office": 0.9, "corridor": 0.1}},
+                            novel_answers=default_novel_answers()), "find-room:meeting_room")]
+    for v, goal in cases:
+        f = place_facts(v, goal)
+        r = solve_flat(v, goal, search=search)
+        assert r.solved, goal
+        assert plan_cost(f, r.steps) == r.cost == best_plan_cost(f), (goal, [str(s) for s in r.steps])
+    # the robot moved on and the bet's placeholder is gone: the rest of the plan no longer stands
+    v = corridor_view()
+    r = solve_flat(v, "find-room:small_office", search=search)
+    gone = corridor_view(placeholders={11: (4.0, 0.0)}, paths=[(i, i + 1, 0.9, 0.8) for i in range(4)] + [(4, 11, 0.9, 0.8)],
+                         expectations={11: _exp(0.02, 0.05)})
+    fg = place_facts(gone, "find-room:small_office")
+    assert plan_cost(fg, r.steps) == math.inf and best_plan_cost(fg) == 5 * CostModel().path(0.9, 0.8) + 300
+    assert best_plan_cost(place_facts(v, "explore")) is None
