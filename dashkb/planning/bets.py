@@ -39,8 +39,10 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
   categories (``g = 0`` for a known ``C``, 1 for an unknown one); for an unknown ``C`` the
   posterior over the DGSM's own categories is no evidence (``g = 1``); a room a person named is
   a fact (P = 1, :func:`~dashkb.planning.goal_tests.with_named_places`), and so is every place
-  an answer covers (``PlanningView.named``): ``g = 0`` where a person named another room
-  category, 1 where they named ``C``; no room: ``g = 1``. The largest gate over the places the
+  an answer covers (``PlanningView.named``): ``g = 1`` where a person named ``C``, else 0, a
+  connector too (the space a placeholder extends there is the named corridor or doorway; a
+  room beyond it is the bet through a door, which only another room category's name gates);
+  no room: ``g = 1``. The largest gate over the places the
   placeholder hangs from counts.
 
 These are the bets of a view with a room prior (the loop's ``ExploreConfig.policy = "bets"``,
@@ -138,10 +140,7 @@ def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CO
         for p in r.places:
             gate_of_room[int(p)] = min(1.0, max(0.0, g))
     for q, a in view.named.items():  # a person's answer is a fact for the places it covers
-        if a == category:
-            gate_of_room[int(q)] = 1.0
-        elif a not in conn:
-            gate_of_room[int(q)] = 0.0
+        gate_of_room[int(q)] = 1.0 if a == category else 0.0
     return _hanging_max(view, gate_of_room)
 
 

@@ -171,6 +171,7 @@ class ExploreLoop:
         self.plan_source = ""
         self._plan_tail = 0.0
         self._fresh = False
+        self._kept: str | None = None
         self.result: ExploreResult | None = None
         self.travel = Travel(start)
         self._t0 = time.perf_counter()
@@ -388,6 +389,12 @@ class ExploreLoop:
             return ["the plan's next bet or path no longer stands in the new view"]
         return [f"a plan cheaper by {left - best:.0f} than the remaining {left:.0f} (margin {margin:.0f})"]
 
+    def _keep_decision(self) -> None:
+        """Count the next action of the current plan as a decision of its source (the action's
+        event names it: ``decision``)."""
+        self._kept = "planner" if self.plan_source == "planner" else "fallback"
+        self.decisions[self._kept] += 1
+
     def _settled_by_asking(self, step: PlanStep) -> bool:
         """Whether an ``assume-category`` bet is settled by asking where the robot stands: the
         goal's category is one the DGSM does not know (its bet's cost holds ``ask_cost``), a
@@ -537,8 +544,11 @@ class ExploreLoop:
         self.asked[pid] = answer
         self.answers.append({"place": pid, "answer": answer, "who": who, "step": self.steps})
         self.kb.set_metadata("answers", list(self.answers))
-        self._event({"event": "ask", "step": self.steps, "place": place, "planned_place": step.node,
-                     "hoping_for": step.category, "answer": answer, "who": who})
+        ev = {"event": "ask", "step": self.steps, "place": place, "planned_place": step.node,
+              "hoping_for": step.category, "answer": answer, "who": who}
+        if self._kept:
+            ev["decision"] = self._kept
+        self._event(ev)
         return answer
 
     # -- the run -----------------------------------------------------------------------------
@@ -612,9 +622,9 @@ class ExploreLoop:
                                             f"does not hold")
                     return self._finish("failed", "no plan and no frontier step although placeholders remain")
             step = self.plan_steps.pop(0)
+            self._kept = None
             if not self._fresh and step.action in ("move", "explore", "ask-person"):
-                # a kept plan's next step: a decision of the plan's source
-                self.decisions["planner" if self.plan_source == "planner" else "fallback"] += 1
+                self._keep_decision()  # a kept plan's next step: a decision of the plan's source
             self._fresh = False
             before = kb_snapshot(self.kb)
             if step.action in ("move", "explore"):
@@ -663,7 +673,7 @@ class ExploreLoop:
                 continue
             # recognise-place, recognise-room, assume-category, assume-beyond: the goal is checked at the top
             if self._settled_by_asking(step):  # the question the bet's cost holds: the plan's decision
-                self.decisions["planner" if self.plan_source == "planner" else "fallback"] += 1
+                self._keep_decision()
                 answer = yield from self._ask(step)
                 if answer == self.goal.category:
                     continue  # the goal holds (checked at the top)
@@ -700,5 +710,7 @@ class ExploreLoop:
               "seconds": round(time.perf_counter() - t0, 3)}
         if self._last_reason:
             ev["reason"] = self._last_reason
+        if self._kept:
+            ev["decision"] = self._kept
         self._event(ev)
         return outcome

@@ -175,7 +175,7 @@ def test_asking_at_a_seen_place_is_priced_by_the_dgsm_there():
 
 def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     """A person named place 4 a kitchen: the placeholder hanging from it (11) is no meeting room
-    (gate 0), whatever the DGSM's rooms; a corridor answer leaves the gate open."""
+    (gate 0), whatever the DGSM's rooms; a corridor answer leaves the bet through a door."""
     v = corridor_view(named={4: "kitchen", 3: "kitchen"})
     assert room_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
     assert named_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
@@ -188,7 +188,11 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     only = corridor_view(named={4: "kitchen", 3: "kitchen", 1: "kitchen", 0: "kitchen"})
     r = solve_flat(only, "find-room:meeting_room", search=ExploreConfig().bets_search)
     assert r.solved and r.explored == (10,)                      # the nearer of two last resorts
-    assert room_gates(corridor_view(named={4: "corridor"}), "meeting_room") == {10: 1.0, 11: 1.0}
+    # a corridor answer: the space placeholder 11 extends there is the corridor (no bet at it)
+    # but a door from it may lead into the room sought (the bet through the door stays)
+    corr = corridor_view(named={4: "corridor"})
+    assert room_gates(corr, "meeting_room") == {10: 1.0, 11: 0.0} and named_gates(corr, "meeting_room")[11] == 1.0
+    assert placeholder_bets(corr, "meeting_room")[11] == pytest.approx((0.0, 0.02 * 0.2 / 15))
     assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
     with pytest.raises(InvalidInputError, match="named"):
         corridor_view(named={11: "kitchen"})                     # a placeholder is named by no one

@@ -247,8 +247,13 @@ def test_every_decision_records_its_source_and_the_result_counts_them(office_run
             assert (e["decision"] == "planner") == (e["source"] == "planner")
             if e["decision"] == "fallback":
                 assert e["source"] == "frontier" and e["frontier"] and e["fallback_for"] in ("relaxed", "unsolvable")
+    # and each later move or question of a plan the loop kept: a decision of that plan's source
+    for e in res.events:
+        if e["event"] in ("action", "ask") and "decision" in e:
+            counted[e["decision"]] += 1
     assert counted == res.decisions == res.to_dict()["decisions"] and counted["planner"] >= 1
-    assert sum(res.to_dict()["fallback_for"].values()) == counted["fallback"]
+    kept = sum(1 for e in res.events if e["event"] in ("action", "ask") and e.get("decision") == "fallback")
+    assert sum(res.to_dict()["fallback_for"].values()) == counted["fallback"] - kept
 
 
 class _ChangesItsMind(GeometryModel):
