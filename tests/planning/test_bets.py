@@ -224,3 +224,42 @@ def test_the_committed_plans_price_and_the_cheapest_plan_agree_with_the_planner(
     fg = place_facts(gone, "find-room:small_office")
     assert plan_cost(fg, r.steps) == math.inf and best_plan_cost(fg) == 5 * CostModel().path(0.9, 0.8) + 300
     assert best_plan_cost(place_facts(v, "explore")) is None
+
+
+def _hall(robot, door=0.7):
+    """A corridor of places 0..9 (0.8 m apart) with a room recognised as a large office (place
+    100 beside place 4, its placeholder 20), the corridor's two ends (placeholders 21 and 23) and
+    a doorway placeholder 22 beside place 9 (P(doorway) = ``door``)."""
+    places = {i: (0.8 * i, 0.0) for i in range(10)}
+    places[100] = (3.2, 0.8)
+    holders = {20: (3.2, 1.6), 21: (-0.8, 0.0), 22: (7.2, -0.8), 23: (8.0, 0.0)}
+    paths = [(i, i + 1, 0.9, 0.8) for i in range(9)] + [(4, 100, 0.9, 0.8), (100, 20, 0.9, 0.8), (0, 21, 0.9, 0.8),
+                                                         (9, 22, 0.9, 0.8), (9, 23, 0.9, 0.8)]
+    exp = {20: {"doorway": 0.1, "small_office": 0.25, "corridor": 0.1, "large_office": 0.55}, 21: _exp(0.1, 0.1),
+           22: _exp(door, 0.1), 23: _exp(0.1, 0.1)}
+    rooms = [RoomFacts(1, (100,), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1}),
+             RoomFacts(2, tuple(range(10)), {"corridor": 0.9, "small_office": 0.1})]
+    return planning_view(places=places, placeholders=holders, paths=paths, robot=robot, expectations=exp, rooms=rooms,
+                         room_prior={"small_office": 0.4, "large_office": 0.6})
+
+
+def test_with_no_informative_bet_the_planner_explores_where_the_frontier_would():
+    """The frontier policy's rules (doors first within ``door_margin_m``, rooms recognised as
+    another category last, else the nearest) against Fast Downward's first exploration on the
+    bets: the same placeholder from the corridor, with a door within the margin and without,
+    and from the corridor's end; from inside the large office the bets differ (see record 0017)."""
+    from dashkb.planning.frontier import closed_room_places, nearest_placeholder_steps
+    from dashkb.planning.goals import parse_goal
+    from dashkb.planning.policy import door_placeholders
+
+    goal = parse_goal("find-room:small_office")
+    margin = ExploreConfig().door_margin_m
+    search = ExploreConfig().bets_search
+    for robot, door, want in ((3, 0.7, 22), (0, 0.7, 21), (3, 0.3, 21)):
+        v = _hall(robot, door)
+        frontier = nearest_placeholder_steps(v, avoid=closed_room_places(v, goal.category, novel_closed=True),
+                                             prefer=door_placeholders(goal, v.expectations), prefer_margin_m=margin)
+        r = solve_flat(v, goal, search=search)
+        assert frontier[-1].target == want and r.explored == (want,), (robot, door, r.explored)
+    # inside the large office its own placeholder, 0.8 m away, outprices the door 5.6 m away
+    assert solve_flat(_hall(100), goal, search=search).explored == (20,)
