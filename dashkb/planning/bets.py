@@ -6,12 +6,18 @@ the planner may bet that the goal's category ``C`` is found
 
 * **at** ``n`` (``assume-category``, ``domains/places.pddl``), with
   ``P_at = P(C | n) * g(n)``;
-* **beyond** ``n`` (``assume-beyond``): ``n`` is a doorway and the room behind it is of ``C``,
-  ``P_beyond = P(doorway | n) * P(C | a room)``. A door leads out of any room, so the DGSM's
-  posterior does not gate this bet; it is how doorways are preferred: through
-  ``P(doorway | n)`` in the costs. Inside a room a person named as another room category
-  neither bet is placed (:func:`named_gates`): the frontier policy's rule that answered rooms
-  are explored last, as a fact of the planning model.
+* **beyond** ``n`` (``assume-beyond``): ``n`` is a doorway into a room not yet seen and that
+  room is of ``C``, ``P_beyond = P(doorway | n) * P(C | a room) * d(n)``; this is how doorways
+  are preferred: through ``P(doorway | n)`` in the costs. ``d(n)``, the **door gate**
+  (:func:`door_gates`), is the probability that the space ``n`` is reached from is a
+  connector: a door off a corridor leads into a room, a door out of a room back to the
+  connectors it was entered from. It is ``P(corridor) + P(doorway)`` of the posterior of the
+  semantic room of the places ``n`` hangs from (the DGSM tells a room from a connector for any
+  goal category), 1 for a place in no room (a doorway place), and a fact where a person's
+  answer covers the place: 1 for a connector, 0 for a room category. So inside a room a person
+  named as another room category neither bet is placed (the frontier policy's rule that
+  answered rooms are explored last), and inside a room the DGSM recognises as a room its
+  doorway-like placeholders do not hold the robot there.
 
 The two outcomes are disjoint, each priced by its own probability. The terms:
 
@@ -76,7 +82,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.planning.view import PlanningView, category_key, default_novel_answers
 
 __all__ = ["CONNECTOR_CATEGORIES", "goal_bets", "placeholder_bets", "answer_probabilities", "goal_answers", "known_to_dgsm",
-           "room_gates", "named_gates", "room_mass", "learned_room_prior", "novelty_rate", "room_prior_for_bets"]
+           "room_gates", "door_gates", "room_mass", "learned_room_prior", "novelty_rate", "room_prior_for_bets"]
 
 #: Categories that connect rooms: their places' placeholders lead on to other rooms.
 CONNECTOR_CATEGORIES = frozenset({"corridor", "doorway"})
@@ -117,12 +123,29 @@ def _hanging_max(view: PlanningView, gate_of_place: Mapping[int, float]) -> dict
     return {h: (g if hang[h] else 1.0) for h, g in out.items()}
 
 
-def named_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
-    """Per placeholder, 0 when every place it hangs from is one a person's answer covers as
-    another room category (``PlanningView.named``), else 1: no bet, at it or through a door, is
-    placed inside a room a person named."""
-    conn = set(connectors) | {category}
-    return _hanging_max(view, {int(q): 0.0 for q, a in view.named.items() if a not in conn})
+def door_gates(view: PlanningView, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
+    """The door gate ``d(n)`` of every placeholder (see the module docstring): the largest,
+    over the places it hangs from, of P(a connector) for the place's semantic room, or a
+    person's answer there (1 for a connector, 0 for a room category).
+
+    Examples:
+        >>> from dashkb.planning.view import RoomFacts, planning_view
+        >>> v = planning_view(places={0: (0, 0), 1: (0.8, 0)}, placeholders={2: (0, 0.8), 3: (0.8, 0.8)},
+        ...                   paths=[(0, 1, 0.9), (0, 2, 0.9), (1, 3, 0.9)], robot=0,
+        ...                   rooms=[RoomFacts(0, (0,), {"corridor": 0.9, "small_office": 0.1}),
+        ...                          RoomFacts(1, (1,), {"large_office": 0.8, "corridor": 0.2})])
+        >>> {n: round(g, 6) for n, g in door_gates(v).items()}
+        {2: 0.9, 3: 0.2}
+    """
+    conn = set(connectors)
+    gate_of_place = {}
+    for r in view.rooms:
+        g = min(1.0, max(0.0, sum(p for c, p in r.categories.items() if c in conn)))
+        for p in r.places:
+            gate_of_place[int(p)] = g
+    for q, a in view.named.items():  # a person's answer is a fact for the places it covers
+        gate_of_place[int(q)] = 1.0 if a in conn else 0.0
+    return _hanging_max(view, gate_of_place)
 
 
 def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CONNECTOR_CATEGORIES) -> dict[int, float]:
@@ -148,13 +171,13 @@ def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float
     """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring)."""
     known = known_to_dgsm(view, category)
     gates = room_gates(view, category)
-    named = named_gates(view, category)
+    doors = door_gates(view)
     prior = float(view.room_prior.get(category, 0.0))
     out = {}
     for h in view.placeholders().tolist():
         d = view.expectations.get(h, {})
         p_at = (float(d.get(category, 0.0)) if known else room_mass(d) * prior) * gates[h]
-        p_beyond = float(d.get("doorway", 0.0)) * prior * named[h] if category not in CONNECTOR_CATEGORIES else 0.0
+        p_beyond = float(d.get("doorway", 0.0)) * prior * doors[h] if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
     return out
 

@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import (goal_bets, named_gates, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
+from dashkb.planning.bets import (door_gates, goal_bets, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goal_tests import goal_achievable, with_named_places
 from dashkb.planning.loop_config import ExploreConfig
@@ -56,13 +56,15 @@ def test_a_room_recognised_as_another_category_makes_the_bet_inside_it_expensive
     rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
     v = corridor_view(rooms=rooms)
     assert room_gates(v, "small_office") == pytest.approx({10: 1.0, 11: 0.2})   # 1 - P(large_office | r)
-    assert placeholder_bets(v, "small_office")[11] == pytest.approx((0.05 * 0.2, 0.02 * 0.5))
+    # a door out of the room leads back to a connector: P(corridor | r) gates the bet through it
+    assert door_gates(v) == pytest.approx({10: 1.0, 11: 0.1})
+    assert placeholder_bets(v, "small_office")[11] == pytest.approx((0.05 * 0.2, 0.02 * 0.5 * 0.1))
     # a novel room is none of the known categories, and may be of an unknown one
     nv = corridor_view(rooms=[RoomFacts(3, (3, 4), {"large_office": 0.8, "corridor": 0.2}, novel=True)])
     assert room_gates(nv, "small_office")[11] == 0.0 and room_gates(nv, "meeting_room")[11] == 1.0
-    # a room a person named is a fact: no bet on another category in it (only through a door)
+    # a room a person named is a fact: no bet on another category in it, at it or through a door
     named = with_named_places(corridor_view(rooms=rooms), {4: "Large office"})
-    assert placeholder_bets(named, "small_office")[11] == pytest.approx((0.0, 0.02 * 0.5))
+    assert placeholder_bets(named, "small_office")[11] == pytest.approx((0.0, 0.0))
     named_c = with_named_places(corridor_view(rooms=rooms), {4: "corridor"})
     assert room_gates(named_c, "small_office")[11] == 1.0
 
@@ -178,7 +180,7 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     (gate 0), whatever the DGSM's rooms; a corridor answer leaves the bet through a door."""
     v = corridor_view(named={4: "kitchen", 3: "kitchen"})
     assert room_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
-    assert named_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
+    assert door_gates(v) == {10: 1.0, 11: 0.0}
     assert placeholder_bets(v, "meeting_room")[11] == (0.0, 0.0)      # neither bet inside the kitchen
     assert placeholder_bets(v, "meeting_room")[10][1] > 0
     # ... but it stays a bet of last resort, so that there is a plan while it is reachable
@@ -191,7 +193,7 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     # a corridor answer: the space placeholder 11 extends there is the corridor (no bet at it)
     # but a door from it may lead into the room sought (the bet through the door stays)
     corr = corridor_view(named={4: "corridor"})
-    assert room_gates(corr, "meeting_room") == {10: 1.0, 11: 0.0} and named_gates(corr, "meeting_room")[11] == 1.0
+    assert room_gates(corr, "meeting_room") == {10: 1.0, 11: 0.0} and door_gates(corr)[11] == 1.0
     assert placeholder_bets(corr, "meeting_room")[11] == pytest.approx((0.0, 0.02 * 0.2 / 15))
     assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
     with pytest.raises(InvalidInputError, match="named"):
@@ -246,8 +248,10 @@ def _hall(robot, door=0.7):
 def test_with_no_informative_bet_the_planner_explores_where_the_frontier_would():
     """The frontier policy's rules (doors first within ``door_margin_m``, rooms recognised as
     another category last, else the nearest) against Fast Downward's first exploration on the
-    bets: the same placeholder from the corridor, with a door within the margin and without,
-    and from the corridor's end; from inside the large office the bets differ (see record 0017)."""
+    bets: the same placeholder from the corridor with a door 0.8 m farther than the corridor's
+    end (and the large office's placeholder nearer still), from the corridor's other end (the
+    door beyond the margin), and with no door expected; from inside the large office the bets
+    differ (record 0017)."""
     from dashkb.planning.frontier import closed_room_places, nearest_placeholder_steps
     from dashkb.planning.goals import parse_goal
     from dashkb.planning.policy import door_placeholders
@@ -255,7 +259,7 @@ def test_with_no_informative_bet_the_planner_explores_where_the_frontier_would()
     goal = parse_goal("find-room:small_office")
     margin = ExploreConfig().door_margin_m
     search = ExploreConfig().bets_search
-    for robot, door, want in ((3, 0.7, 22), (0, 0.7, 21), (3, 0.3, 21)):
+    for robot, door, want in ((4, 0.7, 22), (0, 0.7, 21), (1, 0.3, 21)):
         v = _hall(robot, door)
         frontier = nearest_placeholder_steps(v, avoid=closed_room_places(v, goal.category, novel_closed=True),
                                              prefer=door_placeholders(goal, v.expectations), prefer_margin_m=margin)

@@ -565,6 +565,15 @@ def test_bets_let_the_planner_decide_where_the_frontier_did():
     assert new.decisions["planner"] >= 1
     bets = [a for e in new.events if e["event"] == "plan" for a in e.get("assumptions", [])]
     assert bets and all(c == "small_office" for _, c in bets)
+    # the bets' plan is kept after each move unless a plan cheaper by the margin exists there
+    margin = ExploreConfig().costs.scale * ExploreConfig().commit_margin_nats
+    commits = [e for e in new.events if e["event"] == "commit"]
+    assert new.to_dict()["commit_cpu_s"]["n"] == len(commits)
+    for e in commits:
+        assert e["replan"] == (e["remaining_cost"] is None or e["remaining_cost"] > e["best_cost"] + margin), e
+    kept = [e for e in new.events if e["event"] == "action" and e.get("decision") == "planner"]
+    plans = [e for e in new.events if e["event"] == "plan" and e.get("decision") == "planner"]
+    assert new.decisions["planner"] == len(plans) + len(kept)
     prior = learned_room_prior(GeometryModel(), ["corridor", "doorway", "small_office", "large_office"])
     assert prior == {"small_office": 0.5, "large_office": 0.5}
     with pytest.raises(InvalidInputError, match="policy"):
