@@ -24,7 +24,7 @@ Usage::
     .venv/bin/python benchmarks/explore_starts.py [--world cold:stockholm-5] [--goal find-room:small_office]
                                                   [--starts 5] [--max-steps 400] [--seeds 0 1 ...] [--jobs 2]
                                                   [--set NAME=VALUE ...] [--bets] [--json FILE]
-                                                  [--only SETTING ...] [--start-index I ...]
+                                                  [--only SETTING ...] [--start-index I ...] [--logs DIR]
 
 Each setting names its policy (``expectations`` and ``nearest`` the frontier policy, ``bets``
 the bets), whatever ``ExploreConfig``'s default. ``--only`` and ``--start-index`` run a part,
@@ -67,7 +67,7 @@ def _run(args: tuple) -> dict:
     """One run (in a worker process): (world, goal, start (x, y, theta), setting, max_steps, seed,
     ExploreConfig overrides); setting ``expectations``, ``bets`` or ``nearest``."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    world_name, goal, start, setting, max_steps, seed, overrides = args
+    world_name, goal, start, setting, max_steps, seed, overrides, logs = args
     expectations = setting != "nearest"
     # each setting names its policy: the comparison does not follow ExploreConfig's default
     overrides = {**overrides, "policy": "bets" if setting == "bets" else "frontier"}
@@ -76,7 +76,10 @@ def _run(args: tuple) -> dict:
 
     world, model, info = _world_and_model(world_name)
     t0 = time.perf_counter()
-    res = explore(world, goal, model, start=start,
+    log = None
+    if logs:  # one event log per run: DIR/<setting>-x<x>-y<y>-s<seed>.jsonl
+        log = Path(logs) / f"{setting}-x{start[0]:.2f}-y{start[1]:.2f}-s{seed}.jsonl"
+    res = explore(world, goal, model, start=start, log_path=log,
                   config=ExploreConfig(expectations=expectations, max_steps=max_steps, **overrides), rng=seed,
                   novelty_threshold=info.get("novelty_threshold"), temperature=float(info.get("temperature", 1.0)))
     return {"start": [round(float(v), 3) for v in start], "seed": seed, "setting": setting,
@@ -164,6 +167,7 @@ def main(argv=None) -> int:
     ap.add_argument("--start-index", type=int, nargs="+", default=None, metavar="I",
                     help="run only these of the --starts poses (0: the far end), for a quick look")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--logs", metavar="DIR", help="write each run's event log (the loop's plans.jsonl) into DIR")
     args = ap.parse_args(argv)
     overrides = {}
     for item in args.set:
@@ -205,7 +209,7 @@ def main(argv=None) -> int:
         if bad:
             ap.error(f"--start-index {bad}: there are {len(starts)} starts (0 .. {len(starts) - 1})")
         starts = [starts[i] for i in args.start_index]
-    tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides)
+    tasks = [(args.world, str(goal), s, on, args.max_steps, seed, overrides, args.logs)
              for s in starts for seed in args.seeds for on in settings]
     t0 = time.perf_counter()
     runs: list[dict] = []
