@@ -65,7 +65,7 @@ def _world_and_model(world_name: str):
 
 def _run(args: tuple) -> dict:
     """One run (in a worker process): (world, goal, start (x, y, theta), setting, max_steps, seed,
-    ExploreConfig overrides); setting ``expectations``, ``bets`` or ``nearest``."""
+    ExploreConfig overrides, event-log folder or None); setting ``expectations``, ``bets`` or ``nearest``."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     world_name, goal, start, setting, max_steps, seed, overrides, logs = args
     expectations = setting != "nearest"
