@@ -167,8 +167,13 @@ def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CO
     return _hanging_max(view, gate_of_room)
 
 
-def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float, float]]:
-    """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring)."""
+def placeholder_bets(view: PlanningView, category: str, floor: float = 0.0) -> dict[int, tuple[float, float]]:
+    """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring).
+
+    ``floor``: the DGSM's expectation ``P(C | n)`` of a category it knows counts as at least this
+    (:func:`goal_bets` gives the cost model's ``min_probability``: below it the tempered
+    expectation of a partial grid is no evidence, and bets of 1e-5 and 1e-4, 2.3 nats or 9 m of
+    travel apart, would rank the placeholders by noise); the gate still applies."""
     known = known_to_dgsm(view, category)
     gates = room_gates(view, category)
     doors = door_gates(view)
@@ -176,7 +181,7 @@ def placeholder_bets(view: PlanningView, category: str) -> dict[int, tuple[float
     out = {}
     for h in view.placeholders().tolist():
         d = view.expectations.get(h, {})
-        p_at = (float(d.get(category, 0.0)) if known else room_mass(d) * prior) * gates[h]
+        p_at = (max(float(d.get(category, 0.0)), floor) if known else room_mass(d) * prior) * gates[h]
         p_beyond = float(d.get("doorway", 0.0)) * prior * doors[h] if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
     return out
@@ -218,7 +223,8 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
 
     A view with a :attr:`~dashkb.planning.view.PlanningView.room_prior` (the loop's
     ``policy="bets"``) gets both bets of the module docstring from the cost model's
-    ``min_bet_probability`` on, and a placeholder whose bets are both below it (a room gate of
+    ``min_bet_probability`` on (the expectation of a known category floored at its
+    ``min_probability``, :func:`placeholder_bets`), and a placeholder whose bets are both below it (a room gate of
     0: inside a room a person named, a novel room for a known category) the bet at it at
     ``min_bet_probability``, the last resort (explored last, nearest first); a view without a
     room prior the DGSM's expectation of the category as it is, ``expected-category`` from
@@ -231,7 +237,7 @@ def goal_bets(view: PlanningView, category: str, costs) -> list[tuple[int, str, 
     extra = 0 if known_to_dgsm(view, category) else int(costs.ask_cost)
     lo = costs.min_bet_probability
     out = []
-    for h, (p_at, p_beyond) in sorted(placeholder_bets(view, category).items()):
+    for h, (p_at, p_beyond) in sorted(placeholder_bets(view, category, costs.min_probability).items()):
         if p_at >= lo or p_beyond < lo:  # the last resort: a placeholder's bet is at least ``lo``
             out.append((h, "expected-category", "assume-cost", max(p_at, lo), extra))
         if p_beyond >= lo:

@@ -267,3 +267,17 @@ def test_with_no_informative_bet_the_planner_explores_where_the_frontier_would()
         assert frontier[-1].target == want and r.explored == (want,), (robot, door, r.explored)
     # inside the large office its own placeholder, 0.8 m away, outprices the door 5.6 m away
     assert solve_flat(_hall(100), goal, search=search).explored == (20,)
+
+
+def test_an_expectation_below_min_probability_is_no_evidence_the_nearer_placeholder_wins():
+    """Placeholder 11 at the corridor's end is 1,000 times likelier than the door 10 by the DGSM
+    (1e-3 against 1e-6, both below ``min_probability``): both bets count as ``min_probability``,
+    so the planner takes the nearer; a gate still scales the floored bet."""
+    costs = CostModel()
+    v = corridor_view(expectations={10: _exp(0.0, 1e-6, 1.0 - 1e-6), 11: _exp(0.0, 1e-3)})
+    b = placeholder_bets(v, "small_office", costs.min_probability)
+    assert b[10] == pytest.approx((0.05, 0.0)) and b[11] == pytest.approx((0.05, 0.0))
+    assert solve_flat(v, "find-room:small_office", search=ExploreConfig().bets_search).explored == (10,)
+    rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
+    gated = corridor_view(rooms=rooms, expectations={10: _exp(0.0, 1e-6, 1.0 - 1e-6), 11: _exp(0.0, 1e-3)})
+    assert placeholder_bets(gated, "small_office", costs.min_probability)[11][0] == pytest.approx(0.05 * 0.2)
