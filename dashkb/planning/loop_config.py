@@ -140,11 +140,11 @@ class ExploreConfig:
             decides every step; for a find goal each placeholder carries the bets on the goal's
             category, at it and through a door (:mod:`~dashkb.planning.bets`, from the DGSM's
             whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
-            frontier is a fallback for planner errors and timeouts only. Not the default:
-            on the demo floor (``find-room:meeting_room``, a category the shipped model does
-            not know) the bets took every decision but the robot had travelled 110 m in 152
-            actions without reaching the meeting room when stopped, against 47.3 m under the
-            frontier policy (``docs/decisions/0014-16-ask-priced-by-evidence.md``).
+            frontier is a fallback for planner errors and timeouts only; the loop commits to
+            the planner's plan (``commit_margin_nats``). Not the default: on the demo floor
+            (``find-room:meeting_room``, a category the shipped model does not know) the robot
+            travels several times the frontier policy's 47.3 m, asking in every part of a large
+            office (``docs/decisions/0017-16-bets-commit-and-floors.md``).
     """
 
     planner: str = DEFAULT_PLANNER
