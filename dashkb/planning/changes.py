@@ -11,7 +11,8 @@ view: :func:`plan_cost` prices the remaining steps with the facts the planner wo
 given (infinite when a step's fact is gone: its bet or path no longer stands), and
 :func:`best_plan_cost` is the cheapest plan of a find goal under the same facts (a shortest
 path to the cheapest goal action; exact for ``domains/places.pddl``, where one goal action
-ends a plan). The loop replans when the first exceeds the second by more than its margin.
+ends a plan). The loop replans when the first exceeds the second by more than its margin
+(:func:`plan_outpriced`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from dashkb.planning.problems import ProblemFacts
 from dashkb.planning.solve import PlanStep
 from dashkb.planning.view import node_name
 
-__all__ = ["KbSnapshot", "kb_snapshot", "kb_changes", "plan_cost", "best_plan_cost", "STEP_COST_FUNCTIONS"]
+__all__ = ["KbSnapshot", "kb_snapshot", "kb_changes", "plan_cost", "best_plan_cost", "plan_outpriced",
+           "STEP_COST_FUNCTIONS"]
 
 #: The cost function of each place-level action (``domains/places.pddl``), read with the
 #: step's arguments (``recognise-room`` with its room and category).
@@ -195,3 +197,32 @@ def best_plan_cost(facts: ProblemFacts) -> float | None:
     adj = coo_matrix((list(arcs.values()), (rows, cols)), shape=(len(names), len(names))).tocsr()
     dist = dijkstra(adj, directed=True, indices=index[robot])
     return float(np.min(dist + end))
+
+
+def plan_outpriced(facts: ProblemFacts, steps: Iterable[PlanStep], *, tail: float = 0.0,
+                   margin: float = 0.0) -> tuple[float, float | None, list[str]]:
+    """``(remaining cost, cheapest cost, reasons)``: the steps' :func:`plan_cost` plus ``tail``
+    (a hierarchical plan's unrefined room-level steps), the :func:`best_plan_cost`, and a reason
+    to replan when the remaining cost exceeds the cheapest by more than ``margin`` (cost units;
+    [] otherwise, and for a goal without a cheapest plan).
+
+    Examples:
+        >>> from dashkb.planning.problems import place_facts
+        >>> from dashkb.planning.view import planning_view
+        >>> v = planning_view(places={0: (0, 0)}, placeholders={1: (0.8, 0), 2: (0, 1.6)},
+        ...                   paths=[(0, 1, 1.0, 0.8), (0, 2, 1.0, 1.6)], robot=0,
+        ...                   expectations={1: {"kitchen": 0.1}, 2: {"kitchen": 0.5}})
+        >>> f = place_facts(v, "find-room:kitchen")
+        >>> steps = [PlanStep("explore", ("n0", "n1"), 20), PlanStep("assume-category", ("n1", "kitchen"), 230)]
+        >>> plan_outpriced(f, steps, margin=69)
+        (250.0, 109.0, ['a plan cheaper by 141 than the remaining 250 (margin 69)'])
+        >>> plan_outpriced(f, steps, margin=200)[2]
+        []
+    """
+    left = plan_cost(facts, steps) + float(tail)
+    best = best_plan_cost(facts)
+    if best is None or left <= best + margin:
+        return left, best, []
+    if math.isinf(left):
+        return left, best, ["the plan's next bet or path no longer stands in the new view"]
+    return left, best, [f"a plan cheaper by {left - best:.0f} than the remaining {left:.0f} (margin {margin:.0f})"]

@@ -34,12 +34,9 @@ same ``step``. One run:
    robot goes back and forth (its last 8 places are at most 3 distinct ones), new nodes stop
    triggering replans until the plan runs out. For an ``explore`` goal the robot commits to the
    plan's first placeholder (``ExploreConfig.explore_commit``). Under the bets, a find goal's
-   plan is kept while it stays within ``ExploreConfig.commit_margin_nats`` of the cheapest plan
-   in the new view (:func:`~dashkb.planning.changes.plan_cost`,
-   :func:`~dashkb.planning.changes.best_plan_cost`; a ``commit`` event per check) instead of
-   replanning on new nodes. Every executed move, exploration or question counts as a decision
-   of its plan's source (``decisions``): the plan's first by the planning call, each later one
-   when the loop checked the plan and kept it.
+   plan is kept while within ``ExploreConfig.commit_margin_nats`` of the cheapest plan in the
+   new view (:func:`~dashkb.planning.changes.plan_outpriced`, a ``commit`` event per check).
+   Every executed move or question counts as a decision of its plan's source (``decisions``).
 
 Statuses (:class:`ExploreResult`): ``"succeeded"``, ``"explored_all"`` (nothing left to
 explore, the goal does not hold), ``"failed"`` with a reason (a limit, the planner, a goal
@@ -65,7 +62,7 @@ from dashkb.abox.mapping import Mapper, MappingConfig, draw_knowledge
 from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default, progress_bar
 from dashkb.perception.sensors import Pose2D
-from dashkb.planning.changes import best_plan_cost, kb_changes, kb_snapshot, plan_cost
+from dashkb.planning.changes import kb_changes, kb_snapshot, plan_outpriced
 from dashkb.planning.bets import novelty_rate, room_prior_for_bets
 from dashkb.planning.frontier import expectations_from_window
 from dashkb.planning.goal_tests import goal_holds, loop_view
@@ -373,21 +370,14 @@ class ExploreLoop:
         c0 = cpu_seconds()
         self._update_expectations()
         facts = place_facts(self._view(), self.goal, c.costs, assume=c.expectations)
-        left = plan_cost(facts, self.plan_steps) + self._plan_tail
-        best = best_plan_cost(facts)
-        if best is None:
-            return []
-        margin = c.costs.scale * c.commit_margin_nats
-        replan = not (left <= best + margin)
-        self.commit_cpu_s.append(cpu_seconds() - c0)
-        self._event({"event": "commit", "step": self.steps, "remaining_cost": None if math.isinf(left) else left,
-                     "best_cost": None if math.isinf(best) else best, "replan": replan,
-                     "cpu_s": round(self.commit_cpu_s[-1], 4)})
-        if not replan:
-            return []
-        if math.isinf(left):
-            return ["the plan's next bet or path no longer stands in the new view"]
-        return [f"a plan cheaper by {left - best:.0f} than the remaining {left:.0f} (margin {margin:.0f})"]
+        left, best, why = plan_outpriced(facts, self.plan_steps, tail=self._plan_tail,
+                                         margin=c.costs.scale * c.commit_margin_nats)
+        if best is not None:
+            self.commit_cpu_s.append(cpu_seconds() - c0)
+            self._event({"event": "commit", "step": self.steps, "remaining_cost": None if math.isinf(left) else left,
+                         "best_cost": None if math.isinf(best) else best, "replan": bool(why),
+                         "cpu_s": round(self.commit_cpu_s[-1], 4)})
+        return why
 
     def _keep_decision(self) -> None:
         """Count the next action of the current plan as a decision of its source (the action's
