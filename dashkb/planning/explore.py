@@ -33,10 +33,8 @@ same ``step``. One run:
    (:func:`~dashkb.planning.goal_tests.goal_holds`) or nothing is left to explore. When the
    robot goes back and forth (its last 8 places are at most 3 distinct ones), new nodes stop
    triggering replans until the plan runs out. For an ``explore`` goal the robot commits to the
-   plan's first placeholder (``ExploreConfig.explore_commit``). Under the bets, a find goal's
-   plan is kept while within ``ExploreConfig.commit_margin_nats`` of the cheapest plan in the
-   new view (:func:`~dashkb.planning.changes.plan_outpriced`, a ``commit`` event per check).
-   Every executed move or question counts as a decision of its plan's source (``decisions``).
+   plan's first placeholder (``ExploreConfig.explore_commit``); under the bets, to a find goal's
+   plan (:mod:`~dashkb.planning.commitment`). Each move or question is a decision (``decisions``).
 
 Statuses (:class:`ExploreResult`): ``"succeeded"``, ``"explored_all"`` (nothing left to
 explore, the goal does not hold), ``"failed"`` with a reason (a limit, the planner, a goal
@@ -62,8 +60,8 @@ from dashkb.abox.mapping import Mapper, MappingConfig, draw_knowledge
 from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default, progress_bar
 from dashkb.perception.sensors import Pose2D
-from dashkb.planning.changes import kb_changes, kb_snapshot, plan_outpriced
-from dashkb.planning.bets import novelty_rate, room_prior_for_bets
+from dashkb.planning.changes import kb_changes, kb_snapshot
+from dashkb.planning.commitment import BetsLoop
 from dashkb.planning.frontier import expectations_from_window
 from dashkb.planning.goal_tests import goal_holds, loop_view
 from dashkb.planning.goals import Goal, parse_goal
@@ -71,8 +69,7 @@ from dashkb.planning.loop_config import ExploreConfig, loop_mapping_config
 from dashkb.planning.motion import path_in_own_map
 from dashkb.planning.person import question_about
 from dashkb.planning.loop_result import STATUSES, ExploreResult, Travel, novel_places_and_affordances
-from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, cpu_seconds, known_find_goal, unknown_find_goal
-from dashkb.planning.problems import place_facts
+from dashkb.planning.policy import ProblemFiles, ask_all, choose_steps, known_find_goal
 from dashkb.planning.protocols import (Answer, AskPerson, Command, FollowPath, Observations, Person, Question, Robot,
                                        Turn, execute)
 from dashkb.planning.solve import PlanResult, PlanStep
@@ -85,7 +82,7 @@ __all__ = ["ExploreLoop", "ExploreResult", "STATUSES"]
 # the loop
 # ---------------------------------------------------------------------------------------------
 
-class ExploreLoop:
+class ExploreLoop(BetsLoop):
     """One plan-and-explore run (see the module docstring).
 
     Args:
@@ -327,16 +324,6 @@ class ExploreLoop:
         lo = self.config.min_expectation
         self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
 
-    def _room_prior(self) -> dict[str, float]:
-        """P(category | a room not yet seen) for the bets (:func:`~dashkb.planning.bets.room_prior_for_bets`),
-        with P(novel) the novelty rate of the robot's places (:func:`~dashkb.planning.bets.novelty_rate`)."""
-        if not (self.config.expectations and self.config.policy == "bets"
-                and self.goal.kind in ("find-place", "find-room")):
-            return {}
-        sem = self.kb.semantics
-        flags = [s.novel for s in (sem.get(p) for p in self.kb.topology.places()) if s is not None]
-        return room_prior_for_bets(self.model, self._classes(), novelty_rate(sum(map(bool, flags)), len(flags)))
-
     def _window_expectations(self, holders: Mapping[int, tuple]) -> dict:
         """The calibrated expectations (node -> category key -> P, before
         ``min_expectation``) at the placeholders inside the current perceptual window."""
@@ -354,44 +341,6 @@ class ExploreLoop:
     def _committing(self) -> bool:
         """Whether plans are cut after their first placeholder (an explore goal)."""
         return self.config.explore_commit and self.goal.kind == "explore"
-
-    def _monitored(self) -> bool:
-        """Whether the loop commits to the current plan (the bets, a find goal, a planner's plan;
-        ``ExploreConfig.commit_margin_nats``): priced after each move while a move is left, its
-        bet checked where it ends."""
-        c = self.config
-        return (c.policy == "bets" and c.commit_margin_nats is not None and self.plan_source == "planner"
-                and self.goal.kind in ("find-place", "find-room"))
-
-    def _plan_outpriced(self) -> list[str]:
-        """The remaining plan priced in the new view against the cheapest plan there; a reason to
-        replan when it costs more by over the margin (a ``commit`` event either way)."""
-        c = self.config
-        c0 = cpu_seconds()
-        self._update_expectations()
-        facts = place_facts(self._view(), self.goal, c.costs, assume=c.expectations)
-        left, best, why = plan_outpriced(facts, self.plan_steps, tail=self._plan_tail,
-                                         margin=c.costs.scale * c.commit_margin_nats)
-        if best is not None:
-            self.commit_cpu_s.append(cpu_seconds() - c0)
-            self._event({"event": "commit", "step": self.steps, "remaining_cost": None if math.isinf(left) else left,
-                         "best_cost": None if math.isinf(best) else best, "replan": bool(why),
-                         "cpu_s": round(self.commit_cpu_s[-1], 4)})
-        return why
-
-    def _keep_decision(self) -> None:
-        """Count the next action of the current plan as a decision of its source (the action's
-        event names it: ``decision``)."""
-        self._kept = "planner" if self.plan_source == "planner" else "fallback"
-        self.decisions[self._kept] += 1
-
-    def _settled_by_asking(self, step: PlanStep) -> bool:
-        """Whether an ``assume-category`` bet is settled by asking where the robot stands: the
-        goal's category is one the DGSM does not know (its bet's cost holds ``ask_cost``), a
-        person may be asked, and nobody has been asked here."""
-        here = self.kb.topology.current_place
-        return (step.action == "assume-category" and self.config.ask_person and here is not None
-                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes()))
 
     def _limits(self) -> str | None:
         c = self.config
@@ -536,9 +485,7 @@ class ExploreLoop:
         self.kb.set_metadata("answers", list(self.answers))
         ev = {"event": "ask", "step": self.steps, "place": place, "planned_place": step.node,
               "hoping_for": step.category, "answer": answer, "who": who}
-        if self._kept:
-            ev["decision"] = self._kept
-        self._event(ev)
+        self._event(self._with_decision(ev))
         return answer
 
     # -- the run -----------------------------------------------------------------------------
@@ -611,11 +558,7 @@ class ExploreLoop:
                         return self._finish("explored_all", f"nothing left to explore and the goal {self.goal} "
                                             f"does not hold")
                     return self._finish("failed", "no plan and no frontier step although placeholders remain")
-            step = self.plan_steps.pop(0)
-            self._kept = None
-            if not self._fresh and step.action in ("move", "explore", "ask-person"):
-                self._keep_decision()  # a kept plan's next step: a decision of the plan's source
-            self._fresh = False
+            step = self._next_step()
             before = kb_snapshot(self.kb)
             if step.action in ("move", "explore"):
                 outcome = yield from self._execute_move(step)
@@ -700,7 +643,5 @@ class ExploreLoop:
               "seconds": round(time.perf_counter() - t0, 3)}
         if self._last_reason:
             ev["reason"] = self._last_reason
-        if self._kept:
-            ev["decision"] = self._kept
-        self._event(ev)
+        self._event(self._with_decision(ev))
         return outcome

@@ -1,0 +1,91 @@
+"""The bets' part of the plan-and-explore loop (:class:`~dashkb.planning.explore.ExploreLoop`
+inherits it): the room prior of the bets, the commitment to a planner's plan and the count of
+its decisions (every move or question counts as a decision of its plan's source, under
+either policy).
+
+Under ``ExploreConfig.policy = "bets"`` a find goal's plan is kept after each move while it
+stays within ``ExploreConfig.commit_margin_nats`` of the cheapest plan in the new view
+(:func:`~dashkb.planning.changes.plan_outpriced`; a ``commit`` event per check, its CPU time in
+``commit_cpu_s``), as FF-Replan executes its plan until an outcome contradicts it. A bet on a
+category the DGSM does not know holds the ask's cost, so it is settled by asking where it ends.
+"""
+
+from __future__ import annotations
+
+import math
+
+from dashkb.planning.bets import novelty_rate, room_prior_for_bets
+from dashkb.planning.changes import plan_outpriced
+from dashkb.planning.policy import cpu_seconds, unknown_find_goal
+from dashkb.planning.problems import place_facts
+from dashkb.planning.solve import PlanStep
+
+__all__ = ["BetsLoop"]
+
+
+class BetsLoop:
+    """Methods of :class:`~dashkb.planning.explore.ExploreLoop` for the bets (see the module
+    docstring); they read the loop's state (``config``, ``goal``, ``kb``, ``plan_steps``, ...)."""
+
+    def _room_prior(self) -> dict[str, float]:
+        """P(category | a room not yet seen) for the bets (:func:`~dashkb.planning.bets.room_prior_for_bets`),
+        with P(novel) the novelty rate of the robot's places (:func:`~dashkb.planning.bets.novelty_rate`)."""
+        if not (self.config.expectations and self.config.policy == "bets"
+                and self.goal.kind in ("find-place", "find-room")):
+            return {}
+        sem = self.kb.semantics
+        flags = [s.novel for s in (sem.get(p) for p in self.kb.topology.places()) if s is not None]
+        return room_prior_for_bets(self.model, self._classes(), novelty_rate(sum(map(bool, flags)), len(flags)))
+
+    def _monitored(self) -> bool:
+        """Whether the loop commits to the current plan (the bets, a find goal, a planner's plan;
+        ``ExploreConfig.commit_margin_nats``): priced after each move while a move is left, its
+        bet checked where it ends."""
+        c = self.config
+        return (c.policy == "bets" and c.commit_margin_nats is not None and self.plan_source == "planner"
+                and self.goal.kind in ("find-place", "find-room"))
+
+    def _plan_outpriced(self) -> list[str]:
+        """The remaining plan priced in the new view against the cheapest plan there; a reason to
+        replan when it costs more by over the margin (a ``commit`` event either way)."""
+        c = self.config
+        c0 = cpu_seconds()
+        self._update_expectations()
+        facts = place_facts(self._view(), self.goal, c.costs, assume=c.expectations)
+        left, best, why = plan_outpriced(facts, self.plan_steps, tail=self._plan_tail,
+                                         margin=c.costs.scale * c.commit_margin_nats)
+        if best is not None:
+            self.commit_cpu_s.append(cpu_seconds() - c0)
+            self._event({"event": "commit", "step": self.steps, "remaining_cost": None if math.isinf(left) else left,
+                         "best_cost": None if math.isinf(best) else best, "replan": bool(why),
+                         "cpu_s": round(self.commit_cpu_s[-1], 4)})
+        return why
+
+    def _next_step(self) -> PlanStep:
+        """Pop the plan's next step; a kept plan's next move or question is a decision of the
+        plan's source (the plan's first is counted by its planning call)."""
+        step = self.plan_steps.pop(0)
+        self._kept = None
+        if not self._fresh and step.action in ("move", "explore", "ask-person"):
+            self._keep_decision()
+        self._fresh = False
+        return step
+
+    def _with_decision(self, ev: dict) -> dict:
+        """An ``action`` / ``ask`` event with the ``decision`` it counted as, if any."""
+        return {**ev, "decision": self._kept} if self._kept else ev
+
+    def _keep_decision(self) -> None:
+        """Count the next action of the current plan as a decision of its source (the action's
+        event names it: ``decision``)."""
+        self._kept = "planner" if self.plan_source == "planner" else "fallback"
+        self.decisions[self._kept] += 1
+
+    def _settled_by_asking(self, step: PlanStep) -> bool:
+        """Whether an ``assume-category`` bet is settled by asking where the robot stands: the
+        goal's category is one the DGSM does not know (its bet's cost holds ``ask_cost``), a
+        person may be asked, and nobody has been asked here."""
+        here = self.kb.topology.current_place
+        return (step.action == "assume-category" and self.config.ask_person and here is not None
+                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes()))
+
