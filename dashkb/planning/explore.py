@@ -33,7 +33,8 @@ same ``step``. One run:
    (:func:`~dashkb.planning.goal_tests.goal_holds`) or nothing is left to explore. When the
    robot goes back and forth (its last 8 places are at most 3 distinct ones), new nodes stop
    triggering replans until the plan runs out. For an ``explore`` goal the robot commits to the
-   plan's first placeholder (``ExploreConfig.explore_commit``).
+   plan's first placeholder (``ExploreConfig.explore_commit``); under the bets, to a find goal's
+   plan (:mod:`~dashkb.planning.commitment`). Each move or question is a decision (``decisions``).
 
 Statuses (:class:`ExploreResult`): ``"succeeded"``, ``"explored_all"`` (nothing left to
 explore, the goal does not hold), ``"failed"`` with a reason (a limit, the planner, a goal
@@ -60,7 +61,7 @@ from dashkb.errors import InvalidInputError
 from dashkb.perception.io import json_default, progress_bar
 from dashkb.perception.sensors import Pose2D
 from dashkb.planning.changes import kb_changes, kb_snapshot
-from dashkb.planning.bets import novelty_rate, room_prior_for_bets
+from dashkb.planning.commitment import BetsLoop
 from dashkb.planning.frontier import expectations_from_window
 from dashkb.planning.goal_tests import goal_holds, loop_view
 from dashkb.planning.goals import Goal, parse_goal
@@ -81,7 +82,7 @@ __all__ = ["ExploreLoop", "ExploreResult", "STATUSES"]
 # the loop
 # ---------------------------------------------------------------------------------------------
 
-class ExploreLoop:
+class ExploreLoop(BetsLoop):
     """One plan-and-explore run (see the module docstring).
 
     Args:
@@ -153,6 +154,7 @@ class ExploreLoop:
         self.events: list[dict] = []
         self.planning_s: list[float] = []
         self.planning_cpu_s: list[float] = []
+        self.commit_cpu_s: list[float] = []
         self.planner_calls = 0
         self.decisions = {"planner": 0, "fallback": 0}
         self.fallback_for: dict[str, int] = {}
@@ -161,6 +163,9 @@ class ExploreLoop:
         self.failed_actions = 0
         self.plan_steps: list[PlanStep] = []
         self.plan_source = ""
+        self._plan_tail = 0.0
+        self._fresh = False
+        self._kept: str | None = None
         self.result: ExploreResult | None = None
         self.travel = Travel(start)
         self._t0 = time.perf_counter()
@@ -319,16 +324,6 @@ class ExploreLoop:
         lo = self.config.min_expectation
         self.expectations.update({n: {k: p for k, p in d.items() if p >= lo} for n, d in new.items()})
 
-    def _room_prior(self) -> dict[str, float]:
-        """P(category | a room not yet seen) for the bets (:func:`~dashkb.planning.bets.room_prior_for_bets`),
-        with P(novel) the novelty rate of the robot's places (:func:`~dashkb.planning.bets.novelty_rate`)."""
-        if not (self.config.expectations and self.config.policy == "bets"
-                and self.goal.kind in ("find-place", "find-room")):
-            return {}
-        sem = self.kb.semantics
-        flags = [s.novel for s in (sem.get(p) for p in self.kb.topology.places()) if s is not None]
-        return room_prior_for_bets(self.model, self._classes(), novelty_rate(sum(map(bool, flags)), len(flags)))
-
     def _window_expectations(self, holders: Mapping[int, tuple]) -> dict:
         """The calibrated expectations (node -> category key -> P, before
         ``min_expectation``) at the placeholders inside the current perceptual window."""
@@ -380,6 +375,8 @@ class ExploreLoop:
         if choice.failure is None:
             self.plan_steps = choice.steps
             self.plan_source = choice.source
+            self._plan_tail = choice.tail_cost
+            self._fresh = True
         if choice.decision is not None:
             self.decisions[choice.decision] += 1
             ev["decision"] = choice.decision
@@ -486,8 +483,9 @@ class ExploreLoop:
         self.asked[pid] = answer
         self.answers.append({"place": pid, "answer": answer, "who": who, "step": self.steps})
         self.kb.set_metadata("answers", list(self.answers))
-        self._event({"event": "ask", "step": self.steps, "place": place, "planned_place": step.node,
-                     "hoping_for": step.category, "answer": answer, "who": who})
+        ev = {"event": "ask", "step": self.steps, "place": place, "planned_place": step.node,
+              "hoping_for": step.category, "answer": answer, "who": who}
+        self._event(self._with_decision(ev))
         return answer
 
     # -- the run -----------------------------------------------------------------------------
@@ -508,7 +506,8 @@ class ExploreLoop:
         return ExploreResult(
             status=status, reason=reason, goal=self.goal, distance_m=float(self.distance_m), steps=self.steps,
             replans=max(0, self.plans - 1), planning_s=tuple(self.planning_s),
-            planning_cpu_s=tuple(self.planning_cpu_s), planner_calls=self.planner_calls,
+            planning_cpu_s=tuple(self.planning_cpu_s), commit_cpu_s=tuple(self.commit_cpu_s),
+            planner_calls=self.planner_calls,
             decisions=dict(self.decisions), fallback_for=dict(self.fallback_for), places=len(kb.topology.places()), placeholders=len(kb.topology.placeholders()),
             novel_places=tuple(novel), ask_affordances=affordances, asked=tuple(self.asked.items()),
             failed_actions=self.failed_actions, trajectory=traj,
@@ -559,7 +558,7 @@ class ExploreLoop:
                         return self._finish("explored_all", f"nothing left to explore and the goal {self.goal} "
                                             f"does not hold")
                     return self._finish("failed", "no plan and no frontier step although placeholders remain")
-            step = self.plan_steps.pop(0)
+            step = self._next_step()
             before = kb_snapshot(self.kb)
             if step.action in ("move", "explore"):
                 outcome = yield from self._execute_move(step)
@@ -584,9 +583,13 @@ class ExploreLoop:
                 # going back and forth (the last 8 places are at most 3): new nodes no longer
                 # trigger a replan until the plan runs out; a failure or a gone node still does
                 dithering = len(self._recent) == 8 and len(set(self._recent)) <= 3
+                monitored = self._monitored()
                 changes = kb_changes(before, self.kb, self.plan_steps, target=step.target,
                                      probability_change=c.replan_probability_change,
-                                     new_nodes=c.replan_on_new_nodes and not dithering and not self._committing())
+                                     new_nodes=(c.replan_on_new_nodes and not dithering and not self._committing()
+                                                and not monitored), semantics=not monitored)
+                if monitored and not changes and any(s.action in ("move", "explore") for s in self.plan_steps):
+                    changes = self._plan_outpriced()
                 if dithering and not changes:
                     self._recent.clear()
                 if changes:
@@ -602,6 +605,11 @@ class ExploreLoop:
                                         f"not {step.category!r}"]
                 continue
             # recognise-place, recognise-room, assume-category, assume-beyond: the goal is checked at the top
+            if self._settled_by_asking(step):  # the question the bet's cost holds: the plan's decision
+                self._keep_decision()
+                answer = yield from self._ask(step)
+                if answer == self.goal.category:
+                    continue  # the goal holds (checked at the top)
             rooms = self.kb.rooms()
             if not goal_holds(self.kb, self.goal, self._view(rooms), asked=self.asked, rooms=rooms):
                 what = "assumption" if step.action in ("assume-category", "assume-beyond") else "recognition"
@@ -635,5 +643,5 @@ class ExploreLoop:
               "seconds": round(time.perf_counter() - t0, 3)}
         if self._last_reason:
             ev["reason"] = self._last_reason
-        self._event(ev)
+        self._event(self._with_decision(ev))
         return outcome

@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from dashkb.errors import InvalidInputError
-from dashkb.planning.bets import (goal_bets, named_gates, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
+from dashkb.planning.bets import (door_gates, goal_bets, novelty_rate, placeholder_bets, room_gates, room_prior_for_bets)
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goal_tests import goal_achievable, with_named_places
 from dashkb.planning.loop_config import ExploreConfig
@@ -56,13 +56,15 @@ def test_a_room_recognised_as_another_category_makes_the_bet_inside_it_expensive
     rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
     v = corridor_view(rooms=rooms)
     assert room_gates(v, "small_office") == pytest.approx({10: 1.0, 11: 0.2})   # 1 - P(large_office | r)
-    assert placeholder_bets(v, "small_office")[11] == pytest.approx((0.05 * 0.2, 0.02 * 0.5))
+    # a door out of the room leads back to a connector: P(corridor | r) gates the bet through it
+    assert door_gates(v) == pytest.approx({10: 1.0, 11: 0.1})
+    assert placeholder_bets(v, "small_office")[11] == pytest.approx((0.05 * 0.2, 0.02 * 0.5 * 0.1))
     # a novel room is none of the known categories, and may be of an unknown one
     nv = corridor_view(rooms=[RoomFacts(3, (3, 4), {"large_office": 0.8, "corridor": 0.2}, novel=True)])
     assert room_gates(nv, "small_office")[11] == 0.0 and room_gates(nv, "meeting_room")[11] == 1.0
-    # a room a person named is a fact: no bet on another category in it (only through a door)
+    # a room a person named is a fact: no bet on another category in it, at it or through a door
     named = with_named_places(corridor_view(rooms=rooms), {4: "Large office"})
-    assert placeholder_bets(named, "small_office")[11] == pytest.approx((0.0, 0.02 * 0.5))
+    assert placeholder_bets(named, "small_office")[11] == pytest.approx((0.0, 0.0))
     named_c = with_named_places(corridor_view(rooms=rooms), {4: "corridor"})
     assert room_gates(named_c, "small_office")[11] == 1.0
 
@@ -175,10 +177,10 @@ def test_asking_at_a_seen_place_is_priced_by_the_dgsm_there():
 
 def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     """A person named place 4 a kitchen: the placeholder hanging from it (11) is no meeting room
-    (gate 0), whatever the DGSM's rooms; a corridor answer leaves the gate open."""
+    (gate 0), whatever the DGSM's rooms; a corridor answer leaves the bet through a door."""
     v = corridor_view(named={4: "kitchen", 3: "kitchen"})
     assert room_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
-    assert named_gates(v, "meeting_room") == {10: 1.0, 11: 0.0}
+    assert door_gates(v) == {10: 1.0, 11: 0.0}
     assert placeholder_bets(v, "meeting_room")[11] == (0.0, 0.0)      # neither bet inside the kitchen
     assert placeholder_bets(v, "meeting_room")[10][1] > 0
     # ... but it stays a bet of last resort, so that there is a plan while it is reachable
@@ -188,7 +190,94 @@ def test_an_answer_covers_its_places_as_a_fact_for_the_gates():
     only = corridor_view(named={4: "kitchen", 3: "kitchen", 1: "kitchen", 0: "kitchen"})
     r = solve_flat(only, "find-room:meeting_room", search=ExploreConfig().bets_search)
     assert r.solved and r.explored == (10,)                      # the nearer of two last resorts
-    assert room_gates(corridor_view(named={4: "corridor"}), "meeting_room") == {10: 1.0, 11: 1.0}
+    # a corridor answer: the space placeholder 11 extends there is the corridor (no bet at it)
+    # but a door from it may lead into the room sought (the bet through the door stays)
+    corr = corridor_view(named={4: "corridor"})
+    assert room_gates(corr, "meeting_room") == {10: 1.0, 11: 0.0} and door_gates(corr)[11] == 1.0
+    assert placeholder_bets(corr, "meeting_room")[11] == pytest.approx((0.0, 0.02 * 0.2 / 15))
     assert room_gates(corridor_view(named={4: "meeting_room"}), "meeting_room")[11] == 1.0
     with pytest.raises(InvalidInputError, match="named"):
         corridor_view(named={11: "kitchen"})                     # a placeholder is named by no one
+
+
+def test_the_committed_plans_price_and_the_cheapest_plan_agree_with_the_planner():
+    """``changes.plan_cost`` of Fast Downward's (A*) plan under the problem's facts is the
+    planner's cost, and ``best_plan_cost`` equals it (the optimum), on a known place, a bet and
+    an unknown category's ask; a step whose fact is gone prices the plan at infinity."""
+    from dashkb.planning.changes import best_plan_cost, plan_cost
+
+    search = ExploreConfig().bets_search
+    rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
+    cases = [(corridor_view(), "find-room:small_office"),
+             (corridor_view(rooms=rooms), "find-room:small_office"),
+             (corridor_view(categories={2: {"small_office": 0.9, "corridor": 0.1}}), "find-place:small_office"),
+             (corridor_view(novel=[3], categories={3: {"small_office": 0.9, "corridor": 0.1}},
+                            novel_answers=default_novel_answers()), "find-room:meeting_room")]
+    for v, goal in cases:
+        f = place_facts(v, goal)
+        r = solve_flat(v, goal, search=search)
+        assert r.solved, goal
+        assert plan_cost(f, r.steps) == r.cost == best_plan_cost(f), (goal, [str(s) for s in r.steps])
+    # the robot moved on and the bet's placeholder is gone: the rest of the plan no longer stands
+    v = corridor_view()
+    r = solve_flat(v, "find-room:small_office", search=search)
+    gone = corridor_view(placeholders={11: (4.0, 0.0)}, paths=[(i, i + 1, 0.9, 0.8) for i in range(4)] + [(4, 11, 0.9, 0.8)],
+                         expectations={11: _exp(0.02, 0.05)})
+    fg = place_facts(gone, "find-room:small_office")
+    assert plan_cost(fg, r.steps) == math.inf and best_plan_cost(fg) == 5 * CostModel().path(0.9, 0.8) + 300
+    assert best_plan_cost(place_facts(v, "explore")) is None
+
+
+def _hall(robot, door=0.7):
+    """A corridor of places 0..9 (0.8 m apart) with a room recognised as a large office (place
+    100 beside place 4, its placeholder 20), the corridor's two ends (placeholders 21 and 23) and
+    a doorway placeholder 22 beside place 9 (P(doorway) = ``door``)."""
+    places = {i: (0.8 * i, 0.0) for i in range(10)}
+    places[100] = (3.2, 0.8)
+    holders = {20: (3.2, 1.6), 21: (-0.8, 0.0), 22: (7.2, -0.8), 23: (8.0, 0.0)}
+    paths = [(i, i + 1, 0.9, 0.8) for i in range(9)] + [(4, 100, 0.9, 0.8), (100, 20, 0.9, 0.8), (0, 21, 0.9, 0.8),
+                                                         (9, 22, 0.9, 0.8), (9, 23, 0.9, 0.8)]
+    exp = {20: {"doorway": 0.1, "small_office": 0.25, "corridor": 0.1, "large_office": 0.55}, 21: _exp(0.1, 0.1),
+           22: _exp(door, 0.1), 23: _exp(0.1, 0.1)}
+    rooms = [RoomFacts(1, (100,), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1}),
+             RoomFacts(2, tuple(range(10)), {"corridor": 0.9, "small_office": 0.1})]
+    return planning_view(places=places, placeholders=holders, paths=paths, robot=robot, expectations=exp, rooms=rooms,
+                         room_prior={"small_office": 0.4, "large_office": 0.6})
+
+
+def test_with_no_informative_bet_the_planner_explores_where_the_frontier_would():
+    """The frontier policy's rules (doors first within ``door_margin_m``, rooms recognised as
+    another category last, else the nearest) against Fast Downward's first exploration on the
+    bets: the same placeholder from the corridor with a door 0.8 m farther than the corridor's
+    end (and the large office's placeholder nearer still), from the corridor's other end (the
+    door beyond the margin), and with no door expected; from inside the large office the bets
+    differ (record 0017)."""
+    from dashkb.planning.frontier import closed_room_places, nearest_placeholder_steps
+    from dashkb.planning.goals import parse_goal
+    from dashkb.planning.policy import door_placeholders
+
+    goal = parse_goal("find-room:small_office")
+    margin = ExploreConfig().door_margin_m
+    search = ExploreConfig().bets_search
+    for robot, door, want in ((4, 0.7, 22), (0, 0.7, 21), (1, 0.3, 21)):
+        v = _hall(robot, door)
+        frontier = nearest_placeholder_steps(v, avoid=closed_room_places(v, goal.category, novel_closed=True),
+                                             prefer=door_placeholders(goal, v.expectations), prefer_margin_m=margin)
+        r = solve_flat(v, goal, search=search)
+        assert frontier[-1].target == want and r.explored == (want,), (robot, door, r.explored)
+    # inside the large office its own placeholder, 0.8 m away, outprices the door 5.6 m away
+    assert solve_flat(_hall(100), goal, search=search).explored == (20,)
+
+
+def test_an_expectation_below_min_probability_is_no_evidence_the_nearer_placeholder_wins():
+    """Placeholder 11 at the corridor's end is 1,000 times likelier than the door 10 by the DGSM
+    (1e-3 against 1e-6, both below ``min_probability``): both bets count as ``min_probability``,
+    so the planner takes the nearer; a gate still scales the floored bet."""
+    costs = CostModel()
+    v = corridor_view(expectations={10: _exp(0.0, 1e-6, 1.0 - 1e-6), 11: _exp(0.0, 1e-3)})
+    b = placeholder_bets(v, "small_office", costs.min_probability)
+    assert b[10] == pytest.approx((0.05, 0.0)) and b[11] == pytest.approx((0.05, 0.0))
+    assert solve_flat(v, "find-room:small_office", search=ExploreConfig().bets_search).explored == (10,)
+    rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
+    gated = corridor_view(rooms=rooms, expectations={10: _exp(0.0, 1e-6, 1.0 - 1e-6), 11: _exp(0.0, 1e-3)})
+    assert placeholder_bets(gated, "small_office", costs.min_probability)[11][0] == pytest.approx(0.05 * 0.2)
