@@ -42,9 +42,20 @@ def loop_mapping_config() -> MappingConfig:
       this made the robot explore the corridor's northern end first in both settings, and
       took each run about 2 min; without the spokes neither goes north, and a run takes
       0.5 to 1 min.
+
+    and one of the topological layer: nodes stay where they were made
+    (``follow_corrections = False``). The loop drives to a node's position and knows which
+    place it reached by the lattice cell of its estimated position
+    (:meth:`~dashkb.abox.topological.TopologicalLayer.update`); a node that follows a SLAM
+    correction keeps its cell but not its position
+    (:meth:`~dashkb.abox.topological.TopologicalLayer.move_node`), so driving to it can end in
+    another cell: the move is not reached, and a second place is made there. With the nodes
+    following, the floor-5 runs from the corridor's far end (``find-room:small_office``) ended
+    ``explored_all`` and at the action limit (``docs/decisions/0016-16-loop-nodes-stay.md``).
+    A map built from a log (``dashkb build``), whose nodes nobody drives to, keeps following.
     """
     m = MappingConfig()
-    return replace(m, slam=replace(m.slam, angular_update=0.5, no_return_free_range=0.0))
+    return replace(m, slam=replace(m.slam, angular_update=0.5, no_return_free_range=0.0), follow_corrections=False)
 
 
 @dataclass(frozen=True)
