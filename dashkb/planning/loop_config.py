@@ -48,11 +48,12 @@ def loop_mapping_config() -> MappingConfig:
     place it reached by the lattice cell of its estimated position
     (:meth:`~dashkb.abox.topological.TopologicalLayer.update`); a node that follows a SLAM
     correction keeps its cell but not its position
-    (:meth:`~dashkb.abox.topological.TopologicalLayer.move_node`), so driving to it can end in
-    another cell: the move is not reached, and a second place is made there. With the nodes
-    following, the floor-5 runs from the corridor's far end (``find-room:small_office``) ended
-    ``explored_all`` and at the action limit (``docs/decisions/0016-16-loop-nodes-stay.md``).
-    A map built from a log (``dashkb build``), whose nodes nobody drives to, keeps following.
+    (:meth:`~dashkb.abox.topological.TopologicalLayer.move_node`), and the paths of the plan
+    under way move with it. On COLD floor 5 (``find-room:small_office``, from the corridor's
+    far end) the runs with the nodes following ended ``explored_all`` and at the action limit,
+    and find the office without (``docs/decisions/0016-16-loop-nodes-stay.md``, which also
+    has the demo, shorter with them). A map built from a log (``dashkb build``), whose nodes
+    nobody drives to, keeps following.
     """
     m = MappingConfig()
     return replace(m, slam=replace(m.slam, angular_update=0.5, no_return_free_range=0.0), follow_corrections=False)
