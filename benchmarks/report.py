@@ -41,6 +41,8 @@ TITLES = {
     "sim": "The simulator (`benchmarks/sim.py --json`)",
     "topology_logs": "The topological layer of `dashkb build --log` on the real logs (`benchmarks/topology_logs.py --json`)",
     "adaptation": "Adapting a trained DGSM with one labelled room per class (`benchmarks/adaptation.py --json`)",
+    "explore_starts": "Floor 5, `find-room:small_office` from 5 starts x 2 seeds: the frontier with expectations, "
+                      "the bets, the nearest frontier (`benchmarks/explore_starts.py --bets --json`)",
     "cold_grid_sources": "COLD splits on both grid sources, floor map and the robot's own map "
                          "(`benchmarks/cold_grid_sources.py --json`)",
 }
