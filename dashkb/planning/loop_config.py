@@ -153,10 +153,12 @@ class ExploreConfig:
             category, at it and through a door (:mod:`~dashkb.planning.bets`, from the DGSM's
             whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
             frontier is a fallback for planner errors and timeouts only; the loop commits to
-            the planner's plan (``commit_margin_nats``). Not the default: on the demo floor
+            the planner's plan (``commit_margin_nats``). Not the default: on COLD floor 5
+            (``find-room:small_office``, 5 starts x 2 seeds) the bets find the office in 10 of 10
+            runs at a mean of 19.4 m (the frontier policy 38.2 m), but on the demo floor
             (``find-room:meeting_room``, a category the shipped model does not know) the robot
-            travels several times the frontier policy's 47.3 m, asking in every part of a large
-            office (``docs/decisions/0017-16-bets-commit-and-floors.md``).
+            travels about twice the frontier policy's distance (151.3 m against 70.5 m), asking
+            in every part of a large office (``docs/decisions/0017-16-bets-commit-and-floors.md``).
     """
 
     planner: str = DEFAULT_PLANNER

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from dashkb.errors import FileFormatError, InvalidInputError
+from dashkb.perception.code_digest import code_of, perception_code_digest
 from dashkb.perception.io import read_json_file
 from dashkb.perception.polar import N_ANGLES, N_RINGS, polar_grid_from_occupancy_map, ring_edges
 from dashkb.perception.visibility import DEFAULT_VISIBILITY, VisibilityParams
@@ -586,8 +587,6 @@ def drive_code_digest(method: str = "graph") -> str:
     """SHA-256 (hex) of the code a drive's grids depend on: the SLAM's and the simulator's
     (:func:`~dashkb.perception.code_digest.perception_code_digest` of ``method``, ``"graph"`` or
     ``"rbpf"``) and this module's, docstrings and comments left out."""
-    from dashkb.perception.code_digest import code_of, perception_code_digest
-
     return perception_code_digest(method, extra=code_of(Path(__file__).read_text()))
 
 
