@@ -23,6 +23,9 @@ The two outcomes are disjoint, each priced by its own probability. The terms:
 
 * ``P(c | n)``: the DGSM's expectation at the placeholder (its partial peripersonal grid, the
   unknown cells marginalised; :func:`~dashkb.planning.frontier.expectations_from_window`);
+  each term taken from it (``P(C | n)``, ``P(a room | n)``, ``P(doorway | n)``) counts as at
+  least the cost model's ``min_probability`` (:func:`placeholder_bets`): below it a partial
+  grid's tempered expectation is noise, and it would rank the placeholders instead of travel;
 * for a category the DGSM does not know, ``P(C | n) = P(a room | n) * P(C | a room)``: the
   DGSM cannot tell such a category from the geometry, but it can tell a room from a connector,
   so ``P(a room | n)`` is the mass of its expectation off the connectors (:func:`room_mass`) and
@@ -170,10 +173,12 @@ def room_gates(view: PlanningView, category: str, connectors: Iterable[str] = CO
 def placeholder_bets(view: PlanningView, category: str, floor: float = 0.0) -> dict[int, tuple[float, float]]:
     """Placeholder -> ``(P_at, P_beyond)`` for a goal category (see the module docstring).
 
-    ``floor``: the DGSM's expectation ``P(C | n)`` of a category it knows counts as at least this
-    (:func:`goal_bets` gives the cost model's ``min_probability``: below it the tempered
-    expectation of a partial grid is no evidence, and bets of 1e-5 and 1e-4, 2.3 nats or 9 m of
-    travel apart, would rank the placeholders by noise); the gate still applies."""
+    ``floor``: each of the DGSM's terms at the placeholder counts as at least this: its
+    expectation ``P(C | n)`` of a category it knows, ``P(a room | n)`` for one it does not, and
+    ``P(doorway | n)`` (:func:`goal_bets` gives the cost model's ``min_probability``: below it the
+    tempered expectation of a partial grid is no evidence, and bets of 1e-5 and 1e-4, 2.3 nats or
+    9 m of travel apart, would rank the placeholders by noise); the gates and the room prior
+    still apply."""
     known = known_to_dgsm(view, category)
     gates = room_gates(view, category)
     doors = door_gates(view)
@@ -181,8 +186,9 @@ def placeholder_bets(view: PlanningView, category: str, floor: float = 0.0) -> d
     out = {}
     for h in view.placeholders().tolist():
         d = view.expectations.get(h, {})
-        p_at = (max(float(d.get(category, 0.0)), floor) if known else room_mass(d) * prior) * gates[h]
-        p_beyond = float(d.get("doorway", 0.0)) * prior * doors[h] if category not in CONNECTOR_CATEGORIES else 0.0
+        p_at = (max(float(d.get(category, 0.0)), floor) if known else max(room_mass(d), floor) * prior) * gates[h]
+        p_door = max(float(d.get("doorway", 0.0)), floor)
+        p_beyond = p_door * prior * doors[h] if category not in CONNECTOR_CATEGORIES else 0.0
         out[int(h)] = (min(1.0, p_at), min(1.0, p_beyond))
     return out
 

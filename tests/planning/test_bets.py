@@ -276,8 +276,28 @@ def test_an_expectation_below_min_probability_is_no_evidence_the_nearer_placehol
     costs = CostModel()
     v = corridor_view(expectations={10: _exp(0.0, 1e-6, 1.0 - 1e-6), 11: _exp(0.0, 1e-3)})
     b = placeholder_bets(v, "small_office", costs.min_probability)
-    assert b[10] == pytest.approx((0.05, 0.0)) and b[11] == pytest.approx((0.05, 0.0))
+    # P(doorway | n) of 0 counts as the floor too: 0.05 * P(small_office | a room) 0.5
+    assert b[10] == pytest.approx((0.05, 0.025)) and b[11] == pytest.approx((0.05, 0.025))
     assert solve_flat(v, "find-room:small_office", search=ExploreConfig().bets_search).explored == (10,)
     rooms = [RoomFacts(3, (3, 4), {"large_office": 0.8, "small_office": 0.1, "corridor": 0.1})]
     gated = corridor_view(rooms=rooms, expectations={10: _exp(0.0, 1e-6, 1.0 - 1e-6), 11: _exp(0.0, 1e-3)})
     assert placeholder_bets(gated, "small_office", costs.min_probability)[11][0] == pytest.approx(0.05 * 0.2)
+
+
+def test_for_an_unknown_category_the_room_mass_and_the_doorway_are_floored_too():
+    """For a category the DGSM does not know the bets go through ``P(a room | n)`` and
+    ``P(doorway | n)``: 1e-4 against 1e-2 (both below ``min_probability``, 4.6 nats or 18 m of
+    travel apart unfloored) rank nothing, so the nearer placeholder wins; above the floor a
+    doorway still counts."""
+    costs = CostModel()
+    p = 0.2 / 15
+    exp = {10: _exp(1e-4, 0.0, 1.0 - 2e-4), 11: _exp(1e-2, 0.0, 1.0 - 2e-2)}
+    v = corridor_view(expectations=exp)
+    b = placeholder_bets(v, "meeting_room", costs.min_probability)
+    assert b[10] == pytest.approx((0.05 * p, 0.05 * p)) and b[11] == pytest.approx((0.05 * p, 0.05 * p))
+    unfloored = placeholder_bets(v, "meeting_room")
+    assert unfloored[11][1] == pytest.approx(100 * unfloored[10][1])
+    assert solve_flat(v, "find-room:meeting_room", search=ExploreConfig().bets_search).explored == (10,)
+    door = placeholder_bets(corridor_view(expectations={10: _exp(0.6, 0.0), 11: exp[11]}), "meeting_room",
+                            costs.min_probability)
+    assert door[10][1] == pytest.approx(0.6 * p) and door[11][1] == pytest.approx(0.05 * p)
