@@ -441,18 +441,9 @@ class ExploreLoop(BetsLoop):
         its map and no cell with it near), ``not_reached``, ``failed`` (the robot's own
         reason), ``gone``."""
         kb = self.kb
-        g = kb.topology.graph
-        if step.target not in g:
+        if step.target not in kb.topology.graph:
             return "gone"
-        target = np.array(g.nodes[step.target]["xy"], dtype=float)
-        # aim a little inside the node's lattice cell (towards its lattice point), so that a
-        # few centimetres of localisation error do not land the robot in the next cell; the
-        # node itself when the robot's map has no way to that point
-        lattice_point = kb.topology.lattice.point_of([g.nodes[step.target]["lattice"]])[0]
-        off = lattice_point - target
-        dist = float(np.hypot(*off))
-        aims = [target + min(0.15, dist) * off / dist, target] if dist > 1e-9 else [target]
-        path, stuck = path_in_own_map(self.mapper, aims, self.config.robot_radius)
+        path, stuck = path_in_own_map(self.mapper, self._aims(step.target), self.config.robot_radius)
         if path is None:
             return "stuck" if stuck else "no_path"
         est = self.mapper.slam.best_pose()
@@ -551,6 +542,10 @@ class ExploreLoop(BetsLoop):
                 if failure:
                     return self._finish("failed", failure)
                 need_plan = False
+                unreachable = self._unreachable_target()
+                if unreachable:
+                    need_plan, why = True, [unreachable]
+                    continue
                 if not self.plan_steps:
                     reach = view.reachable()
                     left = [int(h) for h in view.placeholders() if int(h) in reach]
@@ -637,6 +632,8 @@ class ExploreLoop(BetsLoop):
                     self.attempts[edge] -= 1  # the robot's position, not the path, was the problem
                 elif outcome == "blocked" or self.attempts[edge] >= 2:
                     self.blocked.add(edge)
+                if outcome == "no_path" and step.action == "explore":
+                    self._block_placeholder(step.target, "no path to it in the robot's own map")
         ev = {"event": "action", "step": self.steps, "action": str(step), "from": here, "outcome": outcome,
               "at": kb.topology.current_place, "distance_m": round(self.distance_m - d0, 3),
               "true_pose": [round(v, 3) for v in self.travel.truth.as_tuple()] if self.travel.truth is not None else None,
