@@ -95,11 +95,13 @@ class BetsLoop:
     def _settled_by_asking(self, step: PlanStep) -> bool:
         """Whether an ``assume-category`` bet is settled by asking where the robot stands: the
         goal's category is one the DGSM does not know (its bet's cost holds ``ask_cost``), a
-        person may be asked, and nobody has been asked here."""
+        person may be asked, and no answer covers the place (it was not asked, and it is not in
+        the room or the ``answer_hops`` of another answer: ``PlanningView.named``; there the
+        bet's gate already holds the answer, and a person would be asked the same again)."""
         here = self.kb.topology.current_place
         return (step.action == "assume-category" and self.config.ask_person and here is not None
-                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes()))
-
+                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes())
+                and int(here) not in self._view().named)
 
     def _aims(self, node: int) -> list[np.ndarray]:
         """The points a drive to a node aims at: a little inside the node's lattice cell (towards

@@ -22,7 +22,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dashkb.planning.bets import CONNECTOR_CATEGORIES, goal_answers, goal_bets
+from dashkb.planning.bets import goal_answers, goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import (PlanningView, category_key, default_novel_answers, planning_view_from_kb,
@@ -39,40 +39,11 @@ def room_of(rooms, place: int):
     return None
 
 
-def _room_category(room) -> str | None:
-    """The most likely category key of a semantic room: the layer's ``Room.category`` or the
-    top of a :class:`~dashkb.planning.view.RoomFacts`' distribution."""
-    cats = getattr(room, "categories", None)
-    if cats:
-        return category_key(max(cats, key=cats.get))
-    cat = getattr(room, "category", None)
-    return None if cat is None else category_key(cat)
-
-
-def answered_places(view: PlanningView, asked: Iterable[int], rooms=(), *, hops: int = 2,
-                    answers: Mapping[int, str | None] | None = None) -> set[int]:
+def answered_places(view: PlanningView, asked: Iterable[int], rooms=(), *, hops: int = 2) -> set[int]:
     """The places a person's answers cover: each asked place, the places of its semantic room,
     and the places within ``hops`` paths of it over places (a person names the room the robot
     stands in, and the places a lattice step or two away are in it too, whatever the DGSM
-    made of them).
-
-    With ``answers`` (asked place -> the category key said there), an answer naming a room
-    category (not a connector, :data:`~dashkb.planning.bets.CONNECTOR_CATEGORIES`) covers the
-    room's whole extent as far as the robot has seen it: from the covered places of rooms,
-    every place reached over paths through places of semantic rooms whose category is not a
-    connector. The DGSM cuts a room into fragments of one top category each (a large office
-    part "small office", part "large office"); a person names all of them, and the flood stops
-    at doorway places (in no room) and at corridors.
-
-    Examples:
-        >>> from dashkb.planning.view import RoomFacts, planning_view
-        >>> v = planning_view(places={i: (0.8 * i, 0) for i in range(5)},
-        ...                   paths=[(i, i + 1, 0.9) for i in range(4)], robot=0)
-        >>> rooms = [RoomFacts(0, (0,), {"corridor": 1.0}), RoomFacts(2, (2,), {"small_office": 1.0}),
-        ...          RoomFacts(3, (3, 4), {"large_office": 1.0})]
-        >>> sorted(answered_places(v, [2], rooms, hops=0)), sorted(answered_places(v, [2], rooms, hops=0, answers={2: "large_office"}))
-        ([2], [2, 3, 4])
-    """
+    made of them)."""
     out: set[int] = set()
     nbrs: dict[int, set[int]] = {}
     ph = {int(v) for v in view.placeholders()}
@@ -80,27 +51,16 @@ def answered_places(view: PlanningView, asked: Iterable[int], rooms=(), *, hops:
         if a not in ph and b not in ph:
             nbrs.setdefault(a, set()).add(b)
             nbrs.setdefault(b, set()).add(a)
-    roomy = None
     for p in asked:
         p = int(p)
-        covered = {p}
+        out.add(p)
         r = room_of(rooms, p)
         if r is not None:
-            covered.update(r.places)
+            out.update(r.places)
         frontier = {p}
         for _ in range(max(0, int(hops))):
-            frontier = {q for f in frontier for q in nbrs.get(f, ())} - covered
-            covered.update(frontier)
-        said = None if answers is None else answers.get(p)
-        if said is not None and category_key(said) not in CONNECTOR_CATEGORIES:
-            if roomy is None:  # the places of rooms of a room category
-                roomy = {int(q) for rm in rooms if _room_category(rm) not in CONNECTOR_CATEGORIES
-                         for q in rm.places}
-            frontier = covered & roomy
-            while frontier:
-                frontier = {q for f in frontier for q in nbrs.get(f, ()) if q in roomy} - covered
-                covered.update(frontier)
-        out |= covered
+            frontier = {q for f in frontier for q in nbrs.get(f, ())} - out
+            out.update(frontier)
     return out
 
 
@@ -148,8 +108,7 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
       top category it is and that are not novel (so that ``recognise-*`` holds where the loop
       checks the goal);
     * the novel places already asked about, and the other novel places their answers cover
-      (:func:`answered_places`: the same semantic room, or within ``answer_hops`` paths, and for
-      an answer naming a room category the room's whole extent seen so far), taken
+      (:func:`answered_places`: the same semantic room, or within ``answer_hops`` paths), taken
       out of the novel set (``asked``: place -> answer); with ``ask_person`` False, every one;
     * with ``ask_all`` (and ``ask_person``), every place not covered by an answer in the novel
       set (may be asked about), with :func:`~dashkb.planning.view.default_novel_answers`;
@@ -185,7 +144,7 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
             new_rooms.append(replace(r, categories=d))
         changes.update(categories=cats, rooms=tuple(new_rooms))
     if ask_all and ask_person:
-        gone = answered_places(view, asked, rooms, hops=answer_hops, answers=asked) if asked else set()
+        gone = answered_places(view, asked, rooms, hops=answer_hops) if asked else set()
         changes["novel"] = frozenset(int(v) for v in view.nodes[~view.placeholder] if int(v) not in gone)
         if not view.novel_answers:
             changes["novel_answers"] = default_novel_answers()
@@ -193,15 +152,14 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
         if not ask_person:
             changes["novel"] = frozenset()
         elif asked:
-            gone = answered_places(view, asked, rooms, hops=answer_hops, answers=asked)
+            gone = answered_places(view, asked, rooms, hops=answer_hops)
             changes["novel"] = frozenset(v for v in view.novel if v not in gone)
     if room_prior:
         changes["room_prior"] = dict(room_prior)
     said = [(int(q), category_key(a)) for q, a in asked.items() if a is not None and int(q) in view]
     if said:  # the places each answer covers, then the asked places themselves
         places = {int(v) for v in view.nodes[~view.placeholder]}
-        named = {p: a for q, a in said for p in answered_places(view, [q], rooms, hops=answer_hops, answers={q: a})
-                 if p in places}
+        named = {p: a for q, a in said for p in answered_places(view, [q], rooms, hops=answer_hops) if p in places}
         named.update((q, a) for q, a in said if q in places)
         changes["named"] = named
     view = replace(view, **changes) if changes else view

@@ -178,7 +178,7 @@ def choose_steps(view: PlanningView, goal: Goal, config: ExploreConfig, ev: dict
         avoid = set() if ask_all(goal, c, classes) else closed_room_places(view, goal.category)
         # a person named another room category (not a connector: corridors lead on to rooms)
         named = [q for q, a in asked.items() if a is not None and a != goal.category and a not in CONNECTOR_CATEGORIES]
-        avoid |= answered_places(view, named, view.rooms, hops=c.answer_hops, answers=asked)
+        avoid |= answered_places(view, named, view.rooms, hops=c.answer_hops)
         ev["avoided_places"] = len(avoid)
     prefer = door_placeholders(goal, expectations) if heuristic and c.door_margin_m > 0 else set()
     if prefer:

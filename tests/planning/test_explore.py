@@ -628,3 +628,29 @@ def test_a_placeholder_the_robots_own_map_has_no_way_to_is_blocked_at_once_and_n
     assert h2 not in loop._view(kb.rooms())
     blocked = [e for e in loop.events if e["event"] == "blocked"]
     assert [e["node"] for e in blocked] == [h, h2]
+
+
+def test_a_bet_on_an_unknown_category_is_not_settled_by_asking_where_an_answer_covers_the_place():
+    """A bet that place ``here`` is a meeting room (a category the stand-in DGSM does not know)
+    is settled by asking there, unless an answer already covers it: a person asked one path away
+    said "kitchen" (the same room to them); "don't know" covers nothing."""
+    from dashkb.planning.solve import PlanStep
+
+    loop, robot, _ = _loop(tiny_world("two_rooms"), "find-room:meeting_room", GeometryModel(),
+                           start=(1.0, 1.5, 0.0), config=_config(policy="bets"), rng=0)
+    robot.turn(2 * math.pi)
+    loop._take(robot.observe())
+    kb = loop.kb
+    here = kb.topology.current_place
+    i, j = kb.topology.graph.nodes[here]["lattice"]
+    other = kb.topology.node_at_lattice((i + 1, j))
+    if other is not None:
+        kb.remove_node(other)
+    other = kb.add_place(tuple(kb.topology.lattice.point_of([(i + 1, j)])[0]))
+    kb.add_path(here, other, 0.95)
+    bet = PlanStep("assume-category", (f"n{here}", "meeting_room"), 1, node=here, category="meeting_room")
+    assert loop._settled_by_asking(bet)
+    loop.asked[other] = None                          # "don't know"
+    assert loop._settled_by_asking(bet)
+    loop.asked[other] = "kitchen"
+    assert here in loop._view().named and not loop._settled_by_asking(bet)
