@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from dashkb.planning.bets import novelty_rate, room_prior_for_bets
+from dashkb.planning.bets import CONNECTOR_CATEGORIES, novelty_rate, room_prior_for_bets
 from dashkb.planning.changes import plan_outpriced
 from dashkb.planning.motion import path_in_own_map
 from dashkb.planning.policy import cpu_seconds, unknown_find_goal
@@ -95,13 +95,16 @@ class BetsLoop:
     def _settled_by_asking(self, step: PlanStep) -> bool:
         """Whether an ``assume-category`` bet is settled by asking where the robot stands: the
         goal's category is one the DGSM does not know (its bet's cost holds ``ask_cost``), a
-        person may be asked, and no answer covers the place (it was not asked, and it is not in
-        the room or the ``answer_hops`` of another answer: ``PlanningView.named``; there the
-        bet's gate already holds the answer, and a person would be asked the same again)."""
+        person may be asked, and no answer naming a room covers the place (it was not asked,
+        and it is not in the room or the ``answer_hops`` of an answer naming a room category:
+        ``PlanningView.named``; there the bet's gate already holds the answer, and a person would
+        name the same room again). An answer naming a corridor does not stop the question: the
+        robot may have stepped through a door."""
         here = self.kb.topology.current_place
-        return (step.action == "assume-category" and self.config.ask_person and here is not None
-                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes())
-                and int(here) not in self._view().named)
+        if not (step.action == "assume-category" and self.config.ask_person and here is not None
+                and int(here) not in self.asked and unknown_find_goal(self.goal, self._classes())):
+            return False
+        return self._view().named.get(int(here), "corridor") in CONNECTOR_CATEGORIES
 
     def _aims(self, node: int) -> list[np.ndarray]:
         """The points a drive to a node aims at: a little inside the node's lattice cell (towards

@@ -22,7 +22,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dashkb.planning.bets import goal_answers, goal_bets
+from dashkb.planning.bets import CONNECTOR_CATEGORIES, goal_answers, goal_bets
 from dashkb.planning.costs import CostModel
 from dashkb.planning.goals import Goal, parse_goal
 from dashkb.planning.view import (PlanningView, category_key, default_novel_answers, planning_view_from_kb,
@@ -114,7 +114,8 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
       set (may be asked about), with :func:`~dashkb.planning.view.default_novel_answers`;
     * a person's answers as facts (:func:`with_named_places`);
     * ``room_prior``, P(category | a room not yet seen), for the bets (:mod:`~dashkb.planning.bets`);
-    * ``named``: each answer for the places it covers (:func:`answered_places`), for the bets;
+    * ``named``: each answer for the places it covers (:func:`answered_places`; an answer naming a
+      connector, its asked place's semantic room only), for the bets;
     * cut to the nodes the robot can reach over the remaining paths (a placeholder no path
       leads to is not left to explore).
     """
@@ -159,7 +160,11 @@ def loop_view(kb, goal: str | Goal, *, expectations: Mapping | None = None, bloc
     said = [(int(q), category_key(a)) for q, a in asked.items() if a is not None and int(q) in view]
     if said:  # the places each answer covers, then the asked places themselves
         places = {int(v) for v in view.nodes[~view.placeholder]}
-        named = {p: a for q, a in said for p in answered_places(view, [q], rooms, hops=answer_hops) if p in places}
+        # a connector's answer names the asked place's own semantic room only: the places a
+        # step or two from a corridor may be through a door, in the room the bets are about
+        named = {p: a for q, a in said
+                 for p in answered_places(view, [q], rooms, hops=0 if a in CONNECTOR_CATEGORIES else answer_hops)
+                 if p in places}
         named.update((q, a) for q, a in said if q in places)
         changes["named"] = named
     view = replace(view, **changes) if changes else view

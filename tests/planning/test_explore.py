@@ -632,8 +632,9 @@ def test_a_placeholder_the_robots_own_map_has_no_way_to_is_blocked_at_once_and_n
 
 def test_a_bet_on_an_unknown_category_is_not_settled_by_asking_where_an_answer_covers_the_place():
     """A bet that place ``here`` is a meeting room (a category the stand-in DGSM does not know)
-    is settled by asking there, unless an answer already covers it: a person asked one path away
-    said "kitchen" (the same room to them); "don't know" covers nothing."""
+    is settled by asking there, unless an answer naming a room already covers it: a person asked
+    one path away said "kitchen" (the same room to them); "don't know" covers nothing, and
+    "corridor" does not stop the question."""
     from dashkb.planning.solve import PlanStep
 
     loop, robot, _ = _loop(tiny_world("two_rooms"), "find-room:meeting_room", GeometryModel(),
@@ -652,5 +653,7 @@ def test_a_bet_on_an_unknown_category_is_not_settled_by_asking_where_an_answer_c
     assert loop._settled_by_asking(bet)
     loop.asked[other] = None                          # "don't know"
     assert loop._settled_by_asking(bet)
+    loop.asked[other] = "corridor"                    # the robot may have stepped through a door
+    assert loop._settled_by_asking(bet)
     loop.asked[other] = "kitchen"
-    assert here in loop._view().named and not loop._settled_by_asking(bet)
+    assert loop._view().named[here] == "kitchen" and not loop._settled_by_asking(bet)
