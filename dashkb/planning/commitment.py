@@ -9,12 +9,9 @@ stays within ``ExploreConfig.commit_margin_nats`` of the cheapest plan in the ne
 ``commit_cpu_s``), as FF-Replan executes its plan until an outcome contradicts it. A bet on a
 category the DGSM does not know holds the ask's cost, so it is settled by asking where it ends.
 
-Under either policy a placeholder the robot's own map has no way to is left out of the view
-(:meth:`BetsLoop._block_placeholder`: its paths join ``blocked``): when driving to it finds no
-path (``no_path``: the search in the robot's map starts where the robot stands and covers the
-whole map around it and the placeholder, so another approach finds none either), and before a
-new plan walks there (:meth:`BetsLoop._unreachable_target`: the same search from where the
-robot stands, so that it does not walk across the map to learn it at the placeholder).
+Under either policy the loop plans only on the placeholders a drive from where the robot
+stands reaches in its own map (:meth:`BetsLoop._out_of_reach`; the others wait until the map
+has a way there), so that it does not walk across the map to find out at the placeholder.
 """
 
 from __future__ import annotations
@@ -25,11 +22,10 @@ import numpy as np
 
 from dashkb.planning.bets import CONNECTOR_CATEGORIES, novelty_rate, room_prior_for_bets
 from dashkb.planning.changes import plan_outpriced
-from dashkb.planning.motion import path_in_own_map
+from dashkb.planning.motion import reachable_in_own_map
 from dashkb.planning.policy import cpu_seconds, unknown_find_goal
 from dashkb.planning.problems import place_facts
 from dashkb.planning.solve import PlanStep
-from dashkb.planning.view import node_name
 
 __all__ = ["BetsLoop"]
 
@@ -116,29 +112,16 @@ class BetsLoop:
         dist = float(np.hypot(*off))
         return [target + min(0.15, dist) * off / dist, target] if dist > 1e-9 else [target]
 
-    def _block_placeholder(self, node: int, why: str) -> None:
-        """Take every path of a placeholder out of the view (``blocked``; a ``blocked`` event)."""
-        g = self.kb.topology.graph
-        if node not in g or g.nodes[node].get("kind") != "placeholder":
-            return
-        edges = {(min(int(node), int(q)), max(int(node), int(q))) for q in g.neighbors(node)}
-        self.blocked |= edges
-        self._event({"event": "blocked", "step": self.steps, "node": int(node), "paths": len(edges), "why": why})
-
-    def _unreachable_target(self) -> str | None:
-        """Whether the new plan walks to a placeholder its own map has no way to from where the
-        robot stands (its first ``explore`` after at least one move): the placeholder is blocked
-        (:meth:`_block_placeholder`) and the reason to replan returned."""
-        here = self.kb.topology.current_place
-        target = next((s.target for s in self.plan_steps if s.action == "explore"), None)
-        if target is None or here is None or self.plan_steps[0].action == "explore" or target not in self.kb.topology.graph:
-            return None
-        path, stuck = path_in_own_map(self.mapper, self._aims(target), self.config.robot_radius)
-        if path is not None or stuck:
-            return None
-        why = f"the robot's own map has no way from {node_name(here)} to {node_name(target)}"
-        self._block_placeholder(target, why)
-        if self._fresh:  # the plan's decision, counted by its planning call, is not acted on
-            self.decisions["planner" if self.plan_source == "planner" else "fallback"] -= 1
-        self.plan_steps = []
-        return why
+    def _out_of_reach(self) -> set[tuple[int, int]]:
+        """The paths of the placeholders a drive from where the robot stands would not reach in its
+        own map (:func:`~dashkb.planning.motion.reachable_in_own_map`): the view leaves them out
+        until the map has a way there. Computed once per scan and topology change."""
+        key = (len(self.mapper.trajectory), self.kb.topology.graph.number_of_nodes(), self.kb.topology.current_place)
+        if self._reach_key != key:
+            g = self.kb.topology.graph
+            holders = [int(n) for n, k in g.nodes(data="kind") if k == "placeholder"]
+            reach = reachable_in_own_map(self.mapper, {h: self._aims(h) for h in holders}, self.config.robot_radius)
+            gone = [] if reach is None else [h for h in holders if h not in reach]
+            self._reach_edges = {(min(h, int(q)), max(h, int(q))) for h in gone for q in g.neighbors(h)}
+            self._reach_key = key
+        return self._reach_edges

@@ -149,6 +149,7 @@ class ExploreLoop(BetsLoop):
         self.expectations: dict[int, dict[str, float]] = {}
         self.blocked: set[tuple[int, int]] = set()
         self.attempts: dict[tuple[int, int], int] = {}
+        self._reach_key, self._reach_edges = None, set()
         self.asked: dict[int, str | None] = {}
         self.answers: list[dict] = []
         self.events: list[dict] = []
@@ -334,7 +335,7 @@ class ExploreLoop(BetsLoop):
 
     def _view(self, rooms=None) -> PlanningView:
         return loop_view(self.kb, self.goal, expectations=self.expectations if self.config.expectations else {},
-                         blocked=self.blocked, asked=self.asked, ask_person=self.config.ask_person, rooms=rooms,
+                         blocked=self.blocked | self._out_of_reach(), asked=self.asked, ask_person=self.config.ask_person, rooms=rooms,
                          answer_hops=self.config.answer_hops, ask_all=ask_all(self.goal, self.config, self._classes()),
                          room_prior=self._room_prior())
 
@@ -542,10 +543,6 @@ class ExploreLoop(BetsLoop):
                 if failure:
                     return self._finish("failed", failure)
                 need_plan = False
-                unreachable = self._unreachable_target()
-                if unreachable:
-                    need_plan, why = True, [unreachable]
-                    continue
                 if not self.plan_steps:
                     reach = view.reachable()
                     left = [int(h) for h in view.placeholders() if int(h) in reach]
@@ -632,8 +629,6 @@ class ExploreLoop(BetsLoop):
                     self.attempts[edge] -= 1  # the robot's position, not the path, was the problem
                 elif outcome == "blocked" or self.attempts[edge] >= 2:
                     self.blocked.add(edge)
-                if outcome == "no_path" and step.action == "explore":
-                    self._block_placeholder(step.target, "no path to it in the robot's own map")
         ev = {"event": "action", "step": self.steps, "action": str(step), "from": here, "outcome": outcome,
               "at": kb.topology.current_place, "distance_m": round(self.distance_m - d0, 3),
               "true_pose": [round(v, 3) for v in self.travel.truth.as_tuple()] if self.travel.truth is not None else None,

@@ -3,17 +3,22 @@
 The path is planned in the robot's SLAM map around it (UNKNOWN blocked) with the robot's
 radius, from where the robot believes it is (:func:`path_in_own_map`); the loop gives it to
 the robot in the robot's body frame (:class:`~dashkb.planning.protocols.FollowPath`).
+:func:`reachable_in_own_map` tells, by the same rule, which of many nodes a drive from where the
+robot stands would reach: the loop plans only on those.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
+from scipy.spatial import cKDTree
 
 from dashkb.errors import NoPathError
 from dashkb.perception.occupancy import occupancy_map_from_log_odds
 from dashkb.perception.paths import grid_path, path_grid_from_map
 
-__all__ = ["path_in_own_map", "ESCAPE_M"]
+__all__ = ["path_in_own_map", "reachable_in_own_map", "ESCAPE_M"]
 
 #: [m] how far the robot may step straight to the nearest cell with clearance in its own map
 #: when its estimated position has none (the true world still checks the step).
@@ -63,3 +68,46 @@ def path_in_own_map(mapper, aims: list[np.ndarray], robot_radius: float) -> tupl
                 continue
             return (np.vstack([prefix[None], path]) if prefix is not None else path), stuck
     return None, stuck
+
+
+def reachable_in_own_map(mapper, targets: Mapping[int, list[np.ndarray]], robot_radius: float) -> set[int] | None:
+    """The targets (id -> the points a drive to it aims at [m], as for :func:`path_in_own_map`)
+    that a drive from the robot's estimated pose reaches in its own map by the rule of
+    :func:`path_in_own_map`: at the robot's radius or half of it, an aim with clearance in the
+    robot's connected part of the map, or (no aim with clearance) a clear cell of that part within
+    the topological layer's snap distance of the first aim. One map and one connected-component
+    labelling per radius for all targets. None when the robot is stuck (no clear cell near it at
+    either radius: nothing can be told)."""
+    if not targets:
+        return set()
+    pose = mapper.slam.best_pose()
+    a = np.array([pose.x, pose.y])
+    pts = np.vstack([a[None]] + [np.asarray(p, dtype=float).reshape(1, 2) for aims in targets.values() for p in aims])
+    lo = pts.min(axis=0) - 2.0
+    hi = pts.max(axis=0) + 2.0
+    own = occupancy_map_from_log_odds(mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+    snap = mapper.config.topology.placement.snap_radius_m
+    out: set[int] = set()
+    seen = False
+    for radius in (robot_radius, 0.5 * robot_radius):
+        pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
+        s = pg.node_at(a)
+        if s < 0:
+            s = pg.nearest_node(a, ESCAPE_M)
+            if s < 0:
+                continue
+        seen = True
+        comp = int(pg.component[s])
+        members = np.flatnonzero(pg.component == comp)
+        tree = cKDTree(pg.centres(members)) if snap > 0 else None
+        for t, aims in targets.items():
+            if t in out:
+                continue
+            nodes = [pg.node_at(p) for p in aims]
+            if all(n < 0 for n in nodes):
+                ok = tree is not None and np.isfinite(tree.query(np.asarray(aims[0], dtype=float), distance_upper_bound=snap + 1e-9)[0])
+            else:
+                ok = any(n >= 0 and int(pg.component[n]) == comp for n in nodes)
+            if ok:
+                out.add(int(t))
+    return out if seen else None

@@ -580,12 +580,11 @@ def test_bets_let_the_planner_decide_where_the_frontier_did():
         ExploreConfig(policy="nearest")
 
 
-def test_a_placeholder_the_robots_own_map_has_no_way_to_is_blocked_at_once_and_not_walked_to():
-    """A placeholder beyond room a's west wall (never seen: no way in the robot's map) is taken out
-    of the view with all its paths the first time the loop finds no way to it: before a new plan
-    walks to it across other places, or when driving to it finds no path. A placeholder the map
-    has a way to is kept."""
-    from dashkb.planning.solve import PlanStep
+def test_the_loop_plans_only_on_placeholders_its_own_map_has_a_way_to():
+    """A placeholder beyond room a's west wall (never seen: no way in the robot's map) is left out
+    of the loop's view, so no plan walks to it; the layer's own placeholders, which a drive
+    reaches, stay. ``reachable_in_own_map`` agrees with ``path_in_own_map`` on every placeholder."""
+    from dashkb.planning.motion import reachable_in_own_map
 
     loop, robot, _ = _loop(tiny_world("two_rooms"), "explore", GeometryModel(), start=(1.0, 1.5, 0.0),
                            config=_config(), rng=0)
@@ -596,38 +595,22 @@ def test_a_placeholder_the_robots_own_map_has_no_way_to_is_blocked_at_once_and_n
     i, j = kb.topology.graph.nodes[here]["lattice"]
     x, y = kb.topology.lattice.point_of([(i - 1, j)])[0]        # the cell west of the place
     assert x < 0.5, "the start place is not beside room a's west wall"
-    for n in (kb.topology.node_at_lattice((i - 1, j)), kb.topology.node_at_lattice((i - 1, j + 1))):
-        if n is not None:                                        # the layer's own placeholders there
-            kb.remove_node(n)
+    other = kb.topology.node_at_lattice((i - 1, j))
+    if other is not None:                                        # the layer's own placeholder there
+        kb.remove_node(other)
     h = kb.add_placeholder((x - 0.3, y))                         # outside the wall at x = 0.1-0.2 m
-    h2 = kb.add_placeholder((x - 0.3, y + 0.8))
     kb.add_path(here, h, 0.99)
-    kb.add_path(here, h2, 0.99)
-    mate = next(q for q in kb.topology.graph.neighbors(here)
-                if q not in (h, h2) and kb.topology.graph.nodes[q]["kind"] == "placeholder")
-
-    def plan(*steps):
-        loop.plan_steps = [PlanStep(a, (f"n{s}", f"n{t}"), 1, s, t, t) for a, s, t in steps]
-        loop._fresh, loop.plan_source = True, "planner"
-
-    plan(("move", here, here), ("explore", here, h))   # a move first (a walk elsewhere): checked before it walks
-    decisions = dict(loop.decisions)
-    loop.decisions["planner"] += 1                      # the plan's decision, as its planning call counts it
-    why = loop._unreachable_target()
-    assert why and f"n{h}" in why and loop.plan_steps == [] and loop.decisions == decisions
-    assert (min(here, h), max(here, h)) in loop.blocked
-    assert h not in loop._view(kb.rooms()) and h2 in loop._view(kb.rooms())
-    plan(("move", here, here), ("explore", here, mate))
-    assert loop._unreachable_target() is None            # the layer's own placeholder: a way there
-    plan(("explore", here, h2))                          # its first step: the drive itself finds out
-    assert loop._unreachable_target() is None and len(loop.plan_steps) == 1
-    gen = loop._execute_move(loop.plan_steps[0])
-    with pytest.raises(StopIteration) as stop:
-        next(gen)
-    assert stop.value.value == "no_path" and (min(here, h2), max(here, h2)) in loop.blocked
-    assert h2 not in loop._view(kb.rooms())
-    blocked = [e for e in loop.events if e["event"] == "blocked"]
-    assert [e["node"] for e in blocked] == [h, h2]
+    holders = [int(n) for n, k in kb.topology.graph.nodes(data="kind") if k == "placeholder"]
+    assert len(holders) >= 3
+    radius = loop.config.robot_radius
+    reach = reachable_in_own_map(loop.mapper, {n: loop._aims(n) for n in holders}, radius)
+    assert h not in reach and reach
+    for n in holders:
+        assert (n in reach) == (path_in_own_map(loop.mapper, loop._aims(n), radius)[0] is not None), n
+    view = loop._view(kb.rooms())
+    assert h not in view and all(n in view for n in reach)
+    assert (min(here, h), max(here, h)) not in loop.blocked      # left out, not blocked: it may come back
+    assert reachable_in_own_map(loop.mapper, {}, radius) == set()
 
 
 def test_a_bet_on_an_unknown_category_is_not_settled_by_asking_where_an_answer_covers_the_place():
