@@ -179,12 +179,13 @@ def kernels():
         return -1
 
     @numba.njit(cache=True, nogil=True)
-    def cart2_down(buf, act, rows1, rows2, edge_first, lw, counts, start, weighted, tol, do_counts):
+    def cart2_down(buf, act, rows1, rows2, edge_first, lw, counts, sw, start, weighted, tol, do_counts):
         """Downward step of a one-block, two-factor Cartesian bucket: for every reached sum
         (activity rows start + g * K + k), choose a child (i, j), mark its two factor nodes
         active and count the edge. ``weighted``: the child maximising log-weight + value
         (MPE); else the child of best value, ties (within ``tol``) to the larger weight
-        (unweighted hard EM). First index wins ties in both."""
+        (unweighted hard EM). First index wins ties in both. Each column's count is ``sw[b]``
+        (its sample weight)."""
         G, s1 = rows1.shape
         s2 = rows2.shape[1]
         K = edge_first.shape[1]
@@ -244,15 +245,15 @@ def kernels():
                                         bj = j
                                         first = False
                 if do_counts:
-                    counts[ef + bi * s2 + bj] += 1.0
+                    counts[ef + bi * s2 + bj] += sw[b]
                 act[rows1[g, bi], b] = True
                 act[rows2[g, bj], b] = True
 
     @numba.njit(cache=True, nogil=True)
-    def table_down(act, codes, arg, child_leaves, edge_first, counts, start, do_counts):
+    def table_down(act, codes, arg, child_leaves, edge_first, counts, sw, start, do_counts):
         """Downward step of a table bucket: the reached sum's child is ``arg[g, k, code]``
         (the weighted choice among the children consistent with the evidence code); mark
-        its indicators active and count the edge."""
+        its indicators active and count the edge (``sw[b]`` for column b)."""
         G, K, _ = arg.shape
         L = child_leaves.shape[2]
         B = codes.shape[1]
@@ -263,7 +264,7 @@ def kernels():
                     continue
                 c = arg[g, k, codes[g, b]]
                 if do_counts:
-                    counts[edge_first[g, k] + c] += 1.0
+                    counts[edge_first[g, k] + c] += sw[b]
                 for j in range(L):
                     act[child_leaves[g, c, j], b] = True
 

@@ -467,3 +467,43 @@ def test_hard_em_without_accumulation_and_per_sum_start_counts():
     np.testing.assert_allclose(w, c / c.sum(), rtol=1e-5)
     with pytest.raises(InvalidInputError, match="per must be"):
         initial_counts(student, 1.0, per="node")
+
+
+def test_weighted_hard_em_counts_are_the_weighted_sum_of_each_samples_counts():
+    """A DGSM-shaped mixture (numba kernels: table and Cartesian buckets) and the plain engine:
+    ``hard_em_counts(X, sample_weight=w)`` is ``sum_b w_b * hard_em_counts(X[b])``, sample by sample."""
+    from dashkb.tbox.spn import dgsm_class_structure
+
+    views = [np.arange(0, 5), np.arange(5, 11), np.arange(11, 16), np.arange(16, 21)]
+    parts = [dgsm_class_structure(views, 3, n_view_components=3, view_mixtures=2, place_decomps=2,
+                                  place_subsets=2, place_mixtures=2, rng=r) for r in (0, 1)]
+    st = class_mixture_structure(parts)
+    rng = np.random.default_rng(5)
+    ref = compile_spn(st, rng=0, dtype=F64)
+    with torch.no_grad():
+        ref.set_log_weights(ref.normalize(torch.as_tensor(rng.normal(0, 1.5, ref.n_weights))))
+    plain = compile_spn(st, log_weights=ref.log_weights.detach(), dtype=F64, fuse=False, kernels=False)
+    X = np.column_stack([rng.integers(0, 3, size=(12, 21)), rng.integers(0, 2, size=12)])
+    mask = rng.random(X.shape) < 0.2
+    w = rng.uniform(0, 2, 12)
+    w[3] = 0.0
+    for net in (ref, plain):
+        want = sum(wb * net.hard_em_counts(X[b:b + 1], mask[b:b + 1])[0].numpy() for b, wb in enumerate(w))
+        got, _ = net.hard_em_counts(X, mask, sample_weight=w)
+        np.testing.assert_allclose(got.numpy(), want, rtol=1e-12, atol=1e-12)
+        ones, _ = net.hard_em_counts(X, mask, sample_weight=np.ones(12))
+        assert torch.equal(ones, net.hard_em_counts(X, mask)[0])
+    with pytest.raises(InvalidInputError, match="sample_weight"):
+        ref.hard_em_counts(X, mask, sample_weight=-w)
+    # fit_hard_em: weight 2 on a sample is that sample twice
+    a = compile_spn(st, log_weights=ref.log_weights.detach(), dtype=F64)
+    b = compile_spn(st, log_weights=ref.log_weights.detach(), dtype=F64)
+    from dashkb.tbox.engine import initial_counts
+
+    start = initial_counts(a, 1.0)
+    ra = fit_hard_em(a, X, mask, counts=start, accumulate=False, tol=0, max_epochs=3, batch_size=None,
+                     sample_weight=np.r_[2.0, np.ones(11)])
+    rb = fit_hard_em(b, np.vstack([X[:1], X]), np.vstack([mask[:1], mask]), counts=start, accumulate=False, tol=0,
+                     max_epochs=3, batch_size=None)
+    np.testing.assert_allclose(ra.counts, rb.counts, rtol=1e-12)
+    np.testing.assert_allclose(ra.objective, rb.objective, rtol=1e-12)

@@ -216,12 +216,17 @@ class DownwardPasses:
         return act
 
     def _kernel_down(self, up: Upward, act: torch.Tensor, bk: Bucket, weighted: bool,
-                     counts: torch.Tensor | None, tol: float) -> bool:
+                     counts: torch.Tensor | None, tol: float, sample_weight: torch.Tensor | None = None) -> bool:
         """The downward step of a one-block, two-factor Cartesian bucket by the numba kernel
-        (:func:`dashkb.tbox._kernels.kernels`'s ``cart2_down``); False if it does not apply."""
+        (:func:`dashkb.tbox._kernels.kernels`'s ``cart2_down``), each sample counting
+        ``sample_weight[b]`` (default 1); False if it does not apply."""
         if not self.kernels or self.dtype not in (torch.float32, torch.float64):
             return False
         from dashkb.tbox._kernels import kernels
+
+        B = act.shape[1]
+        sw = (np.ones(B, dtype=np.float64) if sample_weight is None or counts is None
+              else sample_weight.numpy())
 
         if bk.kind == TABLE:
             i = self._bucket_index[id(bk)]
@@ -230,7 +235,7 @@ class DownwardPasses:
             arg = argmax_mid(lw[bk.edge_map].unsqueeze(-1) + bk.log_member.unsqueeze(1), 2)[1]
             c = np.zeros(1, dtype=np.float64) if counts is None else counts.numpy()
             kernels()["table_down"](act.numpy(), code.numpy(), arg.contiguous().numpy(), bk.child_leaves.numpy(),
-                                    bk.edge_map[:, :, 0].contiguous().numpy(), c, bk.start, counts is not None)
+                                    bk.edge_map[:, :, 0].contiguous().numpy(), c, sw, bk.start, counts is not None)
             return True
         if not (bk.kind == CART and len(bk.blocks) == 1 and len(bk.blocks[0].factors) == 2
                 and up.values.is_contiguous()):
@@ -240,7 +245,7 @@ class DownwardPasses:
         c = np.zeros(1, dtype=np.float64) if counts is None else counts.numpy()
         kernels()["cart2_down"](up.values.numpy(), act.numpy(), f1.rows.numpy(), f2.rows.numpy(),
                                 bk.edge_map[:, :, 0].contiguous().numpy(), self.log_weights.detach().numpy(),
-                                c, bk.start, bool(weighted), float(tol), counts is not None)
+                                c, sw, bk.start, bool(weighted), float(tol), counts is not None)
         return True
 
     @staticmethod
@@ -363,8 +368,11 @@ class DownwardPasses:
 
     @torch.no_grad()
     def hard_em_counts(self, x, mask=None, *, tie_tolerance: float = TIE_TOLERANCE,
-                       validate: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                       validate: bool = True, sample_weight=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Counts (W,) float64 of one hard-EM step and the batch log-likelihood (B,).
+
+        Each sample's path counts ``sample_weight[b]`` (a (B,) array of weights >= 0; default
+        1 each), so the counts are ``sum_b sample_weight[b] * counts(x_b)``.
 
         Upward pass with marginal values; downward pass sending a count to the best child of
         each reached sum, chosen without the sum's own weights (unweighted hard EM), except for
@@ -376,6 +384,11 @@ class DownwardPasses:
             x, mask = self.check_batch(x, mask)
         up = self.upward(x, mask, mode="sum", validate=False)
         B = x.shape[0]
+        sw = None
+        if sample_weight is not None:
+            sw = torch.as_tensor(np.asarray(sample_weight, dtype=np.float64).reshape(-1))
+            if sw.shape != (B,) or not bool(torch.isfinite(sw).all()) or bool((sw < 0).any()):
+                raise InvalidInputError(f"sample_weight must be {B} finite weights >= 0, got shape {tuple(sw.shape)}")
         lw = self.log_weights.detach()
         counts = torch.zeros(self.n_weights, dtype=torch.float64)
         neg = torch.full((), NEG_INF, dtype=self.dtype)
@@ -384,7 +397,8 @@ class DownwardPasses:
             # edge ids of a group's member k are consecutive: edge_map[g, k, c] = first + c
             first = bk.edge_map[:, :, 0]
             edges = (first[:, :1] if bk.shape[2] == 1 else first.gather(1, kk)) + sel   # (G, B)
-            counts.index_add_(0, edges.reshape(-1), hit.reshape(-1).to(torch.float64))
+            val = hit.to(torch.float64) if sw is None else hit.to(torch.float64) * sw
+            counts.index_add_(0, edges.reshape(-1), val.reshape(-1))
 
         def choose(i, bk, kk, hit, upv):
             G, C, K = bk.shape
@@ -413,7 +427,7 @@ class DownwardPasses:
             add(bk, kk, sel, hit)
             return sel
 
-        choose.kernel = (False, counts, float(tie_tolerance))
+        choose.kernel = (False, counts, float(tie_tolerance), sw)
         self._downward(up, choose)
         return counts, up.root
 

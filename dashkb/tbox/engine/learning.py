@@ -102,7 +102,7 @@ def initial_counts(spn: CompiledSPN, pseudo_count: float, per: str = "weight") -
 
 def fit_hard_em(spn: CompiledSPN, x, mask=None, *, pseudo_count: float = 20.0, tol: float = 0.05,
                 max_epochs: int = 100, batch_size: int | None = 256, counts=None,
-                accumulate: bool = True, pseudo_per: str = "weight",
+                accumulate: bool = True, pseudo_per: str = "weight", sample_weight=None,
                 rng: np.random.Generator | int | None = None, progress: bool = False) -> FitResult:
     """Hard EM as the DGSM authors did it; updates ``spn``'s weights in place.
 
@@ -126,6 +126,8 @@ def fit_hard_em(spn: CompiledSPN, x, mask=None, *, pseudo_count: float = 20.0, t
         accumulate: keep the counts of every epoch (see above).
         pseudo_per: ``"weight"`` or ``"sum"``, how ``pseudo_count`` is spread
             (:func:`initial_counts`).
+        sample_weight: (N,) weights >= 0, each sample's count (default 1 each); the reported
+            mean log-likelihood is weighted by them.
         rng: randomness of the batch order.
         progress: show a tqdm bar on stderr.
     """
@@ -133,6 +135,12 @@ def fit_hard_em(spn: CompiledSPN, x, mask=None, *, pseudo_count: float = 20.0, t
     if not pseudo_count > 0:
         raise InvalidInputError(f"pseudo_count must be > 0, got {pseudo_count}")
     x, mask = spn.check_batch(x, mask)
+    sw = None
+    if sample_weight is not None:
+        sw = torch.as_tensor(np.asarray(sample_weight, dtype=np.float64).reshape(-1))
+        if sw.shape != (x.shape[0],) or not bool(torch.isfinite(sw).all()) or bool((sw < 0).any()):
+            raise InvalidInputError(f"sample_weight must be {x.shape[0]} finite weights >= 0, got shape "
+                                    f"{tuple(sw.shape)}")
     gen = np.random.default_rng(rng)
     acc = torch.as_tensor(initial_counts(spn, pseudo_count, pseudo_per) if counts is None else
                           np.asarray(counts, dtype=np.float64).copy())
@@ -148,12 +156,17 @@ def fit_hard_em(spn: CompiledSPN, x, mask=None, *, pseudo_count: float = 20.0, t
         if not accumulate:
             acc = start.clone()
         for idx in _batches(x.shape[0], batch_size, gen, True):
-            c, ll = spn.hard_em_counts(x[idx], None if mask is None else mask[idx], validate=False)
+            c, ll = spn.hard_em_counts(x[idx], None if mask is None else mask[idx], validate=False,
+                                       sample_weight=None if sw is None else sw[idx])
             acc += c
             if accumulate:
                 spn.set_log_weights(spn.weights_from_counts(acc))
-            total += float(ll.double().sum())
-            n += idx.numel()
+            if sw is None:
+                total += float(ll.double().sum())
+                n += idx.numel()
+            else:
+                total += float(torch.where(sw[idx] > 0, ll.double() * sw[idx], 0.0).sum())
+                n += float(sw[idx].sum())
         if not accumulate:
             spn.set_log_weights(spn.weights_from_counts(acc))
         if _end_epoch(hist, total, n, bar, tol):
