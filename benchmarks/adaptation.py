@@ -60,49 +60,82 @@ def one_room_per_class(ds, floor_mask, rng) -> list[str]:
     return rooms
 
 
+def halves(ds, rest_mask) -> tuple[np.ndarray, np.ndarray]:
+    """The disjoint halves of the masked places' rooms: sorted by room id, alternately the
+    unlabelled adaptation half (the 1st, 3rd, ... room) and the scored half (the 2nd, 4th, ...)."""
+    ids = sorted(set(ds.room_ids[rest_mask].tolist()))
+    unl = rest_mask & np.isin(ds.room_ids, ids[0::2])
+    return unl, rest_mask & np.isin(ds.room_ids, ids[1::2])
+
+
+def split_rows(ds, floor_mask, rng, semi: bool):
+    """The adaptation rooms (one per class), the labelled adaptation rows, the unlabelled
+    adaptation rows (``semi``: every place of the unlabelled half, labels unread; else none) and
+    the scored mask (the rest of the floor, or its scored half)."""
+    rooms = one_room_per_class(ds, floor_mask, rng)
+    in_rooms = np.isin(ds.room_ids, rooms)
+    adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
+    rest = floor_mask & ~in_rooms
+    if not semi:
+        return rooms, adapt_rows, np.zeros(0, dtype=np.int64), rest
+    unl, scored = halves(ds, rest)
+    return rooms, adapt_rows, np.flatnonzero(unl), scored
+
+
 def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
     from dashkb.tbox.evaluation import evaluate_model
     from dashkb.tbox.adaptation import adapt_model
 
-    rooms = one_room_per_class(ds, floor_mask, rng)
-    in_rooms = np.isin(ds.room_ids, rooms)
-    adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
-    test = ds.subset(floor_mask & ~in_rooms)
+    semi = args.method.startswith("semi_em")
+    rooms, adapt_rows, unl_rows, scored = split_rows(ds, floor_mask, rng, semi or args.halves)
+    if not semi:
+        unl_rows = None
+    test = ds.subset(scored)
     names = info["class_names"]
     before = evaluate_model(model, test, model_classes=names, novel_codes=novel_codes)
     t0, c0 = time.perf_counter(), time.process_time()
     adapted, meta = adapt_model(model, info, ds, adapt_rows, method=args.method, epochs=args.epochs,
                                 learning_rate=args.learning_rate, prior_strength=args.prior_strength,
-                                offset_prior_std=args.offset_prior_std)
+                                offset_prior_std=args.offset_prior_std, unlabelled_rows=unl_rows,
+                                unlabelled_weight=args.unlabelled_weight)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     after = evaluate_model(adapted, test, model_classes=names, novel_codes=novel_codes)
     keep = ("accuracy", "per_class_recall", "novelty_auc", "counts")
     fit = {k: meta["adaptation"][k] for k in ("epochs", "objective_start", "objective_end", "iterations", "kl_nats",
-                                              "root_kl_nats", "class_offsets") if k in meta["adaptation"]}
+                                              "root_kl_nats", "class_offsets", "n_unlabelled", "unlabelled_weight",
+                                              "rounds", "unlabelled_mass") if k in meta["adaptation"]}
     return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "adapt_per_class": meta["per_class"],
+            "unlabelled_places": 0 if unl_rows is None else int(unl_rows.size),
+            "unlabelled_rooms": sorted(set(ds.room_ids[unl_rows].tolist())) if unl_rows is not None else [],
+            "scored_places": int(scored.sum()), "scored_rooms": sorted(set(ds.room_ids[scored].tolist())),
             "adapt_s": round(seconds, 2), "adapt_cpu_s": round(cpu, 2), "fit": fit, "before": {k: before[k] for k in keep},
             "after": {k: after[k] for k in keep}}
 
 
 def tune_strengths(model, info, ds, floor_mask, rng, strengths, args) -> dict:
-    """The ``tune-generated`` experiment on one split: ``all_weights`` at each prior strength,
-    the same adaptation rooms and test places (the generated floors' labelled non-class places
-    as the novel ones)."""
+    """The ``tune-generated`` experiment on one split: ``--method all_weights`` at each prior
+    strength, or ``--method semi_em`` at each unlabelled weight (the halves protocol), the same
+    adaptation rooms and test places (the generated floors' labelled non-class places as the
+    novel ones)."""
     from dashkb.tbox.adaptation import adapt_model
     from dashkb.tbox.evaluation import evaluate_model
 
-    rooms = one_room_per_class(ds, floor_mask, rng)
-    in_rooms = np.isin(ds.room_ids, rooms)
-    adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
-    test = ds.subset(floor_mask & ~in_rooms)
+    semi = args.method == "semi_em"
+    rooms, adapt_rows, unl_rows, scored = split_rows(ds, floor_mask, rng, semi)
+    test = ds.subset(scored)
     names = info["class_names"]
     before = evaluate_model(model, test, model_classes=names)["accuracy"]
     after = {}
     for a in strengths:
-        adapted, _ = adapt_model(model, info, ds, adapt_rows, method="all_weights", epochs=args.epochs,
-                                 prior_strength=a)
+        if semi:
+            adapted, _ = adapt_model(model, info, ds, adapt_rows, method="semi_em", epochs=args.epochs,
+                                     prior_strength=args.prior_strength, unlabelled_rows=unl_rows, unlabelled_weight=a)
+        else:
+            adapted, _ = adapt_model(model, info, ds, adapt_rows, method="all_weights", epochs=args.epochs,
+                                     prior_strength=a)
         after[str(a)] = evaluate_model(adapted, test, model_classes=names)["accuracy"]
-    return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "before": before, "after": after}
+    return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "unlabelled_places": int(unl_rows.size),
+            "scored_places": int(scored.sum()), "before": before, "after": after}
 
 
 def headroom(model, ds, floor_mask) -> dict:
@@ -153,8 +186,9 @@ def main(argv=None) -> int:
     p.add_argument("--generated-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--tune-seeds", type=int, nargs="+", default=[5, 6, 7, 8, 9],
                    help="tune-generated: the generated floors (none of --generated-seeds)")
-    p.add_argument("--strengths", type=float, nargs="+", default=[0.03, 0.1, 0.3, 1.0],
-                   help="tune-generated: all_weights' prior strengths to compare")
+    p.add_argument("--strengths", type=float, nargs="+", default=None,
+                   help="tune-generated: all_weights' prior strengths to compare (default 0.03 0.1 0.3 1), or with "
+                        "--method semi_em its unlabelled weights (default 0.1 0.3 1)")
     p.add_argument("--draws", type=int, default=3, help="room draws per test floor (seeds 0..D-1)")
     p.add_argument("--method", default="map_em", help="a DGSM.adapt method (map_em, the default, soft_em, "
                    "gd_cll, gd_ll), class_prior, root_weights, all_weights, or one of them +class_prior")
@@ -165,13 +199,21 @@ def main(argv=None) -> int:
     p.add_argument("--learning-rate", type=float, default=None, help="the gd_* methods' Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None, help="map_em, root_weights, all_weights "
                    "(default: per class, its number of adaptation places)")
+    p.add_argument("--unlabelled-weight", type=float, default=None, help="semi_em: an unlabelled place's weight "
+                   "(default dashkb.tbox.adaptation.SEMI_EM_UNLABELLED_WEIGHT)")
+    p.add_argument("--halves", action="store_true", help="score only the scored half of the test floor's other "
+                   "rooms, as semi_em always does (so that other methods compare on the same places)")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
+    if args.strengths is None:
+        args.strengths = [0.1, 0.3, 1.0] if args.method == "semi_em" else [0.03, 0.1, 0.3, 1.0]
 
     data = Path(args.data) if args.data else default_data_dir()
     t_start = time.perf_counter()
     result: dict = {"method": args.method, "epochs": args.epochs, "learning_rate": args.learning_rate,
                     "prior_strength": args.prior_strength, "offset_prior_std": args.offset_prior_std,
+                    "unlabelled_weight": args.unlabelled_weight,
+                    "protocol": "halves" if args.halves or args.method.startswith("semi_em") else "rest",
                     "draws": args.draws, "experiments": {}}
     ds = None
     if {"cold", "generated-to-cold", "headroom"} & set(args.experiments):
@@ -225,8 +267,10 @@ def main(argv=None) -> int:
                           + ", ".join(f"a={k}: {100 * v:.1f}" for k, v in r["after"].items()), flush=True)
             mean = {k: float(np.mean([r["after"][k] for r in rows_out])) for k in rows_out[0]["after"]}
             before = float(np.mean([r["before"] for r in rows_out]))
-            best = max(mean, key=lambda k: (round(mean[k], 6), float(k)))      # ties: the stiffer prior
+            # ties: the stiffer prior (all_weights), the smaller unlabelled weight (semi_em)
+            best = max(mean, key=lambda k: (round(mean[k], 6), -float(k) if args.method == "semi_em" else float(k)))
             result["experiments"][exp] = {"splits": rows_out, "before": before, "after": mean, "chosen": float(best)}
+            result["experiments"][exp]["tuned"] = "unlabelled_weight" if args.method == "semi_em" else "prior_strength"
             print(f"== {exp}: {100 * before:.1f} % before; " + ", ".join(f"a={k}: {100 * v:.1f} %" for k, v in mean.items())
                   + f"; chosen a={best}", flush=True)
             continue

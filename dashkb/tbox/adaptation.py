@@ -31,8 +31,9 @@ import numpy as np
 from dashkb.errors import InvalidInputError
 from dashkb.tbox.model_entries import copy_model
 
-__all__ = ["CLASS_OFFSET_PRIOR_STD", "ALL_WEIGHTS_MAX_ITER", "ALL_WEIGHTS_PRIOR_STRENGTH", "adapt_model",
-           "all_weights_objective", "fit_all_weights", "fit_class_offsets", "fit_root_weights", "root_children_values"]
+__all__ = ["CLASS_OFFSET_PRIOR_STD", "ALL_WEIGHTS_MAX_ITER", "ALL_WEIGHTS_PRIOR_STRENGTH", "SEMI_EM_ROUNDS",
+           "SEMI_EM_UNLABELLED_WEIGHT", "adapt_model", "all_weights_objective", "fit_all_weights", "fit_class_offsets",
+           "fit_root_weights", "fit_semi_em", "root_children_values"]
 
 #: The Gaussian prior's standard deviation of a class offset, in temperature units (calibrated
 #: logits): ``docs/decisions/0011-adaptation.md``.
@@ -354,6 +355,115 @@ def fit_all_weights(model, grids, labels, *, temperature: float = 1.0, prior_str
             "evaluations": int(res.nfev), "kl_nats": kl}
 
 
+#: ``semi_em``: EM rounds at most (each one E-step over the unlabelled places' classes and one
+#: hard-EM epoch of every class).
+SEMI_EM_ROUNDS: int = 10
+#: ``semi_em``: the weight of an unlabelled place (times its class posterior) against a labelled
+#: one's 1; chosen on generated floors no experiment tests
+#: (``docs/decisions/0019-19-semi-supervised-adaptation.md``).
+SEMI_EM_UNLABELLED_WEIGHT: float = 0.3
+#: ``semi_em``: a (place, class) pair whose weight is below this is left out of that class's M-step.
+SEMI_EM_MIN_WEIGHT: float = 1e-4
+
+
+def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
+                unlabelled_weight: float = SEMI_EM_UNLABELLED_WEIGHT, prior_strength=None,
+                rounds: int = SEMI_EM_ROUNDS, mask=None, unlabelled_mask=None, rng=None) -> dict:
+    """Semi-supervised ``map_em``: fit the class sub-SPNs of ``model`` (in place) to a few
+    labelled grids and many unlabelled ones of the same building. Each round:
+
+    * E-step: ``g_ik = p(k | u_i)`` of every unlabelled grid under the current weights at
+      temperature T (the labelled grids keep their class: weight 1 for it, 0 for the others);
+    * M-step, per class k: one epoch of ``map_em``'s hard EM,
+      ``w_k = normalise(a_k w0_k + counts(labelled grids of k) + lambda sum_i g_ik counts_k(u_i))``
+      (:func:`~dashkb.tbox.engine.fit_hard_em` with sample weights; ``w0_k`` the trained
+      weights, a Dirichlet prior worth ``a_k`` places).
+
+    It stops after ``rounds`` rounds or when no unlabelled posterior moved by more than 1e-3.
+    Class priors, structure and temperature stay. With ``unlabelled_weight`` 0 it is ``map_em``.
+
+    Args:
+        model: a fitted :class:`~dashkb.tbox.dgsm.DGSM`.
+        grids, mask: the labelled grids; labels: (N,) labels, each one of ``model.classes_``.
+        unlabelled, unlabelled_mask: the unlabelled grids (M >= 0) of the same building.
+        temperature: T > 0 (the model's calibration temperature).
+        unlabelled_weight: ``lambda`` >= 0 (default :data:`SEMI_EM_UNLABELLED_WEIGHT`).
+        prior_strength: ``a``, one number or one per class (> 0); default (None) each class's
+            number of places in the first E-step, ``n_k + lambda sum_i g_ik`` (the trained
+            weights and the new places weigh the same, as ``map_em``'s default).
+        rounds: EM rounds (>= 1).
+        rng: the hard-EM batch order (default the model's ``random_state``).
+
+    Returns:
+        ``{"rounds", "posterior_change", "unlabelled_mass", "prior_strength"}``: rounds run, the
+        largest posterior change of the last round, per class index ``sum_i g_ik`` at the last
+        E-step and the ``a_k`` used.
+    """
+    import torch
+
+    from dashkb.tbox.engine import fit_hard_em
+
+    model._check_fitted()
+    if not isinstance(rounds, (int, np.integer)) or rounds < 1:
+        raise InvalidInputError(f"rounds must be a positive integer, got {rounds!r}")
+    lam = float(unlabelled_weight)
+    if not (np.isfinite(lam) and lam >= 0 and np.isfinite(temperature) and temperature > 0):
+        raise InvalidInputError(f"unlabelled_weight must be >= 0 and temperature > 0, got {unlabelled_weight!r}, "
+                                f"{temperature!r}")
+    cells, shape = model._cells(grids)
+    y = np.asarray(labels).reshape(-1)
+    if y.size != cells.shape[0] or y.size == 0:
+        raise InvalidInputError(f"fit_semi_em wants one label per labelled grid (N >= 1), got {y.size} labels for "
+                                f"{cells.shape[0]} grids")
+    missing = sorted(set(y.tolist()) - set(np.asarray(model.classes_).tolist()))
+    if missing:
+        raise InvalidInputError(f"labels {missing[:5]} are not classes of the model "
+                                f"({np.asarray(model.classes_).tolist()})")
+    x, m = model._evidence(cells, model._mask(mask, shape, cells.shape[0]))
+    ucells, ushape = model._cells(unlabelled, "unlabelled")
+    xu, mu = model._evidence(ucells, model._mask(unlabelled_mask, ushape, ucells.shape[0]))
+    k_n = len(model.spns_)
+    yi = np.searchsorted(model.classes_, y)
+    n_per = np.bincount(yi, minlength=k_n).astype(np.float64)
+    gen = np.random.default_rng(model.random_state if rng is None else rng)
+    lw0 = [np.exp(spn.log_weights.detach().double().numpy()) for spn in model.spns_]
+
+    def posterior():
+        if ucells.shape[0] == 0:
+            return np.zeros((0, k_n))
+        return model.predict_proba(ucells, unlabelled_mask, temperature=float(temperature))
+
+    g = posterior()
+    if prior_strength is None:
+        a = n_per + lam * g.sum(axis=0)
+    else:
+        a = np.broadcast_to(np.asarray(prior_strength, dtype=np.float64), (k_n,)).copy()
+    if not (np.isfinite(a).all() and (a > 0).all()):
+        raise InvalidInputError(f"prior_strength must be finite and > 0, got {prior_strength!r}")
+    change, done = float("inf"), 0
+    for _ in range(int(rounds)):
+        for k, spn in enumerate(model.spns_):
+            own = torch.as_tensor(np.flatnonzero(yi == k))
+            wu = lam * g[:, k]
+            keep = torch.as_tensor(np.flatnonzero(wu >= SEMI_EM_MIN_WEIGHT))
+            if own.numel() + keep.numel() == 0:
+                continue
+            xs = torch.cat([x[own], xu[keep]])
+            ms = torch.cat([m[own], mu[keep]])
+            sw = np.r_[np.ones(own.numel()), wu[keep.numpy()]]
+            fit_hard_em(spn, xs, ms, counts=a[k] * lw0[k], accumulate=False, tol=0.0, max_epochs=1,
+                        batch_size=model.batch_size, sample_weight=sw, rng=gen)
+        done += 1
+        new = posterior()
+        change = float(np.abs(new - g).max()) if g.size else 0.0
+        g = new
+        if change < 1e-3:
+            break
+    return {"rounds": done, "posterior_change": change,
+            "unlabelled_mass": {c: float(v) for c, v in enumerate(g.sum(axis=0))},
+            "prior_strength": {c: float(v) for c, v in enumerate(a)}}
+
+
 def _adapt_root_weights(model, grids, labels, *, temperature: float, prior_strength) -> dict:
     """:func:`fit_root_weights` on ``model`` (in place): its class roots' weights. Returns the
     mean KL(w0 || w) per class [nats], by class index."""
@@ -379,7 +489,7 @@ def _adapt_root_weights(model, grids, labels, *, temperature: float, prior_stren
 
 def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, epochs: int | None = None,
                 learning_rate: float | None = None, prior_strength: float | None = None,
-                offset_prior_std: float | None = None):
+                offset_prior_std: float | None = None, unlabelled_rows=None, unlabelled_weight: float | None = None):
     """Fine-tune a trained model (from :func:`~dashkb.tbox.model_entries.load_trained`) on a few labelled places of a new
     building (:meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`), on a copy.
 
@@ -394,8 +504,10 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     each class sub-SPN's root (:func:`fit_root_weights`, the Dirichlet prior worth
     ``prior_strength`` places), or ``"all_weights"``: every sum weight of the class sub-SPNs
     (:func:`fit_all_weights`, the same prior per sum, ``epochs`` L-BFGS iterations, default
-    :data:`ALL_WEIGHTS_MAX_ITER`), or ``"M+class_prior"``: method M, then the offsets on the
-    adapted model. Measured choices: ``docs/decisions/0011-adaptation.md``,
+    :data:`ALL_WEIGHTS_MAX_ITER`), or ``"semi_em"``: ``map_em`` on the labelled places plus the
+    building's unlabelled places ``unlabelled_rows`` weighed by their class posteriors
+    (:func:`fit_semi_em`, ``epochs`` rounds, default :data:`SEMI_EM_ROUNDS`), or
+    ``"M+class_prior"``: method M, then the offsets on the adapted model. Measured choices: ``docs/decisions/0011-adaptation.md``,
     ``docs/decisions/0018-19-adaptation-below-the-roots.md``.
 
     Args:
@@ -409,6 +521,9 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
             :data:`ALL_WEIGHTS_PRIOR_STRENGTH`).
         offset_prior_std: ``class_prior``: the offsets' prior standard deviation in
             temperature units (default :data:`~dashkb.tbox.adaptation.CLASS_OFFSET_PRIOR_STD`).
+        unlabelled_rows: ``semi_em``: the building's unlabelled places (their labels are not
+            read; none of ``rows``).
+        unlabelled_weight: ``semi_em``'s ``lambda`` (default :data:`SEMI_EM_UNLABELLED_WEIGHT`).
 
     Returns:
         ``(adapted model, info)``: info as the trained model's with ``n_train``, ``per_class``,
@@ -417,7 +532,9 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         ``class_offsets``: the fitted offsets in nats, by class name; for ``root_weights``
         ``root_kl_nats``: KL(trained || adapted) of each class root's weights; for
         ``all_weights`` ``objective_start``, ``objective_end``, ``iterations`` and ``kl_nats``,
-        the sum over each class's sums of KL(trained || adapted)).
+        the sum over each class's sums of KL(trained || adapted); for ``semi_em``
+        ``n_unlabelled``, ``unlabelled_weight``, ``rounds`` and ``unlabelled_mass``, the
+        unlabelled places' summed posterior per class).
     """
     from dashkb.tbox.dataset import with_classes
 
@@ -432,18 +549,33 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     method = method or "map_em"
     inner = method[: -len("+class_prior")] if method.endswith("+class_prior") else (
         None if method == "class_prior" else method)
-    inner_methods = tuple(getattr(model, "ADAPTATIONS", ())) + ("root_weights", "all_weights")
+    inner_methods = tuple(getattr(model, "ADAPTATIONS", ())) + ("root_weights", "all_weights", "semi_em")
     if inner is not None and inner not in inner_methods:
         raise InvalidInputError(f"adaptation method must be class_prior, one of {inner_methods} "
                                 f"or one of them +class_prior, got {method!r}")
-    epochs = (ALL_WEIGHTS_MAX_ITER if inner == "all_weights" else 10) if epochs is None else int(epochs)
+    epochs = ({"all_weights": ALL_WEIGHTS_MAX_ITER, "semi_em": SEMI_EM_ROUNDS}.get(inner, 10) if epochs is None
+              else int(epochs))
+    unl = np.zeros(0, dtype=np.int64) if unlabelled_rows is None else np.asarray(unlabelled_rows, dtype=np.int64)
+    if inner == "semi_em":
+        if unl.size == 0:
+            raise InvalidInputError("semi_em needs the building's unlabelled places (none given)")
+        if np.isin(unl, rows).any() or unl.min() < 0 or unl.max() >= dataset.labels.size:
+            raise InvalidInputError(f"unlabelled places must be rows of the dataset [0, {dataset.labels.size}) and "
+                                    f"none of the {rows.size} labelled ones")
+    elif unl.size:
+        raise InvalidInputError(f"unlabelled places are for semi_em only, not {method!r}")
+    lam = SEMI_EM_UNLABELLED_WEIGHT if unlabelled_weight is None else float(unlabelled_weight)
     lr = 0.002 if learning_rate is None else float(learning_rate)
     strength = None if prior_strength is None else float(prior_strength)
     std = CLASS_OFFSET_PRIOR_STD if offset_prior_std is None else float(offset_prior_std)
     adapted = copy_model(model)
     t0 = time.perf_counter()
-    root_kl = all_fit = None
-    if inner == "all_weights":
+    root_kl = all_fit = semi_fit = None
+    if inner == "semi_em":
+        semi_fit = fit_semi_em(adapted, dataset.cells[rows], labels, dataset.cells[unl],
+                               temperature=float(info.get("temperature", 1.0)), unlabelled_weight=lam,
+                               prior_strength=strength, rounds=epochs)
+    elif inner == "all_weights":
         all_fit = fit_all_weights(adapted, dataset.cells[rows], labels, temperature=float(info.get("temperature", 1.0)),
                                   prior_strength=ALL_WEIGHTS_PRIOR_STRENGTH if strength is None else strength,
                                   max_iter=epochs)
@@ -483,6 +615,10 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
             objective_start=round(all_fit["objective_start"], 4), objective_end=round(all_fit["objective_end"], 4),
             iterations=all_fit["iterations"],
             kl_nats={names[int(adapted.classes_[c])]: round(v, 4) for c, v in all_fit["kl_nats"].items()})
+    if semi_fit is not None:
+        out["adaptation"].update(
+            n_unlabelled=int(unl.size), unlabelled_weight=lam, rounds=semi_fit["rounds"],
+            unlabelled_mass={names[int(adapted.classes_[c])]: round(v, 2) for c, v in semi_fit["unlabelled_mass"].items()})
     if root_kl is not None:
         out["adaptation"]["root_kl_nats"] = {names[int(adapted.classes_[c])]: round(v, 4) for c, v in root_kl.items()}
     return adapted, out

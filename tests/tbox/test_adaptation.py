@@ -257,3 +257,77 @@ def test_fit_all_weights_raises_the_labelled_cll_and_a_stiff_prior_keeps_the_mod
         fit_all_weights(copy_model(model), xb, yb, prior_strength=-1.0)
     with pytest.raises(InvalidInputError, match="max_iter"):
         fit_all_weights(copy_model(model), xb, yb, max_iter=0)
+
+
+# -- semi-supervised EM -------------------------------------------------------------------------
+
+def test_semi_em_one_round_is_the_em_step_by_hand(one_thread):
+    """One round of fit_semi_em against the step computed sample by sample: the unlabelled
+    grids' posteriors at T, then per class normalise(a_k w0_k + the labelled grids' hard-EM
+    counts + lambda sum_i g_ik counts(u_i)), a_k = n_k + lambda sum_i g_ik."""
+    import torch
+
+    from dashkb.tbox.adaptation import fit_semi_em
+    from dashkb.tbox.models import copy_model
+
+    model, small_grids = _tiny_model()
+    model.tol = 0.0
+    xb, yb = small_grids(2, np.random.default_rng(7))
+    xu, _ = small_grids(3, np.random.default_rng(8))
+    t, lam = 4.0, 0.5
+    g = model.predict_proba(xu, temperature=t)
+    cu, _ = model._cells(xu)
+    xu_t, mu_t = model._evidence(cu, None)
+    cb, _ = model._cells(xb)
+    xb_t, mb_t = model._evidence(cb, None)
+    yi = np.searchsorted(model.classes_, yb)
+    want = []
+    for k, spn in enumerate(model.spns_):
+        w0 = np.exp(spn.log_weights.detach().double().numpy())
+        a = (yi == k).sum() + lam * g[:, k].sum()
+        c = a * w0
+        for i in np.flatnonzero(yi == k):                  # labelled: their own class only, weight 1
+            c = c + spn.hard_em_counts(xb_t[i:i + 1], mb_t[i:i + 1])[0].numpy()
+        for i in range(cu.shape[0]):
+            c = c + lam * g[i, k] * spn.hard_em_counts(xu_t[i:i + 1], mu_t[i:i + 1])[0].numpy()
+        want.append(spn.weights_from_counts(torch.as_tensor(c)).double().numpy())
+    got = copy_model(model)
+    r = fit_semi_em(got, xb, yb, xu, temperature=t, unlabelled_weight=lam, rounds=1)
+    assert r["rounds"] == 1
+    for k, spn in enumerate(got.spns_):
+        np.testing.assert_allclose(np.exp(spn.log_weights.detach().double().numpy()), np.exp(want[k]), atol=2e-4)
+        assert r["prior_strength"][k] == pytest.approx((yi == k).sum() + lam * g[:, k].sum())
+    # the posteriors were those of the step's start: the adapted model gives other ones
+    assert not np.allclose(got.predict_proba(xu, temperature=t), g, atol=1e-6)
+    np.testing.assert_array_equal(got.class_prior_, model.class_prior_)
+
+
+def test_semi_em_without_unlabelled_weight_is_map_em_and_labels_stay_fixed(one_thread):
+    from dashkb.tbox.adaptation import fit_semi_em
+    from dashkb.tbox.models import copy_model
+
+    model, small_grids = _tiny_model()
+    model.tol = 0.0
+    xb, yb = small_grids(2, np.random.default_rng(7))
+    xu, _ = small_grids(3, np.random.default_rng(8))
+    ref = copy_model(model).adapt(xb, yb, method="map_em", epochs=3)
+    semi = copy_model(model)
+    fit_semi_em(semi, xb, yb, xu, temperature=4.0, unlabelled_weight=0.0, rounds=3)
+    for a_, b_ in zip(semi.spns_, ref.spns_):
+        np.testing.assert_allclose(a_.log_weights.detach().numpy(), b_.log_weights.detach().numpy(), atol=1e-6)
+    # the labelled grids count for their given class whatever the model thinks: flipping the
+    # labels of the labelled grids changes the fit, while the unlabelled ones are weighed by posterior
+    flipped = copy_model(model)
+    fit_semi_em(flipped, xb, yb[::-1].copy(), xu, temperature=4.0, unlabelled_weight=0.5, rounds=1)
+    same = copy_model(model)
+    fit_semi_em(same, xb, yb, xu, temperature=4.0, unlabelled_weight=0.5, rounds=1)
+    assert any(not np.allclose(a_.log_weights.detach().numpy(), b_.log_weights.detach().numpy())
+               for a_, b_ in zip(flipped.spns_, same.spns_))
+    with pytest.raises(InvalidInputError, match="unlabelled_weight"):
+        fit_semi_em(copy_model(model), xb, yb, xu, unlabelled_weight=-1.0)
+    with pytest.raises(InvalidInputError, match="rounds"):
+        fit_semi_em(copy_model(model), xb, yb, xu, rounds=0)
+    with pytest.raises(InvalidInputError, match="unlabelled"):
+        fit_semi_em(copy_model(model), xb, yb, xu[:, :3])
+    with pytest.raises(InvalidInputError, match="labels"):
+        fit_semi_em(copy_model(model), xb, np.full(yb.size, 99), xu)
