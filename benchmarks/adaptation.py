@@ -68,10 +68,10 @@ def halves(ds, rest_mask) -> tuple[np.ndarray, np.ndarray]:
     return unl, rest_mask & np.isin(ds.room_ids, ids[1::2])
 
 
-def split_rows(ds, floor_mask, rng, semi: bool):
+def split_rows(ds, floor_mask, rng, semi: bool, fold: int = 0):
     """The adaptation rooms (one per class), the labelled adaptation rows, the unlabelled
     adaptation rows (``semi``: every place of the unlabelled half, labels unread; else none) and
-    the scored mask (the rest of the floor, or its scored half)."""
+    the scored mask (the rest of the floor, or its scored half; ``fold`` 1 swaps the halves)."""
     rooms = one_room_per_class(ds, floor_mask, rng)
     in_rooms = np.isin(ds.room_ids, rooms)
     adapt_rows = np.flatnonzero(floor_mask & in_rooms & ds.is_known)
@@ -79,15 +79,17 @@ def split_rows(ds, floor_mask, rng, semi: bool):
     if not semi:
         return rooms, adapt_rows, np.zeros(0, dtype=np.int64), rest
     unl, scored = halves(ds, rest)
+    if fold == 1:
+        unl, scored = scored, unl
     return rooms, adapt_rows, np.flatnonzero(unl), scored
 
 
-def run_split(model, info, ds, floor_mask, novel_codes, rng, args) -> dict:
+def run_split(model, info, ds, floor_mask, novel_codes, rng, args, fold: int = 0) -> dict:
     from dashkb.tbox.evaluation import evaluate_model
     from dashkb.tbox.adaptation import adapt_model
 
     semi = args.method.startswith("semi_em")
-    rooms, adapt_rows, unl_rows, scored = split_rows(ds, floor_mask, rng, semi or args.halves)
+    rooms, adapt_rows, unl_rows, scored = split_rows(ds, floor_mask, rng, semi or args.halves, fold)
     if not semi:
         unl_rows = None
     test = ds.subset(scored)
@@ -203,8 +205,12 @@ def main(argv=None) -> int:
                    "(default dashkb.tbox.adaptation.SEMI_EM_UNLABELLED_WEIGHT)")
     p.add_argument("--halves", action="store_true", help="score only the scored half of the test floor's other "
                    "rooms, as semi_em always does (so that other methods compare on the same places)")
+    p.add_argument("--both-folds", action="store_true", help="with the halves: also the swapped fold (the scored "
+                   "half unlabelled, the unlabelled half scored), a row each")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
+    halved = args.halves or args.method.startswith("semi_em")
+    folds = (0, 1) if args.both_folds and halved else (0,)
     if args.strengths is None:
         args.strengths = [0.1, 0.3, 1.0] if args.method == "semi_em" else [0.03, 0.1, 0.3, 1.0]
 
@@ -213,7 +219,7 @@ def main(argv=None) -> int:
     result: dict = {"method": args.method, "epochs": args.epochs, "learning_rate": args.learning_rate,
                     "prior_strength": args.prior_strength, "offset_prior_std": args.offset_prior_std,
                     "unlabelled_weight": args.unlabelled_weight,
-                    "protocol": "halves" if args.halves or args.method.startswith("semi_em") else "rest",
+                    "protocol": "halves" if halved else "rest", "folds": list(folds),
                     "draws": args.draws, "experiments": {}}
     ds = None
     if {"cold", "generated-to-cold", "headroom"} & set(args.experiments):
@@ -233,12 +239,12 @@ def main(argv=None) -> int:
             for floor in args.floors:
                 model, info = init if init is not None else models.default_model(
                     f"cold:stockholm-{floor}", data_dir=data, progress=True)
-                for d in range(args.draws):
+                for d, fold in [(d, f) for d in range(args.draws) for f in folds]:
                     r = run_split(model, info, ds, ds.floors == floor, AUTHORS_NOVEL_CODES,
-                                  np.random.default_rng(d), args)
-                    r.update(test_floor=floor, draw=d, model=info.get("name"))
+                                  np.random.default_rng(d), args, fold)
+                    r.update(test_floor=floor, draw=d, fold=fold, model=info.get("name"))
                     rows_out.append(r)
-                    print(f"{exp} floor {floor} draw {d}: {100 * r['before']['accuracy']:.1f} -> "
+                    print(f"{exp} floor {floor} draw {d} fold {fold}: {100 * r['before']['accuracy']:.1f} -> "
                           f"{100 * r['after']['accuracy']:.1f} %  AUC {r['before']['novelty_auc']} -> "
                           f"{r['after']['novelty_auc']}  rooms {r['rooms']}", flush=True)
         elif exp == "headroom":
@@ -282,11 +288,12 @@ def main(argv=None) -> int:
             gen_ds = build_world_place_dataset([generated_office_floor(s) for s in args.generated_seeds],
                                                progress=True)
             for floor in sorted(set(gen_ds.floors.tolist())):
-                for d in range(args.draws):
-                    r = run_split(model, info, gen_ds, gen_ds.floors == floor, None, np.random.default_rng(d), args)
-                    r.update(test_floor=floor, draw=d, model=info.get("name"))
+                for d, fold in [(d, f) for d in range(args.draws) for f in folds]:
+                    r = run_split(model, info, gen_ds, gen_ds.floors == floor, None, np.random.default_rng(d), args,
+                                  fold)
+                    r.update(test_floor=floor, draw=d, fold=fold, model=info.get("name"))
                     rows_out.append(r)
-                    print(f"{exp} {floor} draw {d}: {100 * r['before']['accuracy']:.1f} -> "
+                    print(f"{exp} {floor} draw {d} fold {fold}: {100 * r['before']['accuracy']:.1f} -> "
                           f"{100 * r['after']['accuracy']:.1f} %  AUC {r['before']['novelty_auc']} -> "
                           f"{r['after']['novelty_auc']}", flush=True)
         else:
