@@ -175,10 +175,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
         pool &= np.isin(ds.room_ids, args.rooms)
     rows = np.flatnonzero(pool)
     hyper = {"random_state": args.seed, **_hyper(args.hyper)}
+    unlabelled = None
+    if args.init and args.adapt == "semi_em":
+        if not args.rooms:
+            raise InvalidInputError("--adapt semi_em needs --rooms: the labelled rooms (the other places of --floors "
+                                    "are its unlabelled places)")
+        unlabelled = np.flatnonzero(np.isin(ds.floors, floors) & ~np.isin(ds.room_ids, args.rooms))
+    elif args.unlabelled_weight is not None:
+        raise InvalidInputError("--unlabelled-weight is for --init with --adapt semi_em only")
     if args.init:
         init, init_info = load_trained(args.init)
         model, meta = adapt_model(init, init_info, ds, rows, method=args.adapt, epochs=args.epochs,
-                                  learning_rate=args.learning_rate, prior_strength=args.prior_strength)
+                                  learning_rate=args.learning_rate, prior_strength=args.prior_strength,
+                                  unlabelled_rows=unlabelled, unlabelled_weight=args.unlabelled_weight)
         what = f"adapted {args.init} ({args.adapt}, {meta['adaptation']['epochs']} epochs) with"
     else:
         if len(np.unique(ds.labels[rows])) < 2:
@@ -334,18 +343,21 @@ def add_train(sub) -> None:
     p.add_argument("--init", metavar="MODEL", help="fine-tune this trained model (a `dashkb train` model or a "
                    "shipped/cached default model) from its weights instead of training anew")
     p.add_argument("--adapt", choices=("map_em", "gd_cll", "gd_ll", "soft_em", "class_prior", "map_em+class_prior",
-                                       "root_weights", "all_weights"),
+                                       "root_weights", "all_weights", "semi_em"),
                    default="map_em",
                    help="with --init: the fine-tuning (default map_em: hard EM with the trained weights as a "
                         "Dirichlet prior; gd_cll: Adam on the conditional log-likelihood; class_prior: only the "
                         "class weights, a MAP fit of one log-offset per class; root_weights: only each class "
                         "root's weights, a MAP fit of the conditional log-likelihood; all_weights: every sum's "
-                        "weights, that MAP fit through the whole network)")
+                        "weights, that MAP fit through the whole network; semi_em: map_em on the --rooms plus every "
+                        "other place of --floors unlabelled, weighted by its class posterior)")
     p.add_argument("--epochs", type=int, default=None, help="with --init: fine-tuning epochs (default 10; "
-                   "all_weights: L-BFGS iterations, default 30)")
+                   "all_weights: L-BFGS iterations, default 30; semi_em: EM rounds, default 10)")
+    p.add_argument("--unlabelled-weight", type=float, default=None, help="with --adapt semi_em: an unlabelled "
+                   "place's weight against a labelled one's 1 (default 0.3)")
     p.add_argument("--learning-rate", type=float, default=None, help="with --init and gd_*: Adam step (default 0.002)")
     p.add_argument("--prior-strength", type=float, default=None,
-                   help="with --init and map_em, root_weights or all_weights: the trained weights' worth in samples "
+                   help="with --init and map_em, root_weights, all_weights or semi_em: the trained weights' worth in samples "
                         "per sum (default: each class's number of adaptation places; all_weights 0.1)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (and MODEL.meta.json)")
     add_dgsm(p)

@@ -365,5 +365,18 @@ def test_cli_train_more_classes_then_adapt_to_a_few_rooms(synthetic, tmp_path, c
     adapted_w = DGSM.load(mw)
     np.testing.assert_array_equal(adapted_w.class_prior_, trained.class_prior_)
     assert balanced_cll(adapted_w) > balanced_cll(trained)
+    # semi_em: the other places of floor 3 are its unlabelled places; with them the fit differs
+    # from map_em's on the same rooms and rounds
+    ms = tmp_path / "ms.dgsm"
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--floors", "3", "--rooms", *rooms,
+                 "--adapt", "semi_em", "--epochs", "2", "--unlabelled-weight", "0.5", "--out", str(ms)]) == 0
+    sm = json.loads((tmp_path / "ms.dgsm.meta.json").read_text())["adaptation"]
+    assert sm["method"] == "semi_em" and sm["unlabelled_weight"] == 0.5 and 1 <= sm["rounds"] <= 2
+    assert sm["n_unlabelled"] == int((on3 & ~np.isin(ds.room_ids, rooms)).sum()) > 0
+    assert sum(sm["unlabelled_mass"].values()) == pytest.approx(sm["n_unlabelled"], rel=1e-3)
+    assert not np.allclose(DGSM.load(ms).score_samples(g), DGSM.load(ma).score_samples(g))
+    assert main(["train", "--dataset", str(path), "--init", str(m5), "--floors", "3", "--adapt", "semi_em",
+                 "--out", str(ms)]) == 2
+    assert "--rooms" in capsys.readouterr().err
     assert main(["train", "--dataset", str(path), "--init", str(m5), "--rooms", "9-XX-1", "--out", str(ma)]) == 2
     assert "9-XX-1" in capsys.readouterr().err
