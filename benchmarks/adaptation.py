@@ -99,13 +99,14 @@ def run_split(model, info, ds, floor_mask, novel_codes, rng, args, fold: int = 0
     adapted, meta = adapt_model(model, info, ds, adapt_rows, method=args.method, epochs=args.epochs,
                                 learning_rate=args.learning_rate, prior_strength=args.prior_strength,
                                 offset_prior_std=args.offset_prior_std, unlabelled_rows=unl_rows,
-                                unlabelled_weight=args.unlabelled_weight)
+                                unlabelled_weight=args.unlabelled_weight, gate_novel=args.gate_novel)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     after = evaluate_model(adapted, test, model_classes=names, novel_codes=novel_codes)
     keep = ("accuracy", "per_class_recall", "novelty_auc", "counts")
     fit = {k: meta["adaptation"][k] for k in ("epochs", "objective_start", "objective_end", "iterations", "kl_nats",
                                               "root_kl_nats", "class_offsets", "n_unlabelled", "unlabelled_weight",
-                                              "rounds", "unlabelled_mass") if k in meta["adaptation"]}
+                                              "rounds", "unlabelled_mass", "gate_novel", "n_novel")
+           if k in meta["adaptation"]}
     return {"rooms": rooms, "adapt_places": int(adapt_rows.size), "adapt_per_class": meta["per_class"],
             "unlabelled_places": 0 if unl_rows is None else int(unl_rows.size),
             "unlabelled_rooms": sorted(set(ds.room_ids[unl_rows].tolist())) if unl_rows is not None else [],
@@ -131,7 +132,8 @@ def tune_strengths(model, info, ds, floor_mask, rng, strengths, args) -> dict:
     for a in strengths:
         if semi:
             adapted, _ = adapt_model(model, info, ds, adapt_rows, method="semi_em", epochs=args.epochs,
-                                     prior_strength=args.prior_strength, unlabelled_rows=unl_rows, unlabelled_weight=a)
+                                     prior_strength=args.prior_strength, unlabelled_rows=unl_rows, unlabelled_weight=a,
+                                     gate_novel=args.gate_novel)
         else:
             adapted, _ = adapt_model(model, info, ds, adapt_rows, method="all_weights", epochs=args.epochs,
                                      prior_strength=a)
@@ -205,6 +207,8 @@ def main(argv=None) -> int:
                    "(default dashkb.tbox.adaptation.SEMI_EM_UNLABELLED_WEIGHT)")
     p.add_argument("--halves", action="store_true", help="score only the scored half of the test floor's other "
                    "rooms, as semi_em always does (so that other methods compare on the same places)")
+    p.add_argument("--gate-novel", type=int, choices=(0, 1), default=None, help="semi_em: 1 leaves out the "
+                   "unlabelled places the trained model calls novel (default dashkb.tbox.adaptation.SEMI_EM_GATE_NOVEL)")
     p.add_argument("--both-folds", action="store_true", help="with the halves: also the swapped fold (the scored "
                    "half unlabelled, the unlabelled half scored), a row each")
     p.add_argument("--json", metavar="FILE")
@@ -218,7 +222,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     result: dict = {"method": args.method, "epochs": args.epochs, "learning_rate": args.learning_rate,
                     "prior_strength": args.prior_strength, "offset_prior_std": args.offset_prior_std,
-                    "unlabelled_weight": args.unlabelled_weight,
+                    "unlabelled_weight": args.unlabelled_weight, "gate_novel": args.gate_novel,
                     "protocol": "halves" if halved else "rest", "folds": list(folds),
                     "draws": args.draws, "experiments": {}}
     ds = None

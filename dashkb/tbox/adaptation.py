@@ -362,13 +362,16 @@ SEMI_EM_ROUNDS: int = 10
 #: one's 1; chosen on generated floors no experiment tests
 #: (``docs/decisions/0019-19-semi-supervised-adaptation.md``).
 SEMI_EM_UNLABELLED_WEIGHT: float = 0.3
+#: ``semi_em``: whether the unlabelled places the trained model calls novel are left out.
+SEMI_EM_GATE_NOVEL: bool = False
 #: ``semi_em``: a (place, class) pair whose weight is below this is left out of that class's M-step.
 SEMI_EM_MIN_WEIGHT: float = 1e-4
 
 
 def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
                 unlabelled_weight: float = SEMI_EM_UNLABELLED_WEIGHT, prior_strength=None,
-                rounds: int = SEMI_EM_ROUNDS, mask=None, unlabelled_mask=None, rng=None) -> dict:
+                rounds: int = SEMI_EM_ROUNDS, mask=None, unlabelled_mask=None, novelty_threshold=None,
+                rng=None) -> dict:
     """Semi-supervised ``map_em``: fit the class sub-SPNs of ``model`` (in place) to a few
     labelled grids and many unlabelled ones of the same building. Each round:
 
@@ -379,7 +382,8 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
       (:func:`~dashkb.tbox.engine.fit_hard_em` with sample weights; ``w0_k`` the trained
       weights, a Dirichlet prior worth ``a_k`` places).
 
-    It stops after ``rounds`` rounds or when no unlabelled posterior moved by more than 1e-3.
+    It stops after ``rounds`` rounds or when no unlabelled posterior moved by more than 1e-3 in
+    a round (without any weighed unlabelled grid it runs every round).
     Class priors, structure and temperature stay. With ``unlabelled_weight`` 0 it is ``map_em``.
 
     Args:
@@ -392,12 +396,15 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
             number of places in the first E-step, ``n_k + lambda sum_i g_ik`` (the trained
             weights and the new places weigh the same, as ``map_em``'s default).
         rounds: EM rounds (>= 1).
+        novelty_threshold: if given, the unlabelled grids the trained model scores below it
+            (:meth:`~dashkb.tbox.dgsm.DGSM.score_samples`: novel, of no class) weigh 0.
         rng: the hard-EM batch order (default the model's ``random_state``).
 
     Returns:
-        ``{"rounds", "posterior_change", "unlabelled_mass", "prior_strength"}``: rounds run, the
-        largest posterior change of the last round, per class index ``sum_i g_ik`` at the last
-        E-step and the ``a_k`` used.
+        ``{"rounds", "posterior_change", "unlabelled_mass", "prior_strength", "n_novel"}``:
+        rounds run, the largest posterior change of the last round, per class index
+        ``sum_i g_ik`` at the last E-step (of the grids not novel), the ``a_k`` used and the
+        number of unlabelled grids left out as novel.
     """
     import torch
 
@@ -428,10 +435,14 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
     gen = np.random.default_rng(model.random_state if rng is None else rng)
     lw0 = [np.exp(spn.log_weights.detach().double().numpy()) for spn in model.spns_]
 
+    inside = np.ones(ucells.shape[0], dtype=bool)
+    if novelty_threshold is not None and ucells.shape[0]:
+        inside = model.score_samples(ucells, unlabelled_mask) >= float(novelty_threshold)
+
     def posterior():
         if ucells.shape[0] == 0:
             return np.zeros((0, k_n))
-        return model.predict_proba(ucells, unlabelled_mask, temperature=float(temperature))
+        return model.predict_proba(ucells, unlabelled_mask, temperature=float(temperature)) * inside[:, None]
 
     g = posterior()
     if prior_strength is None:
@@ -441,6 +452,7 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
     if not (np.isfinite(a).all() and (a > 0).all()):
         raise InvalidInputError(f"prior_strength must be finite and > 0, got {prior_strength!r}")
     change, done = float("inf"), 0
+    weighed = lam > 0 and bool(inside.any())
     for _ in range(int(rounds)):
         for k, spn in enumerate(model.spns_):
             own = torch.as_tensor(np.flatnonzero(yi == k))
@@ -457,11 +469,11 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
         new = posterior()
         change = float(np.abs(new - g).max()) if g.size else 0.0
         g = new
-        if change < 1e-3:
+        if weighed and change < 1e-3:
             break
     return {"rounds": done, "posterior_change": change,
             "unlabelled_mass": {c: float(v) for c, v in enumerate(g.sum(axis=0))},
-            "prior_strength": {c: float(v) for c, v in enumerate(a)}}
+            "prior_strength": {c: float(v) for c, v in enumerate(a)}, "n_novel": int((~inside).sum())}
 
 
 def _adapt_root_weights(model, grids, labels, *, temperature: float, prior_strength) -> dict:
@@ -489,7 +501,8 @@ def _adapt_root_weights(model, grids, labels, *, temperature: float, prior_stren
 
 def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, epochs: int | None = None,
                 learning_rate: float | None = None, prior_strength: float | None = None,
-                offset_prior_std: float | None = None, unlabelled_rows=None, unlabelled_weight: float | None = None):
+                offset_prior_std: float | None = None, unlabelled_rows=None, unlabelled_weight: float | None = None,
+                gate_novel: bool | None = None):
     """Fine-tune a trained model (from :func:`~dashkb.tbox.model_entries.load_trained`) on a few labelled places of a new
     building (:meth:`DGSM.adapt <dashkb.tbox.dgsm.DGSM.adapt>`), on a copy.
 
@@ -524,6 +537,8 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
         unlabelled_rows: ``semi_em``: the building's unlabelled places (their labels are not
             read; none of ``rows``).
         unlabelled_weight: ``semi_em``'s ``lambda`` (default :data:`SEMI_EM_UNLABELLED_WEIGHT`).
+        gate_novel: ``semi_em``: leave out the unlabelled places the trained model calls novel
+            (below ``info["novelty_threshold"]``; default :data:`SEMI_EM_GATE_NOVEL`).
 
     Returns:
         ``(adapted model, info)``: info as the trained model's with ``n_train``, ``per_class``,
@@ -572,9 +587,13 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
     t0 = time.perf_counter()
     root_kl = all_fit = semi_fit = None
     if inner == "semi_em":
+        gate = SEMI_EM_GATE_NOVEL if gate_novel is None else bool(gate_novel)
+        if gate and info.get("novelty_threshold") is None:
+            raise InvalidInputError("gate_novel needs the model's novelty_threshold (its info has none)")
         semi_fit = fit_semi_em(adapted, dataset.cells[rows], labels, dataset.cells[unl],
                                temperature=float(info.get("temperature", 1.0)), unlabelled_weight=lam,
-                               prior_strength=strength, rounds=epochs)
+                               prior_strength=strength, rounds=epochs,
+                               novelty_threshold=float(info["novelty_threshold"]) if gate else None)
     elif inner == "all_weights":
         all_fit = fit_all_weights(adapted, dataset.cells[rows], labels, temperature=float(info.get("temperature", 1.0)),
                                   prior_strength=ALL_WEIGHTS_PRIOR_STRENGTH if strength is None else strength,
@@ -617,7 +636,8 @@ def adapt_model(model, info: dict, dataset, rows, *, method: str | None = None, 
             kl_nats={names[int(adapted.classes_[c])]: round(v, 4) for c, v in all_fit["kl_nats"].items()})
     if semi_fit is not None:
         out["adaptation"].update(
-            n_unlabelled=int(unl.size), unlabelled_weight=lam, rounds=semi_fit["rounds"],
+            n_unlabelled=int(unl.size), unlabelled_weight=lam, rounds=semi_fit["rounds"], gate_novel=gate,
+            n_novel=semi_fit["n_novel"],
             unlabelled_mass={names[int(adapted.classes_[c])]: round(v, 2) for c, v in semi_fit["unlabelled_mass"].items()})
     if root_kl is not None:
         out["adaptation"]["root_kl_nats"] = {names[int(adapted.classes_[c])]: round(v, 4) for c, v in root_kl.items()}

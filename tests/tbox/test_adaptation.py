@@ -315,6 +315,16 @@ def test_semi_em_without_unlabelled_weight_is_map_em_and_labels_stay_fixed(one_t
     fit_semi_em(semi, xb, yb, xu, temperature=4.0, unlabelled_weight=0.0, rounds=3)
     for a_, b_ in zip(semi.spns_, ref.spns_):
         np.testing.assert_allclose(a_.log_weights.detach().numpy(), b_.log_weights.detach().numpy(), atol=1e-6)
+    # every unlabelled grid below the novelty threshold: none takes part, which is map_em again
+    gated = copy_model(model)
+    r = fit_semi_em(gated, xb, yb, xu, temperature=4.0, unlabelled_weight=0.5, rounds=3, novelty_threshold=np.inf)
+    assert r["n_novel"] == len(xu) and sum(r["unlabelled_mass"].values()) == 0.0
+    for a_, b_ in zip(gated.spns_, ref.spns_):
+        np.testing.assert_allclose(a_.log_weights.detach().numpy(), b_.log_weights.detach().numpy(), atol=1e-6)
+    low = model.score_samples(xu) < np.median(model.score_samples(xu))
+    r = fit_semi_em(copy_model(model), xb, yb, xu, temperature=4.0, unlabelled_weight=0.5, rounds=1,
+                    novelty_threshold=float(np.median(model.score_samples(xu))))
+    assert r["n_novel"] == int(low.sum())
     # the labelled grids count for their given class whatever the model thinks: flipping the
     # labels of the labelled grids changes the fit, while the unlabelled ones are weighed by posterior
     flipped = copy_model(model)
