@@ -24,6 +24,13 @@ With ``--experiments tune-generated``: the prior strength of ``--method all_weig
 no other experiment tests (``--tune-seeds``, default 5..9; the shipped COLD model adapted to
 each, every ``--strengths`` value on the same rooms), the best mean chosen (ties: the stiffer).
 
+With ``--method semi_em`` (:func:`dashkb.tbox.adaptation.fit_semi_em`) the test floor's other
+rooms, sorted by room id, are split alternately into two disjoint halves: the 1st, 3rd, ...
+room's places are the unlabelled adaptation places (their labels unread), the 2nd, 4th, ...
+room's are scored, before and after (``--both-folds`` also runs the swapped halves as a second
+row; ``--halves`` scores any other method on the same scored half). ``tune-generated`` with
+``--method semi_em`` compares its unlabelled weights (``--strengths``; ties: the smaller).
+
 Figures: class accuracy (mean of per-class recall, the paper's), per-class recall, novelty ROC
 AUC (known test places vs the novel ones: the authors' novel codes on COLD, every labelled
 non-class place on generated floors), before and after; means over the test floors and the room
@@ -32,7 +39,8 @@ draws (``--draws``, seeds 0..D-1).
 Usage::
 
     .venv/bin/python benchmarks/adaptation.py --cold-dataset /tmp/cold.npz [--draws 3] \\
-        [--method map_em|all_weights|...] [--offset-prior-std 2] [--prior-strength S] [--epochs N] \\
+        [--method map_em|all_weights|semi_em|...] [--offset-prior-std 2] [--prior-strength S] [--epochs N] \\
+        [--unlabelled-weight L] [--gate-novel 0|1] [--halves] [--both-folds] \\
         [--learning-rate 0.002] \\
         [--experiments cold generated-to-cold cold-to-generated headroom tune-generated] [--json FILE]
 """

@@ -20,6 +20,12 @@ the sums over the cells' indicators) on the same objective through the whole net
 under a Dirichlet prior centred on its trained weights (a KL penalty per sum), by L-BFGS from
 the trained weights: the only method here that changes the sub-SPNs below the class roots by
 the places' labels.
+
+:func:`fit_semi_em` is ``map_em`` with the building's unlabelled places besides the labelled
+ones: EM whose E-step gives each unlabelled place its class posterior under the current model
+and whose M-step is one hard-EM epoch per class from the trained weights as a Dirichlet prior,
+each unlabelled place counting its posterior times a weight (the labelled places count 1 for
+their own class).
 """
 
 from __future__ import annotations
