@@ -390,7 +390,8 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
 
     It stops after ``rounds`` rounds or when no unlabelled posterior moved by more than 1e-3 in
     a round (without any weighed unlabelled grid it runs every round).
-    Class priors, structure and temperature stay. With ``unlabelled_weight`` 0 it is ``map_em``.
+    Class priors, structure and temperature stay. With ``unlabelled_weight`` 0 it is ``map_em``
+    (with ``tol`` 0: every round runs).
 
     Args:
         model: a fitted :class:`~dashkb.tbox.dgsm.DGSM`.
@@ -451,12 +452,12 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
         return model.predict_proba(ucells, unlabelled_mask, temperature=float(temperature)) * inside[:, None]
 
     g = posterior()
-    if prior_strength is None:
+    if prior_strength is None:      # 0 only for a class without any place, which is left as it is
         a = n_per + lam * g.sum(axis=0)
     else:
         a = np.broadcast_to(np.asarray(prior_strength, dtype=np.float64), (k_n,)).copy()
-    if not (np.isfinite(a).all() and (a > 0).all()):
-        raise InvalidInputError(f"prior_strength must be finite and > 0, got {prior_strength!r}")
+        if not (np.isfinite(a).all() and (a > 0).all()):
+            raise InvalidInputError(f"prior_strength must be finite and > 0, got {prior_strength!r}")
     change, done = float("inf"), 0
     weighed = lam > 0 and bool(inside.any())
     for _ in range(int(rounds)):

@@ -341,3 +341,16 @@ def test_semi_em_without_unlabelled_weight_is_map_em_and_labels_stay_fixed(one_t
         fit_semi_em(copy_model(model), xb, yb, xu[:, :3])
     with pytest.raises(InvalidInputError, match="labels"):
         fit_semi_em(copy_model(model), xb, np.full(yb.size, 99), xu)
+
+
+def test_semi_em_refuses_a_bad_prior_strength(one_thread):
+    from dashkb.tbox.adaptation import fit_semi_em
+    from dashkb.tbox.models import copy_model
+
+    model, small_grids = _tiny_model()
+    xb, yb = small_grids(1, np.random.default_rng(7))
+    with pytest.raises(InvalidInputError, match="prior_strength"):
+        fit_semi_em(copy_model(model), xb, yb, xb[:0], prior_strength=0.0)
+    # no unlabelled grid at all: the labelled ones alone, by map_em's update
+    r = fit_semi_em(copy_model(model), xb, yb, xb[:0], rounds=2)
+    assert r["rounds"] == 2 and r["n_novel"] == 0 and sum(r["unlabelled_mass"].values()) == 0.0
