@@ -150,7 +150,7 @@ def add_demo(sub) -> None:
 
 def _add_policy(p) -> None:
     p.add_argument("--policy", choices=("bets", "frontier"), default=None,
-                   help="how the loop decides where to explore (default frontier): bets, the planner decides every "
+                   help="how the loop decides where to explore (default bets): bets, the planner decides every "
                    "step on bets priced by the DGSM; frontier, the nearest-placeholder rules where there is no plan")
 
 

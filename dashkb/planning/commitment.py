@@ -9,9 +9,10 @@ stays within ``ExploreConfig.commit_margin_nats`` of the cheapest plan in the ne
 ``commit_cpu_s``), as FF-Replan executes its plan until an outcome contradicts it. A bet on a
 category the DGSM does not know holds the ask's cost, so it is settled by asking where it ends.
 
-Under either policy the loop plans only on the placeholders a drive from where the robot
-stands reaches in its own map (:meth:`BetsLoop._out_of_reach`; the others wait until the map
-has a way there), so that it does not walk across the map to find out at the placeholder.
+Under either policy the loop plans only on the placeholders that no wall the robot has seen
+separates from it (:meth:`BetsLoop._out_of_reach`: reachable in its own map with the unseen
+space free; the others wait until the map has a way there), so that it does not walk across
+the map to find out at a placeholder outside the building.
 """
 
 from __future__ import annotations
@@ -114,13 +115,16 @@ class BetsLoop:
 
     def _out_of_reach(self) -> set[tuple[int, int]]:
         """The paths of the placeholders a drive from where the robot stands would not reach in its
-        own map (:func:`~dashkb.planning.motion.reachable_in_own_map`): the view leaves them out
-        until the map has a way there. Computed once per scan and topology change."""
+        own map even through the space it has not seen (:func:`~dashkb.planning.motion.reachable_in_own_map`
+        with ``unknown_free``: a wall it has seen is in the way, as for a placeholder outside the
+        building): the view leaves them out until the map has a way there. Computed once per scan
+        and topology change."""
         key = (len(self.mapper.trajectory), self.kb.topology.graph.number_of_nodes(), self.kb.topology.current_place)
         if self._reach_key != key:
             g = self.kb.topology.graph
             holders = [int(n) for n, k in g.nodes(data="kind") if k == "placeholder"]
-            reach = reachable_in_own_map(self.mapper, {h: self._aims(h) for h in holders}, self.config.robot_radius)
+            reach = reachable_in_own_map(self.mapper, {h: self._aims(h) for h in holders}, self.config.robot_radius,
+                                         unknown_free=True)
             gone = [] if reach is None else [h for h in holders if h not in reach]
             self._reach_edges = {(min(h, int(q)), max(h, int(q))) for h in gone for q in g.neighbors(h)}
             self._reach_key = key

@@ -146,19 +146,15 @@ class ExploreConfig:
             ln 2: another plan must be twice as likely to hold, or about 2.8 m shorter, before
             the robot turns from its plan (chosen before measuring). Replanning after every new
             node flipped between bets of nearly equal cost (None: that old behaviour).
-        policy: how the loop decides where to explore. ``"frontier"`` (the default):
-            expectations from ``min_expectation`` on, for a category the DGSM knows only;
-            without a plan, the room-aware, doors-first frontier. ``"bets"``: the planner
+        policy: how the loop decides where to explore. ``"bets"`` (the default): the planner
             decides every step; for a find goal each placeholder carries the bets on the goal's
             category, at it and through a door (:mod:`~dashkb.planning.bets`, from the DGSM's
             whole expectation, ``min_expectation`` and ``door_margin_m`` unused), and the
             frontier is a fallback for planner errors and timeouts only; the loop commits to
-            the planner's plan (``commit_margin_nats``). Not the default: on COLD floor 5
-            (``find-room:small_office``, 5 starts x 2 seeds) the bets find the office in 10 of 10
-            runs at a mean of 19.4 m (the frontier policy 38.2 m), but on the demo floor
-            (``find-room:meeting_room``, a category the shipped model does not know) the robot
-            travels about twice the frontier policy's distance (151.3 m against 70.5 m), asking
-            in every part of a large office (``docs/decisions/0017-16-bets-commit-and-floors.md``).
+            the planner's plan (``commit_margin_nats``). ``"frontier"``: expectations from
+            ``min_expectation`` on, for a category the DGSM knows only; without a plan, the
+            room-aware, doors-first frontier (the heuristic the bets replaced; kept for
+            comparison). FIGURES_PENDING
     """
 
     planner: str = DEFAULT_PLANNER
@@ -184,7 +180,7 @@ class ExploreConfig:
     confirm_look_around: float = 2 * math.pi
     door_margin_m: float = 5.0
     commit_margin_nats: float | None = math.log(2)
-    policy: str = "frontier"
+    policy: str = "bets"
 
     def __post_init__(self) -> None:
         if self.method not in ("auto", "flat", "hierarchical"):

@@ -4,7 +4,7 @@ The path is planned in the robot's SLAM map around it (UNKNOWN blocked) with the
 radius, from where the robot believes it is (:func:`path_in_own_map`); the loop gives it to
 the robot in the robot's body frame (:class:`~dashkb.planning.protocols.FollowPath`).
 :func:`reachable_in_own_map` tells, by the same rule, which of many nodes a drive from where the
-robot stands would reach: the loop plans only on those.
+robot stands would reach (optimistically, unseen space free): the loop plans only on those.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dashkb.errors import NoPathError
+from dashkb.perception.maps import FREE, UNKNOWN, OccupancyMap
 from dashkb.perception.occupancy import occupancy_map_from_log_odds
 from dashkb.perception.paths import grid_path, path_grid_from_map
 
@@ -70,14 +71,17 @@ def path_in_own_map(mapper, aims: list[np.ndarray], robot_radius: float) -> tupl
     return None, stuck
 
 
-def reachable_in_own_map(mapper, targets: Mapping[int, list[np.ndarray]], robot_radius: float) -> set[int] | None:
+def reachable_in_own_map(mapper, targets: Mapping[int, list[np.ndarray]], robot_radius: float, *,
+                         unknown_free: bool = False) -> set[int] | None:
     """The targets (id -> the points a drive to it aims at [m], as for :func:`path_in_own_map`)
     that a drive from the robot's estimated pose reaches in its own map by the rule of
     :func:`path_in_own_map`: at the robot's radius or half of it, an aim with clearance in the
     robot's connected part of the map, or (no aim with clearance) a clear cell of that part within
-    the topological layer's snap distance of the first aim. One map and one connected-component
-    labelling per radius for all targets. None when the robot is stuck (no clear cell near it at
-    either radius: nothing can be told)."""
+    the topological layer's snap distance of the first aim. With ``unknown_free`` the cells never
+    seen count as free (the frontier's optimistic rule: only what the robot has seen, a wall,
+    keeps it from a target; a target in unseen space is reached by going closer and looking).
+    One map and one connected-component labelling per radius for all targets. None when the
+    robot is stuck (no clear cell near it at either radius: nothing can be told)."""
     if not targets:
         return set()
     pose = mapper.slam.best_pose()
@@ -86,6 +90,9 @@ def reachable_in_own_map(mapper, targets: Mapping[int, list[np.ndarray]], robot_
     lo = pts.min(axis=0) - 2.0
     hi = pts.max(axis=0) + 2.0
     own = occupancy_map_from_log_odds(mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+    if unknown_free:  # a frontier in unseen space is reached by going there and looking
+        own = OccupancyMap(np.where(own.cells == UNKNOWN, FREE, own.cells).astype(np.uint8), own.resolution,
+                           own.origin, name=own.name)
     snap = mapper.config.topology.placement.snap_radius_m
     out: set[int] = set()
     seen = False

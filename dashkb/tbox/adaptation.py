@@ -103,6 +103,21 @@ def fit_class_offsets(joint_log, labels, *, temperature: float = 1.0,
     return t * res.x
 
 
+def _labelled_cells(model, grids, labels, who: str):
+    """``(cells, shape, labels)`` of labelled grids for a fit, checked: one label per grid (at
+    least one), every label a class of the model."""
+    cells, shape = model._cells(grids)
+    y = np.asarray(labels).reshape(-1)
+    if y.size != cells.shape[0] or y.size == 0:
+        raise InvalidInputError(f"{who} wants one label per grid (N >= 1), got {y.size} labels for "
+                                f"{cells.shape[0]} grids")
+    missing = sorted(set(y.tolist()) - set(np.asarray(model.classes_).tolist()))
+    if missing:
+        raise InvalidInputError(f"labels {missing[:5]} are not classes of the model "
+                                f"({np.asarray(model.classes_).tolist()})")
+    return cells, shape, y
+
+
 def _balanced_weights(y: np.ndarray, k: int) -> np.ndarray:
     """Per-place weights: each class present weighs 1 / (classes present), shared by its places."""
     n_per = np.bincount(y, minlength=k).astype(np.float64)
@@ -234,15 +249,7 @@ class _AllWeightsObjective:
         import torch
 
         model._check_fitted()
-        cells, shape = model._cells(grids)
-        y = np.asarray(labels).reshape(-1)
-        if y.size != cells.shape[0] or y.size == 0:
-            raise InvalidInputError(f"fit_all_weights wants one label per grid (N >= 1), got {y.size} labels for "
-                                    f"{cells.shape[0]} grids")
-        missing = sorted(set(y.tolist()) - set(np.asarray(model.classes_).tolist()))
-        if missing:
-            raise InvalidInputError(f"labels {missing[:5]} are not classes of the model "
-                                    f"({np.asarray(model.classes_).tolist()})")
+        cells, shape, y = _labelled_cells(model, grids, labels, "fit_all_weights")
         if not (np.isfinite(temperature) and temperature > 0):
             raise InvalidInputError(f"temperature must be finite and > 0, got {temperature!r}")
         x, m = model._evidence(cells, model._mask(mask, shape, cells.shape[0]))
@@ -424,15 +431,7 @@ def fit_semi_em(model, grids, labels, unlabelled, *, temperature: float = 1.0,
     if not (np.isfinite(lam) and lam >= 0 and np.isfinite(temperature) and temperature > 0):
         raise InvalidInputError(f"unlabelled_weight must be >= 0 and temperature > 0, got {unlabelled_weight!r}, "
                                 f"{temperature!r}")
-    cells, shape = model._cells(grids)
-    y = np.asarray(labels).reshape(-1)
-    if y.size != cells.shape[0] or y.size == 0:
-        raise InvalidInputError(f"fit_semi_em wants one label per labelled grid (N >= 1), got {y.size} labels for "
-                                f"{cells.shape[0]} grids")
-    missing = sorted(set(y.tolist()) - set(np.asarray(model.classes_).tolist()))
-    if missing:
-        raise InvalidInputError(f"labels {missing[:5]} are not classes of the model "
-                                f"({np.asarray(model.classes_).tolist()})")
+    cells, shape, y = _labelled_cells(model, grids, labels, "fit_semi_em")
     x, m = model._evidence(cells, model._mask(mask, shape, cells.shape[0]))
     ucells, ushape = model._cells(unlabelled, "unlabelled")
     xu, mu = model._evidence(ucells, model._mask(unlabelled_mask, ushape, ucells.shape[0]))

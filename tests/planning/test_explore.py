@@ -581,9 +581,10 @@ def test_bets_let_the_planner_decide_where_the_frontier_did():
 
 
 def test_the_loop_plans_only_on_placeholders_its_own_map_has_a_way_to():
-    """A placeholder beyond room a's west wall (never seen: no way in the robot's map) is left out
-    of the loop's view, so no plan walks to it; the layer's own placeholders, which a drive
-    reaches, stay. ``reachable_in_own_map`` agrees with ``path_in_own_map`` on every placeholder."""
+    """A placeholder beyond room a's west wall (no way in the robot's map, even through the space
+    it has not seen: the wall is seen) is left out of the loop's view, so no plan walks to it; the
+    layer's own placeholders stay. ``reachable_in_own_map`` agrees with ``path_in_own_map`` on
+    every placeholder, and with the unseen space free it reaches at least as many."""
     from dashkb.planning.motion import reachable_in_own_map
 
     loop, robot, _ = _loop(tiny_world("two_rooms"), "explore", GeometryModel(), start=(1.0, 1.5, 0.0),
@@ -607,8 +608,10 @@ def test_the_loop_plans_only_on_placeholders_its_own_map_has_a_way_to():
     assert h not in reach and reach
     for n in holders:
         assert (n in reach) == (path_in_own_map(loop.mapper, loop._aims(n), radius)[0] is not None), n
+    hopeful = reachable_in_own_map(loop.mapper, {n: loop._aims(n) for n in holders}, radius, unknown_free=True)
+    assert reach <= hopeful and h not in hopeful                 # the wall is seen: no way even through unseen space
     view = loop._view(kb.rooms())
-    assert h not in view and all(n in view for n in reach)
+    assert h not in view and all(n in view for n in hopeful)
     assert (min(here, h), max(here, h)) not in loop.blocked      # left out, not blocked: it may come back
     assert reachable_in_own_map(loop.mapper, {}, radius) == set()
 
