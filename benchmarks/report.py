@@ -32,7 +32,11 @@ TITLES = {
     "cold_drive": "COLD leave-one-floor-out with each place's grid from the robot's own map along a simulated "
                   "drive of its sequence (`dashkb evaluate cold --grids drive --json`)",
     "demo": "The demo: plan and explore on a generated floor (`dashkb demo --json`)",
+    "demo_frontier": "The demo under `--policy frontier`, the heuristic the bets replaced (`dashkb demo --policy "
+                     "frontier --json`)",
     "explore": "Plan and explore (`dashkb explore --json`)",
+    "explore_floor7": "COLD floor 7, explore everything (`dashkb explore --world cold:stockholm-7 --goal explore "
+                      "--json`)",
     "spn": "The SPN engine (`benchmarks/spn.py --json`)",
     "slam": "SLAM (`benchmarks/slam.py --json`)",
     "kb": "The knowledge base (`benchmarks/kb.py --json`)",

@@ -154,7 +154,13 @@ class ExploreConfig:
             the planner's plan (``commit_margin_nats``). ``"frontier"``: expectations from
             ``min_expectation`` on, for a category the DGSM knows only; without a plan, the
             room-aware, doors-first frontier (the heuristic the bets replaced; kept for
-            comparison). FIGURES_PENDING
+            comparison). At 89dc291 on COLD floor 5 (``find-room:small_office``, 5 starts x
+            2 seeds, ``benchmarks/explore_starts.py --bets``) the bets find the office in 10 of
+            10 runs at a mean of 19.4 m, with every decision the planner's (the frontier
+            policy: 10 of 10 at 31.6 m); on the demo floor (``find-room:meeting_room``, a
+            category the shipped model does not know) they travel 143.7 m with 199 of 199
+            decisions the planner's, the frontier policy 70.5 m with 15 of 105
+            (``docs/decisions/0020-16-bets-the-default.md``).
     """
 
     planner: str = DEFAULT_PLANNER

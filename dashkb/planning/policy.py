@@ -3,11 +3,11 @@
 :func:`choose_steps` plans on the loop's view when the relaxed test
 (:func:`~dashkb.planning.goal_tests.goal_achievable`) allows a plan (flat, or hierarchical from
 :data:`~dashkb.planning.hierarchy.HIERARCHY_MIN_NODES` nodes on, refining only the first
-room-level segment). With ``ExploreConfig.policy = "bets"`` every placeholder carries a bet on
+room-level segment). With ``ExploreConfig.policy = "bets"`` (the default) every placeholder carries a bet on
 a find goal's category (:mod:`~dashkb.planning.bets`), so there is a plan while one is
 reachable, and the frontier (:func:`~dashkb.planning.frontier.nearest_placeholder_steps`, the
-nearest placeholder) covers planner errors and timeouts. The default ``"frontier"`` policy
-chooses the frontier whenever there is no plan: room-aware with expectations on
+nearest placeholder) covers planner errors and timeouts. The ``"frontier"`` policy (the
+heuristic the bets replaced) chooses the frontier whenever there is no plan: room-aware with expectations on
 (:func:`~dashkb.planning.frontier.closed_room_places`; for a goal category the DGSM does not
 know, the places a person named as another room category) and doors first
 (:func:`door_placeholders`, within ``ExploreConfig.door_margin_m``).
