@@ -26,6 +26,24 @@ __all__ = ["path_in_own_map", "reachable_in_own_map", "ESCAPE_M"]
 ESCAPE_M = 0.6
 
 
+def _own_map(mapper, points) -> tuple[np.ndarray, OccupancyMap]:
+    """The robot's estimated position and its own map (UNKNOWN where unseen) over the box of it
+    and the points [m], with 2 m around."""
+    pose = mapper.slam.best_pose()
+    a = np.array([pose.x, pose.y])
+    pts = np.vstack([a[None]] + [np.asarray(p, dtype=float).reshape(1, 2) for p in points])
+    lo = pts.min(axis=0) - 2.0
+    hi = pts.max(axis=0) + 2.0
+    return a, occupancy_map_from_log_odds(mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+
+
+def _start_node(pg, a: np.ndarray) -> int:
+    """The path grid's node a drive from ``a`` starts at: the cell holding it, else the nearest
+    clear cell within ``ESCAPE_M``; -1 when there is none (the robot is stuck at this radius)."""
+    s = pg.node_at(a)
+    return s if s >= 0 else pg.nearest_node(a, ESCAPE_M)
+
+
 def path_in_own_map(mapper, aims: list[np.ndarray], robot_radius: float) -> tuple[np.ndarray | None, bool]:
     """A path in the robot's own map (the SLAM map around it of ``mapper``, a
     :class:`~dashkb.abox.mapping.Mapper`; UNKNOWN blocked), from its estimated pose to the first of the points [m] it reaches, with the robot's radius,
@@ -39,23 +57,15 @@ def path_in_own_map(mapper, aims: list[np.ndarray], robot_radius: float) -> tupl
     (:attr:`~dashkb.abox.placement.PlacementParams.snap_radius_m`), as the layer's
     navigability reaches a node whose point lies in a wall's clearance.
     """
-    pose = mapper.slam.best_pose()
-    a = np.array([pose.x, pose.y])
-    pts = np.vstack([a[None]] + [np.asarray(p, dtype=float)[None] for p in aims])
-    lo = pts.min(axis=0) - 2.0
-    hi = pts.max(axis=0) + 2.0
-    own = occupancy_map_from_log_odds(mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+    a, own = _own_map(mapper, aims)
     snap = mapper.config.topology.placement.snap_radius_m
     stuck = True
     for radius in (robot_radius, 0.5 * robot_radius):
         pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
-        start, prefix = a, None
-        s = pg.node_at(a)
+        s = _start_node(pg, a)
         if s < 0:
-            s = pg.nearest_node(a, ESCAPE_M)
-            if s < 0:
-                continue
-            start, prefix = pg.centres([s])[0], a
+            continue
+        start, prefix = (a, None) if pg.node_at(a) == s else (pg.centres([s])[0], a)
         stuck = False
         goals = list(aims)
         if all(pg.node_at(p) < 0 for p in aims):
@@ -84,12 +94,7 @@ def reachable_in_own_map(mapper, targets: Mapping[int, list[np.ndarray]], robot_
     robot is stuck (no clear cell near it at either radius: nothing can be told)."""
     if not targets:
         return set()
-    pose = mapper.slam.best_pose()
-    a = np.array([pose.x, pose.y])
-    pts = np.vstack([a[None]] + [np.asarray(p, dtype=float).reshape(1, 2) for aims in targets.values() for p in aims])
-    lo = pts.min(axis=0) - 2.0
-    hi = pts.max(axis=0) + 2.0
-    own = occupancy_map_from_log_odds(mapper.slam.best_crop(lo[0], lo[1], hi[0], hi[1]), name="slam")
+    a, own = _own_map(mapper, [p for aims in targets.values() for p in aims])
     if unknown_free:  # a frontier in unseen space is reached by going there and looking
         own = OccupancyMap(np.where(own.cells == UNKNOWN, FREE, own.cells).astype(np.uint8), own.resolution,
                            own.origin, name=own.name)
@@ -98,11 +103,9 @@ def reachable_in_own_map(mapper, targets: Mapping[int, list[np.ndarray]], robot_
     seen = False
     for radius in (robot_radius, 0.5 * robot_radius):
         pg = path_grid_from_map(own, robot_radius=radius, resolution=0.1)
-        s = pg.node_at(a)
+        s = _start_node(pg, a)
         if s < 0:
-            s = pg.nearest_node(a, ESCAPE_M)
-            if s < 0:
-                continue
+            continue
         seen = True
         comp = int(pg.component[s])
         members = np.flatnonzero(pg.component == comp)

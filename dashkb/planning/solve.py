@@ -352,11 +352,8 @@ def diagnose(view: PlanningView, goal: str | Goal, costs: CostModel = CostModel(
     mink = costs.min_known_probability
     if what == "place":
         known = [n for n, d in view.categories.items() if d.get(c, 0.0) >= mink and n not in view.novel]
-        known_reach = [n for n in known if n in reach]
     else:
         known = [r.id for r in view.rooms if r.categories.get(c, 0.0) >= mink]
-        known_reach = [r.id for r in view.rooms if r.categories.get(c, 0.0) >= mink
-                       and any(p in reach for p in r.places)]
     parts = []
     if not known:
         parts.append(f"no known {what} of category {c}")
